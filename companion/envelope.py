@@ -96,7 +96,7 @@ class Envelope:
 
     @property
     def can_hover(self) -> bool:
-        return self.max_thrust_n >= self.weight_n
+        return bool(self.max_thrust_n >= self.weight_n)
 
     @property
     def thrust_margin(self) -> float:
@@ -155,14 +155,14 @@ def compute_envelope(
         motor_limits=(float(e[0]), float(e[1]), float(e[2]), float(e[3])),
         yaw_mode=yaw_mode,
         weight_n=w,
-        max_thrust_held_n=max_held,
-        max_thrust_relaxed_n=max_relaxed,
-        min_thrust_n=t_min,
-        max_tilt_rad=tilt,
-        max_vertical_decel_mps2=decel,
+        max_thrust_held_n=float(max_held),
+        max_thrust_relaxed_n=float(max_relaxed),
+        min_thrust_n=float(t_min),
+        max_tilt_rad=float(tilt),
+        max_vertical_decel_mps2=float(decel),
         u_min=u_min,
         u_max=u_max,
-        hover_yaw_moment_nm=yaw_need,
+        hover_yaw_moment_nm=float(yaw_need),
     )
 
 

@@ -27,8 +27,11 @@ class ConfigError(CompanionError):
     def __init__(self, source: str, problems: list[str]) -> None:
         self.source = source
         self.problems = problems
-        joined = "\n  ".join(problems)
-        super().__init__(f"{source}: invalid\n  {joined}")
+        if len(problems) == 1:
+            super().__init__(f"{source}: {problems[0]}")
+        else:
+            joined = "\n  ".join(problems)
+            super().__init__(f"{source}: {len(problems)} problems\n  {joined}")
 
 
 class InputError(CompanionError, ValueError):

@@ -41,9 +41,10 @@ def translational_acceleration(
 ) -> FloatArray:
     """Eqs. (1)-(4): acceleration (..., 3) from velocity (..., 3), Euler angles (..., 3), thrust u_z (...,)."""
     m = vehicle.mass_kg
-    acc = thrust_direction(euler) * (np.asarray(thrust_n)[..., None] / m)
+    acc: FloatArray = thrust_direction(euler) * (np.asarray(thrust_n)[..., None] / m)
     acc = acc - vehicle.drag_lin_ns_per_m / m * velocity
-    return acc - np.array([0.0, 0.0, vehicle.gravity_mps2])
+    gravity: FloatArray = np.array([0.0, 0.0, vehicle.gravity_mps2])
+    return acc - gravity
 
 
 def angular_acceleration(

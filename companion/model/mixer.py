@@ -46,7 +46,7 @@ def mixer_matrix(vehicle: Vehicle) -> FloatArray:
 
 def allocation_matrix(vehicle: Vehicle) -> FloatArray:
     """(n, 4) inverse of :func:`mixer_matrix`: columns are the rpm^2 patterns of unit thrust, roll, pitch, yaw."""
-    inv = np.linalg.inv(mixer_matrix(vehicle))
+    inv = np.asarray(np.linalg.inv(mixer_matrix(vehicle)), dtype=np.float64)
     inv.setflags(write=False)
     return inv
 
@@ -80,7 +80,7 @@ def _desaturation_gain(vec: FloatArray, sp: FloatArray, lo: FloatArray, hi: Floa
     k = np.concatenate([k_lo, k_hi], axis=-1)
     k_min = np.minimum(k.min(axis=-1), 0.0)
     k_max = np.maximum(k.max(axis=-1), 0.0)
-    return (k_min + k_max)[..., None]
+    return np.asarray(k_min + k_max, dtype=np.float64)[..., None]
 
 
 def _desaturate_along(
@@ -138,11 +138,12 @@ def rotor_speed_bounds_rpm2(vehicle: Vehicle, motor_limits: npt.ArrayLike) -> tu
 
 @dataclass(frozen=True)
 class Allocation:
-    """Result of :func:`allocate`: rotor speeds, the inputs they really produce, and which motors are at a bound."""
+    """Result of :func:`allocate`: rotor speeds, the inputs they really produce, and what was given up."""
 
     rotor_rpm: FloatArray  # (..., n)
     inputs: FloatArray  # (..., 4)
-    saturated: npt.NDArray[np.bool_]  # (..., n)
+    saturated: npt.NDArray[np.bool_]  # (..., n) motor at its idle or capped speed
+    limited: npt.NDArray[np.bool_]  # (...,) the produced inputs differ from the request
 
 
 def allocate(inputs: npt.ArrayLike, vehicle: Vehicle, motor_limits: npt.ArrayLike = (1.0, 1.0, 1.0, 1.0)) -> Allocation:
@@ -152,4 +153,7 @@ def allocate(inputs: npt.ArrayLike, vehicle: Vehicle, motor_limits: npt.ArrayLik
     w2 = desaturate(u, allocation_matrix(vehicle), lo, hi)
     tol = 1e-9 * vehicle.max_rpm**2
     saturated = (w2 <= lo + tol) | (w2 >= hi - tol)
-    return Allocation(np.sqrt(w2), _lincomb(mixer_matrix(vehicle), w2), saturated)
+    produced = _lincomb(mixer_matrix(vehicle), w2)
+    scale = np.maximum(np.abs(u), 1e-3)
+    limited = np.any(np.abs(produced - u) > 1e-9 * scale, axis=-1)
+    return Allocation(np.sqrt(w2), produced, saturated, limited)

@@ -1,0 +1,29 @@
+"""The ``companion`` command line. Only this package configures logging handlers."""
+
+from __future__ import annotations
+
+import logging
+from typing import Annotated
+
+import typer
+
+from companion.cli import profile
+
+app = typer.Typer(
+    help="Land a PX4 quadrotor with degraded motors in minimum time: plan, simulate, detect, fly.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(profile.app, name="profile")
+
+
+@app.callback()
+def _root(
+    verbose: Annotated[int, typer.Option("--verbose", "-v", count=True, help="More log output (-vv debug).")] = 0,
+) -> None:
+    level = logging.WARNING - 10 * min(verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def main() -> None:
+    app()
