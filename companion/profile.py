@@ -242,7 +242,7 @@ def _format_loc(loc: tuple[int | str, ...]) -> str:
     return out or "<document>"
 
 
-def _validation_problems(err: ValidationError) -> list[str]:
+def validation_problems(err: ValidationError) -> list[str]:
     problems = []
     for e in err.errors():
         loc = _format_loc(tuple(e["loc"]))
@@ -264,7 +264,7 @@ def parse_profile(text: str, source: str = "<string>") -> Vehicle:
     try:
         model = ProfileModel.model_validate(data)
     except ValidationError as e:
-        raise ConfigError(source, _validation_problems(e)) from None
+        raise ConfigError(source, validation_problems(e)) from None
     return vehicle_from_model(model, source)
 
 

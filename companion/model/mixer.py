@@ -94,15 +94,15 @@ def _desaturate_along(
     return sp + 0.5 * _desaturation_gain(vec, sp, lo, hi) * vec
 
 
-def desaturate(control: FloatArray, alloc: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+def desaturate(control: npt.ArrayLike, alloc: FloatArray, lo: npt.ArrayLike, hi: npt.ArrayLike) -> FloatArray:
     """Allocate ``control`` (..., 4) [thrust, roll, pitch, yaw] to actuators (..., n) within [lo, hi].
 
     ``alloc`` (n, 4) maps controls to actuator values (both linear); ``lo``/``hi`` broadcast to (..., n).
     Returns actuator values clipped to the bounds, following PX4's air-mode-off sequential desaturation.
     """
     control = np.asarray(control, dtype=np.float64)
-    lo = np.broadcast_to(lo, (*control.shape[:-1], alloc.shape[0]))
-    hi = np.broadcast_to(hi, lo.shape)
+    lo = np.broadcast_to(np.asarray(lo, dtype=np.float64), (*control.shape[:-1], alloc.shape[0]))
+    hi = np.broadcast_to(np.asarray(hi, dtype=np.float64), lo.shape)
     col = [np.broadcast_to(alloc[:, k], lo.shape) for k in range(4)]
     sp = (
         col[U.THRUST] * control[..., U.THRUST : U.THRUST + 1]

@@ -1,0 +1,135 @@
+"""Service configuration: a TOML file validated by pydantic, overridable from the CLI, frozen for the run."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from companion.errors import ConfigError
+from companion.profile import validation_problems
+
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class ConnectionConfig(_Strict):
+    url: str = "udpin://0.0.0.0:14540"  # MAVSDK connection URL
+    autopilot_timeout_s: Positive = 10.0
+    link_lost_s: Positive = 1.5  # no telemetry for this long while flying = link lost -> fallback
+
+
+class PlannerConfig(_Strict):
+    cost: Literal["min-time", "min-distance"] = "min-time"
+    algorithm: Literal["mga", "mpso"] = "mga"
+    deadline_s: Positive = 0.5
+    seed: int = 1
+
+
+class DetectionConfig(_Strict):
+    act_below_e: Fraction = 0.9  # act when a motor's estimated limit falls below this
+    min_confidence: Fraction = 0.6
+
+
+class SetpointConfig(_Strict):
+    rate_hz: Annotated[float, Field(ge=10.0, le=200.0, allow_inf_nan=False)] = 50.0
+    max_age_s: Positive = 0.25  # own watchdog: a setpoint older than this means the loop stalled
+
+
+class TrackingConfig(_Strict):
+    replan_error_m: Positive = 4.0
+    abort_error_m: Positive = 12.0
+    final_descent_height_m: Positive = 1.0
+    final_descent_speed_mps: Annotated[float, Field(gt=0.0, le=0.5, allow_inf_nan=False)] = 0.3
+
+
+class YawRelaxationConfig(_Strict):
+    enabled: bool = True
+    min_margin: Annotated[float, Field(ge=1.0, le=2.0, allow_inf_nan=False)] = 1.15
+    settle_s: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 1.0
+
+
+class SafetyConfig(_Strict):
+    fallback: Literal["land", "hold"] = "land"
+    min_altitude_to_act_m: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 1.5
+
+
+class LandingSite(_Strict):
+    name: str = "site"
+    north_m: float | None = None  # local NED about home
+    east_m: float | None = None
+    down_m: float = 0.0
+    lat_deg: Annotated[float, Field(ge=-90.0, le=90.0, allow_inf_nan=False)] | None = None
+    lon_deg: Annotated[float, Field(ge=-180.0, le=180.0, allow_inf_nan=False)] | None = None
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> LandingSite:
+        local = self.north_m is not None and self.east_m is not None
+        global_ = self.lat_deg is not None and self.lon_deg is not None
+        if local == global_:
+            raise ValueError("give either north_m and east_m, or lat_deg and lon_deg")
+        return self
+
+
+class RecordConfig(_Strict):
+    path: str | None = None  # JSONL flight record; None = no record
+
+
+class ServiceConfig(_Strict):
+    profile: str = "profiles/s500.toml"
+    connection: ConnectionConfig = ConnectionConfig()
+    planner: PlannerConfig = PlannerConfig()
+    detection: DetectionConfig = DetectionConfig()
+    setpoints: SetpointConfig = SetpointConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    yaw_relaxation: YawRelaxationConfig = YawRelaxationConfig()
+    safety: SafetyConfig = SafetyConfig()
+    landing_sites: list[LandingSite] = []
+    record: RecordConfig = RecordConfig()
+    dry_run: bool = False
+
+
+def parse_config(text: str, source: str = "<string>") -> ServiceConfig:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(source, [f"not valid TOML: {e}"]) from None
+    try:
+        return ServiceConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(source, validation_problems(e)) from None
+
+
+def load_config(path: str | Path | None) -> ServiceConfig:
+    """Load a config file (None = all defaults); errors name the file and the field."""
+    if path is None:
+        return ServiceConfig()
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ConfigError(str(p), [f"cannot read: {e.strerror or e}"]) from None
+    return parse_config(text, str(p))
+
+
+def with_overrides(cfg: ServiceConfig, overrides: dict[str, object]) -> ServiceConfig:
+    """Apply CLI overrides given as dotted keys (``{"planner.cost": "min-distance"}``), re-validated."""
+    data = cfg.model_dump()
+    for dotted, value in overrides.items():
+        if value is None:
+            continue
+        node = data
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            node = node[key]
+        node[leaf] = value
+    try:
+        return ServiceConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError("command line", validation_problems(e)) from None

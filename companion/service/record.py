@@ -1,0 +1,80 @@
+"""The flight record ("black box"): JSONL written by a background thread so the control loop never blocks.
+
+Each line is one JSON object with ``type`` and ``t_s`` (seconds on the service's monotonic clock since start)
+plus type-specific fields. Types written by the service: ``state`` (state-machine transitions), ``telemetry``
+(position/velocity/attitude), ``actuator_outputs``, ``esc_status``, ``esc_info`` (the detector's inputs, in the
+format ``companion detect`` replays), ``report`` (detector reports), ``plan`` (the companion.plan/1 document),
+``setpoint`` (what was sent), ``param`` (parameter changes with old and new values) and ``event``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import threading
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+_STOP = object()
+
+
+def _clean(value: Any) -> Any:
+    """JSON has no NaN: write null instead of an invalid document."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    return value
+
+
+class FlightRecord:
+    """Append-only JSONL writer; :meth:`write` never blocks (records are dropped if the disk cannot keep up)."""
+
+    def __init__(self, path: str | Path | None, max_queue: int = 20000) -> None:
+        self._path = Path(path) if path is not None else None
+        self._queue: queue.Queue[object] = queue.Queue(maxsize=max_queue)
+        self._thread: threading.Thread | None = None
+        self.dropped = 0
+
+    def __enter__(self) -> FlightRecord:
+        if self._path is not None:
+            self._path.parent.mkdir(parents=True, exist_ok=True)
+            self._thread = threading.Thread(target=self._run, name="flight-record", daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def write(self, type_: str, t_s: float, **fields: Any) -> None:
+        if self._thread is None:
+            return
+        try:
+            self._queue.put_nowait({"type": type_, "t_s": round(t_s, 6), **fields})
+        except queue.Full:
+            self.dropped += 1
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._queue.put(_STOP)
+            self._thread.join(timeout=5.0)
+            self._thread = None
+            if self.dropped:
+                log.warning("flight record dropped %d records (disk too slow)", self.dropped)
+
+    def _run(self) -> None:
+        assert self._path is not None
+        with self._path.open("a", encoding="utf-8") as f:
+            while True:
+                item = self._queue.get()
+                if item is _STOP:
+                    break
+                f.write(json.dumps(_clean(item), separators=(",", ":")) + "\n")
+                if self._queue.empty():
+                    f.flush()

@@ -1,0 +1,196 @@
+"""Trajectory tracking: the plan is the feed-forward, position/velocity feedback corrects the drift.
+
+Pure and synchronous: the streamer calls :meth:`Tracker.update` once per setpoint with PX4's NED estimate and
+gets back an attitude + normalized thrust (+ optional yaw torque) setpoint, clamped to the envelope.
+
+- The desired world acceleration is the plan's acceleration plus PD feedback on position and velocity.
+- Vertical demand has priority over horizontal: the thrust never exceeds the envelope's maximum (with a
+  margin) and the tilt never exceeds the envelope's tilt limit.
+- Tilt is commanded in the world frame with the *measured* yaw, so a vehicle that spins (yaw relaxed) still
+  tilts towards the target; PX4 ignores the yaw of the setpoint once its yaw gain is zero.
+- PX4's thrust is normalized and not tilt compensated: ``thrust_norm = hover_thrust * T / W``. The hover thrust
+  estimate is corrected online from the vertical velocity error (an integrator that PX4's hover estimator
+  would otherwise provide).
+- Below ``final_descent_height_m`` above the target the tracker holds the target's horizontal position and
+  descends at ``final_descent_speed_mps`` until the service sees the touchdown.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from companion import frames
+from companion.envelope import Envelope
+from companion.model import translational_acceleration
+from companion.profile import Vehicle
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A trajectory to follow, in the paper's ENU frame, sampled at increasing times from 0."""
+
+    t_s: FloatArray  # (N,)
+    position_m: FloatArray  # (N, 3)
+    velocity_mps: FloatArray  # (N, 3)
+    acceleration_mps2: FloatArray  # (N, 3)
+
+    @staticmethod
+    def from_states(
+        t_s: FloatArray, position_m: FloatArray, velocity_mps: FloatArray, euler_rad: FloatArray,
+        thrust_n: FloatArray, vehicle: Vehicle,
+    ) -> Reference:
+        """Feed-forward acceleration from the planned attitude and thrust through eqs. (1)-(4)."""
+        acc = translational_acceleration(velocity_mps, euler_rad, thrust_n, vehicle)
+        return Reference(t_s, position_m, velocity_mps, acc)
+
+    def sample(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Linear interpolation of (position, velocity, acceleration); held at the ends."""
+        t = float(np.clip(t_s, self.t_s[0], self.t_s[-1]))
+        i = int(np.searchsorted(self.t_s, t, side="right")) - 1
+        i = min(max(i, 0), len(self.t_s) - 2)
+        span = self.t_s[i + 1] - self.t_s[i]
+        w = 0.0 if span <= 0 else (t - self.t_s[i]) / span
+
+        def lerp(a: FloatArray) -> FloatArray:
+            return np.asarray((1.0 - w) * a[i] + w * a[i + 1], dtype=np.float64)
+
+        return lerp(self.position_m), lerp(self.velocity_mps), lerp(self.acceleration_mps2)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0])
+
+    @property
+    def end_m(self) -> FloatArray:
+        return np.asarray(self.position_m[-1], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class TrackerGains:
+    kp_horizontal: float = 0.9  # 1/s^2
+    kd_horizontal: float = 1.8  # 1/s
+    kp_vertical: float = 1.2
+    kd_vertical: float = 2.2
+    hover_gain: float = 0.04  # hover-thrust correction per (m/s of vertical speed error) per second
+    thrust_margin: float = 0.95  # fraction of the envelope's max thrust the tracker may ask for
+    final_descent_height_m: float = 1.0
+    final_descent_speed_mps: float = 0.3
+    max_descent_accel_mps2: float = 6.0  # never ask for more downward acceleration than this
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """What goes to PX4: FRD/NED Euler angles, normalized thrust, optional normalized yaw torque."""
+
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    thrust: float  # 0..1
+    yaw_torque: float | None = None  # -1..1, sent as body_yaw_rate with MC_YAWRATE_FF = 1
+
+    def is_finite(self) -> bool:
+        values = [self.roll_rad, self.pitch_rad, self.yaw_rad, self.thrust]
+        if self.yaw_torque is not None:
+            values.append(self.yaw_torque)
+        return all(math.isfinite(v) for v in values)
+
+
+@dataclass(frozen=True)
+class TrackingStatus:
+    position_error_m: float
+    velocity_error_mps: float
+    hover_thrust: float
+    final_descent: bool
+    reference_m: tuple[float, float, float]
+
+
+class Tracker:
+    """Follows a :class:`Reference`; owns only the hover-thrust estimate and the final-descent altitude."""
+
+    def __init__(
+        self, vehicle: Vehicle, envelope: Envelope, reference: Reference, hover_thrust: float,
+        gains: TrackerGains | None = None, min_thrust: float = 0.05,
+    ) -> None:
+        self._v = vehicle
+        self._env = envelope
+        self._ref = reference
+        self._g = gains or TrackerGains()
+        self._hover = float(np.clip(hover_thrust, 0.1, 0.9))
+        self._min_thrust = min_thrust
+        self._descent_z: float | None = None  # final-descent reference altitude (ENU z)
+        self._last_t: float | None = None
+
+    @property
+    def hover_thrust(self) -> float:
+        return self._hover
+
+    def _reference(self, t_s: float, dt_s: float) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
+        p, v, a = self._ref.sample(t_s)
+        end = self._ref.end_m
+        g = self._g
+        if self._descent_z is None and (p[2] - end[2] < g.final_descent_height_m or t_s >= self._ref.duration_s):
+            self._descent_z = float(p[2])
+        if self._descent_z is None:
+            return p, v, a, False
+        self._descent_z = max(float(end[2]) - 1.0, self._descent_z - g.final_descent_speed_mps * dt_s)
+        return (
+            np.array([end[0], end[1], self._descent_z]),
+            np.array([0.0, 0.0, -g.final_descent_speed_mps]),
+            np.zeros(3),
+            True,
+        )
+
+    def update(
+        self, t_s: float, position_ned_m: FloatArray, velocity_ned_mps: FloatArray, yaw_ned_rad: float
+    ) -> tuple[AttitudeSetpoint, TrackingStatus]:
+        """One control step at plan time ``t_s`` (seconds since engage)."""
+        dt = 0.0 if self._last_t is None else min(max(t_s - self._last_t, 0.0), 0.2)
+        self._last_t = t_s
+        p_ref, v_ref, a_ref, descending = self._reference(t_s, dt)
+        p = frames.ned_to_enu(position_ned_m)
+        v = frames.ned_to_enu(velocity_ned_mps)
+        g = self._g
+        e_p, e_v = p_ref - p, v_ref - v
+        kp = np.array([g.kp_horizontal, g.kp_horizontal, g.kp_vertical])
+        kd = np.array([g.kd_horizontal, g.kd_horizontal, g.kd_vertical])
+        a_cmd = a_ref + kp * e_p + kd * e_v
+
+        # hover-thrust estimate: a steady vertical speed error means the thrust scale is off
+        self._hover = float(np.clip(self._hover + g.hover_gain * (e_v[2] + 0.3 * e_p[2]) * dt, 0.1, 0.9))
+
+        a_cmd = self._clamp(a_cmd)
+        acc_ned = frames.enu_to_ned(a_cmd)
+        roll, pitch, thrust_n = frames.attitude_from_acceleration_ned(
+            acc_ned, yaw_ned_rad, self._v.mass_kg, self._v.gravity_mps2
+        )
+        thrust = float(frames.thrust_n_to_normalized(thrust_n, self._hover, self._v.weight_n))
+        thrust = float(np.clip(thrust, self._min_thrust, 1.0))
+        sp = AttitudeSetpoint(float(roll), float(pitch), float(frames.wrap_angle(yaw_ned_rad)), thrust)
+        status = TrackingStatus(
+            position_error_m=float(np.linalg.norm(e_p)),
+            velocity_error_mps=float(np.linalg.norm(e_v)),
+            hover_thrust=self._hover,
+            final_descent=descending,
+            reference_m=(float(p_ref[0]), float(p_ref[1]), float(p_ref[2])),
+        )
+        return sp, status
+
+    def _clamp(self, a: FloatArray) -> FloatArray:
+        """Vertical first: keep thrust within the envelope, then limit tilt and the horizontal share."""
+        m, grav = self._v.mass_kg, self._v.gravity_mps2
+        t_max = self._g.thrust_margin * self._env.max_thrust_n
+        az_max = t_max / m - grav
+        az = float(np.clip(a[2], -self._g.max_descent_accel_mps2, az_max))
+        lift = grav + az  # required vertical specific force
+        h = a[:2]
+        h_norm = float(np.linalg.norm(h))
+        h_max = min(lift * math.tan(self._env.max_tilt_rad), math.sqrt(max((t_max / m) ** 2 - lift**2, 0.0)))
+        if h_norm > h_max:
+            h = h * (h_max / h_norm)
+        return np.array([h[0], h[1], az])
