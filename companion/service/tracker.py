@@ -115,7 +115,7 @@ class Tracker:
 
     def __init__(
         self, vehicle: Vehicle, envelope: Envelope, reference: Reference, hover_thrust: float,
-        gains: TrackerGains | None = None, min_thrust: float = 0.05,
+        gains: TrackerGains | None = None, min_thrust: float = 0.05, land_at_end: bool = True,
     ) -> None:
         self._v = vehicle
         self._env = envelope
@@ -123,6 +123,7 @@ class Tracker:
         self._g = gains or TrackerGains()
         self._hover = float(np.clip(hover_thrust, 0.1, 0.9))
         self._min_thrust = min_thrust
+        self._land_at_end = land_at_end  # False: hold the reference's end point instead of descending
         self._descent_z: float | None = None  # final-descent reference altitude (ENU z)
         self._last_t: float | None = None
 
@@ -134,7 +135,8 @@ class Tracker:
         p, v, a = self._ref.sample(t_s)
         end = self._ref.end_m
         g = self._g
-        if self._descent_z is None and (p[2] - end[2] < g.final_descent_height_m or t_s >= self._ref.duration_s):
+        near_end = p[2] - end[2] < g.final_descent_height_m or t_s >= self._ref.duration_s
+        if self._descent_z is None and self._land_at_end and near_end:
             self._descent_z = float(p[2])
         if self._descent_z is None:
             return p, v, a, False

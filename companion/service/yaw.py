@@ -72,7 +72,7 @@ def normalized_allocation(vehicle: Vehicle) -> FloatArray:
     return alloc
 
 
-def zero_feedback_max_thrust_n(vehicle: Vehicle, motor_limits: npt.ArrayLike, iterations: int = 400) -> float:
+def zero_feedback_max_thrust_n(vehicle: Vehicle, motor_limits: npt.ArrayLike, iterations: int = 60) -> float:
     """Collective thrust PX4 can hold level with zero yaw feedback and an allocator unaware of the caps.
 
     For each collective command the attitude loop's integrators settle roll/pitch commands that balance the
@@ -83,7 +83,7 @@ def zero_feedback_max_thrust_n(vehicle: Vehicle, motor_limits: npt.ArrayLike, it
     e = check_motor_limits(motor_limits)
     alloc = normalized_allocation(vehicle)
     cap = e**2  # thrust fraction available per motor (command ~ thrust with THR_MDL_FAC = 0)
-    commands = np.linspace(0.2, 1.0, 81)
+    commands = np.linspace(0.2, 1.0, 801)
     rp = np.zeros((commands.size, 2))
     for _ in range(iterations):
         control = np.stack([commands, rp[:, 0], rp[:, 1], np.zeros_like(commands)], axis=-1)
@@ -91,10 +91,10 @@ def zero_feedback_max_thrust_n(vehicle: Vehicle, motor_limits: npt.ArrayLike, it
         f = np.minimum(u, cap)
         # physical roll/pitch moments in the normalized frame (columns are +-1 patterns)
         moment = f @ alloc[:, [U.ROLL, U.PITCH]] / 4.0
-        rp = rp - 2.0 * moment
+        rp = rp - moment  # unit gain: one-step convergence while no motor is saturated
     control = np.stack([commands, rp[:, 0], rp[:, 1], np.zeros_like(commands)], axis=-1)
     f = np.minimum(desaturate(control, alloc, 0.0, 1.0), cap)
-    balanced = np.abs(f @ alloc[:, [U.ROLL, U.PITCH]] / 4.0).max(axis=1) < 1e-3
+    balanced = np.abs(f @ alloc[:, [U.ROLL, U.PITCH]] / 4.0).max(axis=1) < 1e-5
     if not balanced.any():
         return 0.0
     return float((f.sum(axis=1)[balanced]).max() * vehicle.max_motor_thrust_n)

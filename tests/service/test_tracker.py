@@ -1,0 +1,77 @@
+"""The tracker in closed loop with the model's translational dynamics (attitude assumed tracked)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion import frames
+from companion.envelope import compute_envelope
+from companion.model import S, hover_state, rk4_step
+from companion.profile import Vehicle
+from companion.service.tracker import Reference, Tracker
+
+TRUE_HOVER = 0.52
+
+
+def _hold_reference(point: tuple[float, float, float], duration_s: float = 30.0) -> Reference:
+    t = np.array([0.0, duration_s])
+    pos = np.array([point, point], dtype=float)
+    zero = np.zeros((2, 3))
+    return Reference(t, pos, zero, zero)
+
+
+def _fly(v: Vehicle, tracker: Tracker, x: np.ndarray, seconds: float, dt: float = 0.02) -> list[np.ndarray]:
+    states = [x]
+    for k in range(int(seconds / dt)):
+        pos_ned = frames.enu_to_ned(x[S.X : S.Z + 1])
+        vel_ned = frames.enu_to_ned(x[S.VX : S.VZ + 1])
+        sp, _ = tracker.update(k * dt, pos_ned, vel_ned, frames.euler_enu_to_ned(x[S.ROLL : S.YAW + 1])[2])
+        assert sp.is_finite() and 0.0 <= sp.thrust <= 1.0
+        euler_enu = frames.euler_ned_to_enu([sp.roll_rad, sp.pitch_rad, sp.yaw_rad])
+        x = x.copy()
+        x[S.ROLL : S.YAW + 1] = euler_enu
+        thrust_n = sp.thrust / TRUE_HOVER * v.weight_n
+        u = np.array([thrust_n, 0.0, 0.0, 0.0])
+        x = rk4_step(x, u, dt, v)
+        x[S.P :] = 0.0
+        states.append(x)
+    return states
+
+
+def test_converges_to_reference_and_learns_hover_thrust(s500: Vehicle) -> None:
+    env = compute_envelope(s500, (1, 1, 1, 1))
+    tracker = Tracker(s500, env, _hold_reference((0.0, 0.0, 10.0)), hover_thrust=0.42, land_at_end=False)
+    x = hover_state((3.0, -2.0, 8.0))
+    states = _fly(s500, tracker, x, 25.0)
+    final = states[-1]
+    assert np.linalg.norm(final[S.X : S.Z + 1] - [0.0, 0.0, 10.0]) < 0.15
+    assert tracker.hover_thrust == pytest.approx(TRUE_HOVER, abs=0.02)
+
+
+def test_tilt_and_thrust_stay_in_envelope(s500: Vehicle) -> None:
+    env = compute_envelope(s500, (1, 0.6, 1, 1), "relaxed")
+    tracker = Tracker(s500, env, _hold_reference((50.0, 0.0, 10.0)), hover_thrust=TRUE_HOVER, land_at_end=False)
+    states = _fly(s500, tracker, hover_state((0.0, 0.0, 10.0)), 6.0)
+    tilts = [np.arccos(np.cos(x[S.ROLL]) * np.cos(x[S.PITCH])) for x in states[1:]]
+    assert max(tilts) <= env.max_tilt_rad + 1e-6
+    # the vertical channel keeps priority: a 50 m step does not cost more than a metre of altitude
+    assert min(x[S.Z] for x in states) > 9.0
+
+
+def test_final_descent_is_slow_and_over_the_target(s500: Vehicle) -> None:
+    env = compute_envelope(s500, (1, 1, 1, 1))
+    ref = Reference(
+        np.array([0.0, 4.0]),
+        np.array([[0.0, 0.0, 4.0], [0.0, 0.0, 0.0]]),
+        np.array([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0]]),
+        np.zeros((2, 3)),
+    )
+    tracker = Tracker(s500, env, ref, hover_thrust=TRUE_HOVER)
+    x = hover_state((0.0, 0.0, 4.0))
+    x[S.VZ] = -1.0
+    states = _fly(s500, tracker, x, 10.0)
+    low = [x for x in states if x[S.Z] < 0.5]
+    assert low, "never reached the ground"
+    assert max(abs(x[S.VZ]) for x in low) <= 0.35
+    assert all(abs(x[S.X]) < 0.3 and abs(x[S.Y]) < 0.3 for x in low)
