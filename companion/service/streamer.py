@@ -24,7 +24,7 @@ from companion.service.tracker import AttitudeSetpoint
 log = logging.getLogger(__name__)
 
 
-class SetpointStall(LinkError):
+class SetpointStallError(LinkError):
     """Setpoints stopped for longer than the configured bound."""
 
 
@@ -71,14 +71,14 @@ class SetpointStreamer:
             gap = now - self._last_send_t
             self.stats.intervals_s.append(gap)
             if gap > self._max_age:
-                raise SetpointStall(f"setpoint gap {gap * 1000:.0f} ms > {self._max_age * 1000:.0f} ms")
+                raise SetpointStallError(f"setpoint gap {gap * 1000:.0f} ms > {self._max_age * 1000:.0f} ms")
         await self._send(sp)
         self._last_send_t = self._clock()
         self.last_sent = sp
         self.stats.sent += 1
 
     async def run(self, setpoint: SetpointFn, stop: asyncio.Event) -> None:
-        """Stream until ``stop`` is set or ``setpoint`` returns None; raises :class:`SetpointStall`/LinkError."""
+        """Stream until ``stop`` is set or ``setpoint`` returns None; raises :class:`SetpointStallError`/LinkError."""
         t0 = self._clock()
         k = 0
         while not stop.is_set():

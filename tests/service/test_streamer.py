@@ -6,7 +6,7 @@ import math
 import pytest
 
 from companion.errors import LinkError
-from companion.service.streamer import SetpointStall, SetpointStreamer
+from companion.service.streamer import SetpointStallError, SetpointStreamer
 from companion.service.tracker import AttitudeSetpoint
 
 GOOD = AttitudeSetpoint(0.1, -0.1, 0.5, 0.5)
@@ -55,5 +55,5 @@ async def test_stall_is_detected() -> None:
     now[0] = 0.1
     await streamer.send_once(GOOD)
     now[0] = 0.5
-    with pytest.raises(SetpointStall, match="400 ms"):
+    with pytest.raises(SetpointStallError, match="400 ms"):
         await streamer.send_once(GOOD)
