@@ -153,3 +153,29 @@ def attitude_from_acceleration_ned(
     roll = np.arcsin(np.clip(fy / safe, -1.0, 1.0))
     pitch = np.arctan2(-fx, -fz)
     return roll, pitch, thrust
+
+
+EARTH_RADIUS_M = 6_371_000.0
+
+
+def geodetic_to_local_ned(
+    lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike, home_lat_deg: float, home_lon_deg: float
+) -> FloatArray:
+    """Latitude/longitude -> local north/east (..., 2) about home, flat-earth (fine over a few km)."""
+    lat = np.radians(np.asarray(lat_deg, dtype=np.float64))
+    lon = np.radians(np.asarray(lon_deg, dtype=np.float64))
+    lat0, lon0 = np.radians(home_lat_deg), np.radians(home_lon_deg)
+    north = (lat - lat0) * EARTH_RADIUS_M
+    east = wrap_angle(lon - lon0) * EARTH_RADIUS_M * np.cos(lat0)
+    return np.stack([north, east], axis=-1)
+
+
+def local_ned_to_geodetic(
+    north_m: npt.ArrayLike, east_m: npt.ArrayLike, home_lat_deg: float, home_lon_deg: float
+) -> FloatArray:
+    """Inverse of :func:`geodetic_to_local_ned`: (..., 2) latitude, longitude in degrees."""
+    lat0 = np.radians(home_lat_deg)
+    lat = home_lat_deg + np.degrees(np.asarray(north_m, dtype=np.float64) / EARTH_RADIUS_M)
+    lon = home_lon_deg + np.degrees(np.asarray(east_m, dtype=np.float64) / (EARTH_RADIUS_M * np.cos(lat0)))
+    return np.stack([lat, lon], axis=-1)
+

@@ -86,3 +86,14 @@ def test_thrust_normalization_round_trip(thrust_n: float, hover: float) -> None:
 @given(vec3)
 def test_body_rates_frd_flu(v: tuple[float, float, float]) -> None:
     assert frames.frd_to_flu(frames.flu_to_frd(v)).tolist() == pytest.approx(list(v))
+
+
+@given(st.floats(-60, 60), st.floats(-179, 179), st.floats(-3000, 3000), st.floats(-3000, 3000))
+def test_geodetic_round_trip(lat0: float, lon0: float, north: float, east: float) -> None:
+    latlon = frames.local_ned_to_geodetic(north, east, lat0, lon0)
+    ne = frames.geodetic_to_local_ned(latlon[0], latlon[1], lat0, lon0)
+    assert ne.tolist() == pytest.approx([north, east], abs=1e-3)
+
+
+def test_one_degree_of_latitude_is_111_km() -> None:
+    assert frames.geodetic_to_local_ned(48.0, 11.0, 47.0, 11.0)[0] == pytest.approx(111_195, rel=1e-3)
