@@ -1,3 +1,5 @@
 from companion.cli import main
 
-main()
+# Guarded: the planner's worker process (multiprocessing "spawn") re-imports the main module.
+if __name__ == "__main__":
+    main()

@@ -52,7 +52,6 @@ class TrackingConfig(_Strict):
 class YawRelaxationConfig(_Strict):
     enabled: bool = True
     min_margin: Annotated[float, Field(ge=1.0, le=2.0, allow_inf_nan=False)] = 1.15
-    settle_s: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 1.0
 
 
 class SafetyConfig(_Strict):

@@ -29,12 +29,20 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.logging import LogLevel, log_subscribe
 from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
 from companion import frames
 from companion.errors import LinkError
 from companion.service.hub import Topic
-from companion.service.telemetry import ActuatorOutputs, AttitudeState, FlightStatus, Kinematics, RawMessage
+from companion.service.telemetry import (
+    ActuatorOutputs,
+    AttitudeState,
+    FlightStatus,
+    HomePosition,
+    Kinematics,
+    RawMessage,
+)
 from companion.service.tracker import AttitudeSetpoint
 
 log = logging.getLogger(__name__)
@@ -61,13 +69,28 @@ class TelemetryHub:
     actuators: Topic[ActuatorOutputs]
     esc_status: Topic[RawMessage]
     esc_info: Topic[RawMessage]
+    home: Topic[HomePosition]
 
     @staticmethod
     def create(clock: Callable[[], float]) -> TelemetryHub:
         return TelemetryHub(
             Topic("kinematics", clock), Topic("attitude", clock), Topic("status", clock),
-            Topic("actuators", clock), Topic("esc_status", clock), Topic("esc_info", clock),
+            Topic("actuators", clock), Topic("esc_status", clock), Topic("esc_info", clock), Topic("home", clock),
         )
+
+
+_MAVSDK_LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
+_mavsdk_log = logging.getLogger("mavsdk")
+
+
+def _forward_mavsdk_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+    _mavsdk_log.log(_MAVSDK_LEVELS.get(level, logging.ERROR), "%s", message)
+    return True  # suppress MAVSDK's own coloured stdout output
+
+
+def route_mavsdk_logs() -> None:
+    """Send MAVSDK's C++ log lines to Python logging (logger ``mavsdk``) instead of stdout."""
+    log_subscribe(_forward_mavsdk_log)
 
 
 def _finite(*values: float) -> bool:
@@ -90,6 +113,7 @@ class MavsdkLink:
         self._boot = clock()
 
     async def __aenter__(self) -> MavsdkLink:
+        route_mavsdk_logs()
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(cfg)
         await self._mavsdk.__aenter__()
@@ -130,14 +154,18 @@ class MavsdkLink:
             self._consume(self._telemetry.subscribe_actuator_output_status(), self._on_actuators),
             self._consume(self._direct.subscribe_message("ESC_STATUS"), self._on_esc_status),
             self._consume(self._direct.subscribe_message("ESC_INFO"), self._on_esc_info),
+            self._consume(self._telemetry.subscribe_home(), self._on_home),
         ]
 
     async def _consume(self, stream: AsyncIterator[Any], handler: Callable[[Any], None]) -> None:
-        async for item in stream:
-            try:
-                handler(item)
-            except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
-                log.debug("dropped malformed telemetry sample: %s", e)
+        try:
+            async for item in stream:
+                try:
+                    handler(item)
+                except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
+                    log.debug("dropped malformed telemetry sample: %s", e)
+        except MavsdkError as e:  # a broken stream shows up as stale telemetry, which the service acts on
+            log.error("telemetry stream ended: %s", e)
 
     def _on_kinematics(self, pv: Any) -> None:
         p, v = pv.position, pv.velocity
@@ -168,6 +196,11 @@ class MavsdkLink:
 
     def _on_actuators(self, status: Any) -> None:
         self.hub.actuators.publish(ActuatorOutputs(int(status.active), tuple(float(a) for a in status.actuator)))
+
+    def _on_home(self, home: Any) -> None:
+        values = (float(home.latitude_deg), float(home.longitude_deg), float(home.absolute_altitude_m))
+        if _finite(*values):
+            self.hub.home.publish(HomePosition(*values))
 
     def _on_esc_status(self, msg: Any) -> None:
         self.hub.esc_status.publish(RawMessage(str(msg.fields_json)))

@@ -33,3 +33,10 @@ class ActuatorOutputs:
 @dataclass(frozen=True)
 class RawMessage:
     fields_json: str  # a MavlinkDirect message's fields, parsed by the detector's adapters
+
+
+@dataclass(frozen=True)
+class HomePosition:
+    lat_deg: float
+    lon_deg: float
+    alt_m: float

@@ -11,8 +11,9 @@ gets back an attitude + normalized thrust (+ optional yaw torque) setpoint, clam
 - PX4's thrust is normalized and not tilt compensated: ``thrust_norm = hover_thrust * T / W``. The hover thrust
   estimate is corrected online from the vertical velocity error (an integrator that PX4's hover estimator
   would otherwise provide).
-- Below ``final_descent_height_m`` above the target the tracker holds the target's horizontal position and
-  descends at ``final_descent_speed_mps`` until the service sees the touchdown.
+- The plan ends ``final_descent_height_m`` above the ground (the service plans to that point); from there, or
+  when the plan's time is up, the tracker holds the end point's horizontal position and descends at
+  ``final_descent_speed_mps`` until the service sees the touchdown.
 """
 
 from __future__ import annotations
@@ -115,7 +116,7 @@ class Tracker:
 
     def __init__(
         self, vehicle: Vehicle, envelope: Envelope, reference: Reference, hover_thrust: float,
-        gains: TrackerGains | None = None, min_thrust: float = 0.05, land_at_end: bool = True,
+        gains: TrackerGains | None = None, min_thrust: float = 0.05, ground_z_m: float | None = None,
     ) -> None:
         self._v = vehicle
         self._env = envelope
@@ -123,7 +124,7 @@ class Tracker:
         self._g = gains or TrackerGains()
         self._hover = float(np.clip(hover_thrust, 0.1, 0.9))
         self._min_thrust = min_thrust
-        self._land_at_end = land_at_end  # False: hold the reference's end point instead of descending
+        self._ground_z = ground_z_m  # None: hold the reference's end point instead of landing
         self._descent_z: float | None = None  # final-descent reference altitude (ENU z)
         self._last_t: float | None = None
 
@@ -131,16 +132,23 @@ class Tracker:
     def hover_thrust(self) -> float:
         return self._hover
 
+    def set_envelope(self, envelope: Envelope) -> None:
+        """Clamp to a new envelope from now on (a motor got weaker and no new plan exists)."""
+        self._env = envelope
+
     def _reference(self, t_s: float, dt_s: float) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
         p, v, a = self._ref.sample(t_s)
         end = self._ref.end_m
         g = self._g
-        near_end = p[2] - end[2] < g.final_descent_height_m or t_s >= self._ref.duration_s
-        if self._descent_z is None and self._land_at_end and near_end:
+        if self._ground_z is None:
+            return p, v, a, False
+        near_end = p[2] - self._ground_z < g.final_descent_height_m or t_s >= self._ref.duration_s
+        if self._descent_z is None and near_end:
             self._descent_z = float(p[2])
         if self._descent_z is None:
             return p, v, a, False
-        self._descent_z = max(float(end[2]) - 1.0, self._descent_z - g.final_descent_speed_mps * dt_s)
+        # keep pressing gently below the ground until the service sees the touchdown
+        self._descent_z = max(self._ground_z - 1.0, self._descent_z - g.final_descent_speed_mps * dt_s)
         return (
             np.array([end[0], end[1], self._descent_z]),
             np.array([0.0, 0.0, -g.final_descent_speed_mps]),

@@ -41,7 +41,7 @@ def _fly(v: Vehicle, tracker: Tracker, x: np.ndarray, seconds: float, dt: float 
 
 def test_converges_to_reference_and_learns_hover_thrust(s500: Vehicle) -> None:
     env = compute_envelope(s500, (1, 1, 1, 1))
-    tracker = Tracker(s500, env, _hold_reference((0.0, 0.0, 10.0)), hover_thrust=0.42, land_at_end=False)
+    tracker = Tracker(s500, env, _hold_reference((0.0, 0.0, 10.0)), hover_thrust=0.42)
     x = hover_state((3.0, -2.0, 8.0))
     states = _fly(s500, tracker, x, 25.0)
     final = states[-1]
@@ -51,7 +51,7 @@ def test_converges_to_reference_and_learns_hover_thrust(s500: Vehicle) -> None:
 
 def test_tilt_and_thrust_stay_in_envelope(s500: Vehicle) -> None:
     env = compute_envelope(s500, (1, 0.6, 1, 1), "relaxed")
-    tracker = Tracker(s500, env, _hold_reference((50.0, 0.0, 10.0)), hover_thrust=TRUE_HOVER, land_at_end=False)
+    tracker = Tracker(s500, env, _hold_reference((50.0, 0.0, 10.0)), hover_thrust=TRUE_HOVER)
     states = _fly(s500, tracker, hover_state((0.0, 0.0, 10.0)), 6.0)
     tilts = [np.arccos(np.cos(x[S.ROLL]) * np.cos(x[S.PITCH])) for x in states[1:]]
     assert max(tilts) <= env.max_tilt_rad + 1e-6
@@ -67,7 +67,7 @@ def test_final_descent_is_slow_and_over_the_target(s500: Vehicle) -> None:
         np.array([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0]]),
         np.zeros((2, 3)),
     )
-    tracker = Tracker(s500, env, ref, hover_thrust=TRUE_HOVER)
+    tracker = Tracker(s500, env, ref, hover_thrust=TRUE_HOVER, ground_z_m=0.0)
     x = hover_state((0.0, 0.0, 4.0))
     x[S.VZ] = -1.0
     states = _fly(s500, tracker, x, 10.0)

@@ -1,0 +1,98 @@
+"""The true optimum for the planner benchmark: a direct optimal-control solve (CasADi + IPOPT).
+
+Same model as the planner (eqs. 1-4 with the thrust vector held over each interval, solved exactly, i.e.
+multiple shooting with the exact zero-order-hold step) and the same hard constraints as the plan's feasibility
+check: thrust in [u_min, u_max] of the envelope, tilt, thrust-axis turn rate <= body-rate limit, horizontal /
+climb / descent speeds, z >= ground, and at touchdown: within the position tolerance, speed <= the profile's
+touchdown speed, tilt <= the touchdown tilt. Free final time; minimum time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.envelope import compute_envelope
+from companion.planner.constraints import PlanBounds
+from companion.planner.request import PlannerTuning, PlanRequest
+from companion.planner.zoh import decay_rates
+from companion.profile import Vehicle
+
+
+@dataclass(frozen=True)
+class Optimum:
+    landing_time_s: float
+    touchdown_speed_mps: float
+    status: str
+
+
+def solve_min_time(
+    vehicle: Vehicle,
+    request: PlanRequest,
+    tuning: PlannerTuning,
+    guess_time_s: float,
+    intervals: int = 120,
+) -> Optimum:
+    import casadi as ca  # the benchmark's optional dependency, imported only when the column is computed
+
+    env = compute_envelope(vehicle, request.motor_limits, request.yaw_mode)
+    b = PlanBounds.for_problem(vehicle, env, request, tuning)
+    m, g = vehicle.mass_kg, vehicle.gravity_mps2
+    c = decay_rates(vehicle)
+    n = intervals
+    opti = ca.Opti()
+    t_f = opti.variable()
+    p = opti.variable(3, n + 1)
+    v = opti.variable(3, n + 1)
+    f = opti.variable(3, n)
+    dt = t_f / n
+    p0 = np.asarray(request.start_m, dtype=float)
+    v0 = np.asarray(request.start_velocity_mps, dtype=float)
+    target = np.asarray(request.target_m, dtype=float)
+    opti.subject_to(p[:, 0] == p0)
+    opti.subject_to(v[:, 0] == v0)
+    cos_tilt = math.cos(b.tilt_max_rad)
+    max_turn = 2.0 * ca.sin(0.5 * b.body_rate_max_radps * dt)
+    for k in range(n):
+        u = f[:, k] / m - ca.DM([0.0, 0.0, g])
+        for j in range(3):
+            a = ca.exp(-c[j] * dt)
+            beta = dt if c[j] == 0.0 else (1 - a) / c[j]
+            delta = dt * dt / 2 if c[j] == 0.0 else (dt - beta) / c[j]
+            opti.subject_to(v[j, k + 1] == a * v[j, k] + beta * u[j])
+            opti.subject_to(p[j, k + 1] == p[j, k] + beta * v[j, k] + delta * u[j])
+        thrust2 = ca.sumsqr(f[:, k])
+        opti.subject_to(thrust2 <= b.thrust_max_n**2)
+        opti.subject_to(thrust2 >= b.thrust_min_n**2)
+        opti.subject_to(f[2, k] >= cos_tilt * ca.sqrt(thrust2 + 1e-9))
+        if k > 0:
+            n1 = f[:, k - 1] / ca.sqrt(ca.sumsqr(f[:, k - 1]) + 1e-9)
+            n2 = f[:, k] / ca.sqrt(thrust2 + 1e-9)
+            opti.subject_to(ca.sumsqr(n2 - n1) <= max_turn**2)
+    for k in range(1, n + 1):
+        opti.subject_to(v[0, k] ** 2 + v[1, k] ** 2 <= b.horizontal_speed_max_mps**2)
+        opti.subject_to(opti.bounded(-b.descent_speed_max_mps, v[2, k], b.climb_speed_max_mps))
+        opti.subject_to(p[2, k] >= b.floor_z_m)
+    opti.subject_to(ca.sumsqr(p[:, n] - target) <= b.position_tolerance_m**2)
+    opti.subject_to(ca.sumsqr(v[:, n]) <= b.touchdown_speed_max_mps**2)
+    last = f[:, n - 1]
+    opti.subject_to(last[2] >= math.cos(b.touchdown_tilt_max_rad) * ca.sqrt(ca.sumsqr(last) + 1e-9))
+    opti.subject_to(opti.bounded(0.2 * guess_time_s, t_f, 5.0 * guess_time_s))
+    opti.minimize(t_f)
+    # initial guess: straight line at constant speed, hover thrust
+    s = np.linspace(0.0, 1.0, n + 1)
+    opti.set_initial(t_f, guess_time_s)
+    opti.set_initial(p, np.outer(p0, 1 - s) + np.outer(target, s))
+    opti.set_initial(v, np.tile(((target - p0) / guess_time_s)[:, None], (1, n + 1)))
+    opti.set_initial(f, np.tile(np.array([0.0, 0.0, m * g])[:, None], (1, n)))
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 3000, "tol": 1e-8})
+    try:
+        sol = opti.solve()
+        status = "optimal"
+    except RuntimeError:
+        sol = opti.debug
+        status = str(opti.stats().get("return_status", "failed"))
+    vel_end = np.asarray(sol.value(v[:, n])).ravel()
+    return Optimum(float(sol.value(t_f)), float(np.linalg.norm(vel_end)), status)

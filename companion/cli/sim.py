@@ -1,0 +1,119 @@
+"""``companion sim``: run the fake PX4 autopilot until interrupted (or for ``--duration`` seconds)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from companion.cli.options import parse_motor_limits, parse_vector3
+from companion.errors import CompanionError, InputError
+from companion.model.motor import DegradationLaw
+from companion.profile import Vehicle, load_profile
+from companion.sim import FakeAutopilot, FakeConfig, ScheduledFault
+
+log = logging.getLogger(__name__)
+
+
+def _law(text: str) -> DegradationLaw:
+    t = text.strip().lower()
+    if t == "cap":
+        return "cap"
+    if t == "scale":
+        return "scale"
+    raise InputError(f"--law {text!r}: expected 'cap' or 'scale'")
+
+
+async def _serve(fa_config: FakeConfig, vehicle: Vehicle, duration: float | None) -> None:
+    async with FakeAutopilot(vehicle, fa_config) as fa:
+        typer.echo(
+            f"fake PX4 ({vehicle.name}) on udp {fa_config.host}:{fa.port}; connect MAVSDK with {fa.url}"
+            + (f"; also sending to {fa_config.remote}" if fa_config.remote else ""),
+            err=True,
+        )
+        if duration is None:
+            await fa.run_forever()
+        else:
+            await asyncio.sleep(duration)
+        typer.echo(f"stopped at t={fa.sim_time_s:.1f} s; cpu {100 * fa.cpu_share:.1f} % of a core", err=True)
+
+
+def sim(
+    profile: Annotated[Path, typer.Option(help="vehicle profile (TOML)")] = Path("profiles/s500.toml"),
+    port: Annotated[int, typer.Option(help="UDP port to listen on (0 = any free port)")] = 14600,
+    host: Annotated[str, typer.Option(help="address to bind")] = "127.0.0.1",
+    remote: Annotated[
+        str | None, typer.Option(help="also send to HOST:PORT, like PX4's API link (e.g. 127.0.0.1:14540)")
+    ] = None,
+    spawn: Annotated[
+        str | None,
+        typer.Option(help="start airborne in Hold at E,N,U metres about home (paper frame), e.g. 100,100,20"),
+    ] = None,
+    motor_limit: Annotated[
+        list[str] | None, typer.Option("--motor-limit", help="MOTOR:FRACTION of max rotor speed, repeatable (2:0.6)")
+    ] = None,
+    fault_at: Annotated[
+        float | None, typer.Option(help="apply --motor-limit at this sim time (seconds) instead of from the start")
+    ] = None,
+    law: Annotated[str, typer.Option(help="degradation law of --motor-limit: cap | scale")] = "cap",
+    no_esc: Annotated[bool, typer.Option("--no-esc", help="no ESC telemetry (like PX4 SIH: outputs only)")] = False,
+    record: Annotated[Path | None, typer.Option(help="write the ground-truth scenario record (JSONL) here")] = None,
+    rate: Annotated[float, typer.Option(help="physics rate (Hz)")] = 250.0,
+    duration: Annotated[float | None, typer.Option(help="stop after this many seconds")] = None,
+    seed: Annotated[int, typer.Option(help="seed of the telemetry noise")] = 0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log events")] = False,
+) -> None:
+    """Run a fake PX4 autopilot (MAVLink over UDP) flying the profile's model, optionally with a weak motor."""
+
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
+    try:
+        vehicle = load_profile(profile)
+        limits = parse_motor_limits(motor_limit)
+        the_law = _law(law)
+        spawn_enu = parse_vector3(spawn, "--spawn") if spawn is not None else None
+        if fault_at is not None and not (math.isfinite(fault_at) and fault_at >= 0.0):
+            raise InputError(f"--fault-at {fault_at}: must be >= 0 s")
+        if fault_at is not None and not motor_limit:
+            raise InputError("--fault-at needs at least one --motor-limit")
+        if duration is not None and not duration > 0.0:
+            raise InputError(f"--duration {duration}: must be > 0 s")
+        faults: tuple[ScheduledFault, ...] = ()
+        if fault_at is None:
+            motor_limits = limits
+        else:
+            motor_limits = (1.0,) * len(limits)
+            faults = tuple(ScheduledFault(fault_at, i + 1, e, the_law) for i, e in enumerate(limits) if e < 1.0)
+        config = FakeConfig(
+            host=host,
+            port=port,
+            remote=remote,
+            physics_rate_hz=rate,
+            spawn_enu_m=spawn_enu,
+            motor_limits=motor_limits,
+            motor_laws=(the_law,) * len(limits),
+            faults=faults,
+            esc_telemetry=not no_esc,
+            record_path=record,
+            seed=seed,
+        )
+        with contextlib.suppress(KeyboardInterrupt):
+            asyncio.run(_serve(config, vehicle, duration))
+    except CompanionError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+    except OSError as e:  # e.g. the port is taken
+        typer.echo(f"error: cannot open udp {host}:{port}: {e.strerror or e}", err=True)
+        raise typer.Exit(2) from None
+
+
+def main() -> None:  # pragma: no cover - ``python -m companion.cli.sim`` until the app registers it
+    typer.run(sim)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

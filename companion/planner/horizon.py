@@ -1,0 +1,458 @@
+"""Strategy ``horizon``: M-GA (or M-PSO) over the whole descent, the product's planner.
+
+Encoding. The specific force ``u = F / m - g e_z`` is planned in a path frame (along the horizontal line to the
+target, across it, up) as two trapezoidal pulses per axis, rising in ``ramp_s`` so that the tilt rate stays
+inside the body-rate limit: the bang-coast-bang shape of a minimum-time landing. The chromosome holds the
+pulses' control knots as fractions of what the envelope allows (10 genes): along-track acceleration and braking
+(up to 1.25 of the level-flight value: a descent under way frees thrust for them), cruise speed; across-track
+acceleration; descent speed, downward and upward acceleration; when the descent starts within the slack the
+horizontal leg leaves; how early the horizontal leg ends inside the flare; and a stretch of the final time. The
+knots fix every pulse width and the final time (the shortest the knots allow, times ``1 + stretch``).
+
+The six pulse *levels* are then solved, not searched: with eq. (4)'s drag fed forward the vehicle flies
+drag-free kinematics, which are linear in the levels, so for every individual they follow in closed form from
+the six terminal conditions (position = target, velocity = straight down at the touchdown speed). Every flight
+ends exactly at the target, pulses end at zero so the touchdown is level at hover thrust, and the GA/PSO
+searches for the fastest (or eq. (23)-cheapest) knots that keep every bound: thrust in [u_min, u_max], tilt,
+tilt rate, speeds, ground. Because the knots are fractions of the limits, the optimum sits near a corner of the
+gene box, which a GA finds in a few dozen generations (the corner itself is seeded into the population).
+
+The search evaluates the population in continuous time, in one batched call per generation: states on a grid
+of ``search_steps`` intervals, the force at every pulse corner (the force is piecewise linear, so thrust and
+tilt peak there), the turn rate of the thrust axis mid-ramp, all against slightly tightened bounds. The result
+is resampled at the plan's sample period (final time rounded up to a whole sample, forces held over each
+sample, levels re-solved on that grid with the exact zero-order-hold map of :mod:`companion.planner.zoh`) and
+checked against the real bounds.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.planner import costs
+from companion.planner.constraints import PlanBounds, check_trajectory, measure, penalty
+from companion.planner.optimizers import make_optimizer
+from companion.planner.plan import Trajectory
+from companion.planner.problem import Deadline, Problem, Progress, SearchResult
+from companion.planner.trajectory import build_from_thrust_vectors
+from companion.planner.zoh import decay_rates, terminal_map
+
+FloatArray = npt.NDArray[np.float64]
+
+log = logging.getLogger(__name__)
+
+# genes: accel, brake, cruise, across, descent, down, up, delay, early, stretch
+_LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0])
+_HI = np.array([1.25, 1.25, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5])
+_MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle)
+# Initial members besides the random ones: every knot at its limit (bang-coast-bang at full authority), the
+# descent starting early, midway or late, the horizontal leg ending before or with the flare.
+SEEDS = np.array([[*([1.0] * 7), delay, early, 0.0] for delay in (0.5, 0.0, 1.0) for early in (0.0, 1.0)])
+_DESIGN_MARGIN = 0.997  # knots at 1 design a hair inside the bounds: the sampled pulses overshoot the design slightly
+_PENALTY_WEIGHT = 1.0  # in units of the cost scale; soft enough for the GA to walk along the bounds
+_RIDGE = 1e-10  # keeps the level solve defined when two pulses coincide (the result is then penalized)
+
+
+@dataclass(frozen=True, eq=False)
+class Encoding:
+    """The problem in the path frame and the limits the knots are fractions of."""
+
+    directions: FloatArray  # (6, 3) world direction of each pulse: along, along, across, across, up, up
+    along_m: float
+    along_v0_mps: float
+    across_v0_mps: float
+    descent_m: float
+    descent_v0_mps: float  # downward speed at the start
+    touchdown_mps: float  # downward speed at touchdown
+    accel_h_mps2: float  # horizontal acceleration in level flight at the search's tilt and thrust, at full speed
+    accel_down_mps2: float
+    accel_up_mps2: float
+    speed_h_mps: float
+    speed_down_mps: float
+    ramp_s: float
+
+    @property
+    def lo(self) -> FloatArray:
+        return _LO
+
+    @property
+    def hi(self) -> FloatArray:
+        return _HI
+
+
+def _path_frame(problem: Problem) -> FloatArray:
+    d = problem.target[:2] - problem.p0[:2]
+    if float(np.hypot(*d)) < 1e-6:  # straight down: orient the frame by the start velocity, if any
+        d = -problem.v0[:2]
+    norm = float(np.hypot(*d))
+    along = d / norm if norm > 1e-6 else np.array([1.0, 0.0])
+    return np.array([[along[0], along[1], 0.0], [-along[1], along[0], 0.0], [0.0, 0.0, 1.0]])
+
+
+def search_bounds(problem: Problem) -> PlanBounds:
+    """The real bounds tightened for the coarse search."""
+    cfg = problem.tuning.horizon
+    return PlanBounds.for_problem(
+        problem.vehicle, problem.envelope, problem.request, problem.tuning, cfg.search_margin, cfg.rate_margin
+    )
+
+
+def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
+    frame = _path_frame(problem)
+    d = problem.target - problem.p0
+    v0 = frame @ problem.v0
+    m, g = problem.vehicle.mass_kg, problem.vehicle.gravity_mps2
+    weight = m * g
+    tilt = min(bounds.tilt_max_rad, math.acos(min(1.0, weight / bounds.thrust_max_n)))
+    drag_h = float(decay_rates(problem.vehicle)[0]) * bounds.horizontal_speed_max_mps  # held at full speed
+    return Encoding(
+        directions=np.repeat(frame, 2, axis=0),
+        along_m=float(frame[0] @ d),
+        along_v0_mps=float(v0[0]),
+        across_v0_mps=float(v0[1]),
+        descent_m=-float(d[2]),
+        descent_v0_mps=-float(v0[2]),
+        touchdown_mps=float(-problem.touchdown_velocity_mps[2]),
+        accel_h_mps2=max(g * math.tan(tilt) - drag_h, 0.2),
+        accel_down_mps2=max(min(_MAX_DOWN_G * g, g - bounds.thrust_min_n / m), 0.2),
+        accel_up_mps2=max((bounds.thrust_max_n - weight) / m, 0.2),
+        speed_h_mps=_DESIGN_MARGIN * bounds.horizontal_speed_max_mps,
+        speed_down_mps=_DESIGN_MARGIN * bounds.descent_speed_max_mps,
+        ramp_s=problem.tuning.horizon.ramp_s,
+    )
+
+
+def _leg(
+    dist: FloatArray, v_start: float, v_cruise: FloatArray, v_end: float, a1: FloatArray, a2: FloatArray, ramp: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Pulse widths and duration of a speed-up / cruise / slow-down leg (a symmetric pulse averages its speeds)."""
+    w1 = np.abs(v_cruise - v_start) / a1 + ramp
+    w2 = np.abs(v_cruise - v_end) / a2 + ramp
+    coast = np.maximum(dist - 0.5 * (v_start + v_cruise) * w1 - 0.5 * (v_cruise + v_end) * w2, 0.0) / v_cruise
+    return w1, w2, w1 + coast + w2
+
+
+@dataclass(frozen=True, eq=False)
+class Pulses:
+    """Six trapezoids (P, 6, 1): rise from ``start`` over ``ramp``, fall from ``fall`` over ``ramp``."""
+
+    t_f: FloatArray  # (P,)
+    start: FloatArray
+    fall: FloatArray
+    ramp: FloatArray
+
+    def corners(self) -> FloatArray:
+        """(P, 24) every kink of the piecewise-linear force."""
+        return np.concatenate([self.start, self.start + self.ramp, self.fall, self.fall + self.ramp], axis=1)[..., 0]
+
+    def ramp_middles(self) -> FloatArray:
+        """(P, 12) where the force turns, i.e. where the attitude moves."""
+        return np.concatenate([self.start, self.fall], axis=1)[..., 0] + 0.5 * np.tile(self.ramp[..., 0], 2)
+
+    def value(self, t: FloatArray) -> FloatArray:
+        """Shape (P, 6, E) at times t (P, 1, E); the integrals and slope below likewise."""
+        return np.clip((t - self.start) / self.ramp, 0.0, 1.0) - np.clip((t - self.fall) / self.ramp, 0.0, 1.0)
+
+    def integral(self, t: FloatArray) -> FloatArray:
+        return self._rise_integral(t - self.start) - self._rise_integral(t - self.fall)
+
+    def double_integral(self, t: FloatArray) -> FloatArray:
+        return self._rise_double_integral(t - self.start) - self._rise_double_integral(t - self.fall)
+
+    def slope(self, t: FloatArray) -> FloatArray:
+        rising = (t > self.start) & (t < self.start + self.ramp)
+        falling = (t > self.fall) & (t < self.fall + self.ramp)
+        return (rising.astype(np.float64) - falling.astype(np.float64)) / self.ramp
+
+    def _rise_integral(self, x: FloatArray) -> FloatArray:
+        x = np.maximum(x, 0.0)
+        return np.where(x < self.ramp, 0.5 * x * x / self.ramp, x - 0.5 * self.ramp)
+
+    def _rise_double_integral(self, x: FloatArray) -> FloatArray:
+        x = np.maximum(x, 0.0)
+        r = self.ramp
+        return np.where(x < r, x * x * x / (6.0 * r), r * r / 6.0 + 0.5 * x * (x - r))
+
+
+def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pulses:
+    """The six pulses of each individual (P, G); ``t_final`` overrides the final time (the fine resample)."""
+    g = genes.T
+    ramp = enc.ramp_s
+    w1, w2, t_h = _leg(
+        np.asarray(enc.along_m),
+        enc.along_v0_mps,
+        g[2] * enc.speed_h_mps,
+        0.0,
+        g[0] * enc.accel_h_mps2,
+        g[1] * enc.accel_h_mps2,
+        ramp,
+    )
+    w1z, w2z, t_v = _leg(
+        np.asarray(enc.descent_m),
+        enc.descent_v0_mps,
+        g[4] * enc.speed_down_mps,
+        enc.touchdown_mps,
+        g[5] * enc.accel_down_mps2,
+        g[6] * enc.accel_up_mps2,
+        ramp,
+    )
+    # the horizontal leg may end early, inside the flare, so that braking and flaring do not share the thrust
+    early = g[8] * w2z
+    t_f = np.maximum(t_h + early, t_v) * (1.0 + g[9]) if t_final is None else np.full(genes.shape[0], t_final)
+    w_c = np.abs(enc.across_v0_mps) / (g[3] * enc.accel_h_mps2) + 2.0 * ramp
+    delay = g[7] * np.maximum(t_f - t_v, 0.0)
+    zero = np.zeros_like(t_f)
+    starts = np.stack([zero, t_f - early - w2, zero, t_f - w_c, delay, t_f - w2z], axis=-1)
+    ends = np.stack([w1, t_f - early, w_c, t_f, delay + w1z, t_f], axis=-1)
+    starts = np.clip(starts, 0.0, t_f[:, None])[..., None]
+    ends = np.clip(ends, 0.0, t_f[:, None])[..., None]
+    width = np.maximum(ends - starts, 2e-6)
+    r = np.minimum(ramp, 0.5 * width)
+    return Pulses(t_f=t_f, start=starts, fall=starts + width - r, ramp=r)
+
+
+def _solve(m: FloatArray, rhs: FloatArray) -> FloatArray:
+    scale = np.max(np.abs(m), axis=(1, 2), keepdims=True)
+    return np.linalg.solve(m + _RIDGE * scale * np.eye(6), rhs[..., None])[..., 0]
+
+
+def _specific_force(
+    problem: Problem, enc: Encoding, levels: FloatArray, value: FloatArray, integral: FloatArray
+) -> FloatArray:
+    """``u = a + c v_nd`` (P, E, 3): the pulses plus the drag feed-forward.
+
+    With the drag ``c v`` compensated on the drag-free velocity ``v_nd = v0 + integral(a)``, the vehicle flies
+    the drag-free profile exactly, and ``u`` stays linear in the levels.
+    """
+    decay = decay_rates(problem.vehicle)
+    lev = levels[..., None]
+    dirs = enc.directions
+    accel = np.swapaxes(lev * value, 1, 2) @ dirs
+    v_nd = problem.v0 + np.swapaxes(lev * integral, 1, 2) @ dirs
+    return accel + decay * v_nd
+
+
+def _to_force(problem: Problem, u: FloatArray) -> FloatArray:
+    force: FloatArray = problem.vehicle.mass_kg * (u + np.array([0.0, 0.0, problem.vehicle.gravity_mps2]))
+    return force
+
+
+@dataclass(frozen=True, eq=False)
+class Flight:
+    """A population's flights in continuous time, sampled where the constraints can peak."""
+
+    t_f: FloatArray  # (P,)
+    force_n: FloatArray  # (P, E, 3) on the grid, mid-ramp, at every corner, and (last) over the plan's last sample
+    turn_rate_radps: FloatArray  # (P, K) of the thrust axis, on the grid and mid-ramp
+    position_m: FloatArray  # (P, N + 1, 3) on the grid
+    velocity_mps: FloatArray  # (P, N + 1, 3)
+
+
+def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flight:
+    """Every individual's flight, levels solved in closed form from the terminal conditions (drag-free kinematics)."""
+    pop = genes.shape[0]
+    p = pulses(enc, genes)
+    t_f = p.t_f[:, None, None]
+    dirs = enc.directions
+    area = p.integral(t_f)[..., 0]  # (P, 6)
+    moment = p.double_integral(t_f)[..., 0]
+    m = np.concatenate([np.swapaxes(moment[..., None] * dirs, 1, 2), np.swapaxes(area[..., None] * dirs, 1, 2)], axis=1)
+    rhs = np.concatenate(
+        [
+            np.broadcast_to(problem.target - problem.p0, (pop, 3)) - problem.v0 * p.t_f[:, None],
+            np.broadcast_to(problem.touchdown_velocity_mps - problem.v0, (pop, 3)),
+        ],
+        axis=1,
+    )
+    levels = _solve(m, rhs)
+    lev = levels[..., None]
+
+    # One evaluation at every time that matters: the grid (states), every corner (the force is piecewise
+    # linear, so its magnitude and tilt peak at corners), mid-ramp (where the thrust axis turns) and the
+    # midpoint of the plan's last sample (the touchdown attitude, last so that the terminal check sees it).
+    grid = t_f * np.linspace(0.0, 1.0, n_grid + 1)  # (P, 1, N + 1)
+    mids = p.ramp_middles()[:, None, :]
+    t_all = np.concatenate([grid, mids, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
+    value, integral = p.value(t_all), p.integral(t_all)
+    force = _to_force(problem, _specific_force(problem, enc, levels, value, integral))
+    k = n_grid + 1 + mids.shape[-1]  # grid and mid-ramp points: where the turn rate is taken
+    slope = p.slope(t_all[..., :k])
+    df = problem.vehicle.mass_kg * (
+        np.swapaxes(lev * slope, 1, 2) @ dirs
+        + decay_rates(problem.vehicle) * (np.swapaxes(lev * value[..., :k], 1, 2) @ dirs)
+    )
+    f_turn = force[:, :k]
+    thrust = np.linalg.norm(f_turn, axis=-1, keepdims=True)
+    n = f_turn / thrust
+    turn = np.linalg.norm(df - np.sum(df * n, axis=-1, keepdims=True) * n, axis=-1) / thrust[..., 0]
+
+    vel = problem.v0 + np.swapaxes(lev * integral[..., : n_grid + 1], 1, 2) @ dirs
+    pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + np.swapaxes(lev * p.double_integral(grid), 1, 2) @ dirs
+    return Flight(t_f=p.t_f, force_n=force, turn_rate_radps=turn, position_m=pos, velocity_mps=vel)
+
+
+def score(problem: Problem, flight: Flight, bounds: PlanBounds) -> tuple[FloatArray, FloatArray]:
+    """Cost (min-time: landing time; min-distance: eq. 23) and constraint penalty (P,) of a population."""
+    f = flight.force_n
+    measures = measure(
+        bounds,
+        thrust_n=np.linalg.norm(f, axis=-1),
+        tilt_rad=np.arctan2(np.hypot(f[..., 0], f[..., 1]), f[..., 2]),  # the touchdown attitude is last
+        body_rate_radps=flight.turn_rate_radps,  # sqrt(p^2 + q^2) >= max(|p|, |q|)
+        yaw_rate_radps=None,
+        position_m=flight.position_m,
+        velocity_mps=flight.velocity_mps,
+    )
+    if problem.request.cost == "min-time":
+        cost = flight.t_f
+    else:
+        n = flight.position_m.shape[1] - 1
+        cost = costs.distance_integral(flight.position_m, problem.target, flight.t_f / n)
+    return cost, penalty(measures)
+
+
+def cost_scale(problem: Problem, enc: Encoding) -> float:
+    """The cost of the all-out knots (every fraction 1): what the penalty weight is measured in."""
+    t_ref = float(pulses(enc, _HI[None]).t_f[0])
+    if problem.request.cost == "min-time":
+        return t_ref
+    return 0.5 * t_ref * float(np.sum(np.abs(problem.target - problem.p0))) + 1.0
+
+
+@dataclass
+class Evaluator:
+    """Scores populations on the search grid and remembers the best feasible member seen."""
+
+    problem: Problem
+    enc: Encoding
+    bounds: PlanBounds
+    weight: float
+    evaluations: int = 0
+    best_x: FloatArray | None = None
+    best_cost: float = math.inf
+
+    def __call__(self, genes: FloatArray) -> FloatArray:
+        flight = fly(self.problem, self.enc, genes, self.problem.tuning.horizon.search_steps)
+        cost, pen = score(self.problem, flight, self.bounds)
+        self.evaluations += genes.shape[0]
+        ok = np.flatnonzero(pen == 0.0)
+        if ok.size:
+            i = ok[np.argmin(cost[ok])]
+            if cost[i] < self.best_cost:
+                self.best_cost, self.best_x = float(cost[i]), genes[i].copy()
+        return np.asarray(cost + self.weight * pen, dtype=np.float64)
+
+
+def prepare(problem: Problem) -> tuple[Encoding, Evaluator]:
+    """The encoding of a problem and a fresh evaluator of its populations."""
+    bounds = search_bounds(problem)
+    enc = encoding(problem, bounds)
+    return enc, Evaluator(problem, enc, bounds, _PENALTY_WEIGHT * cost_scale(problem, enc))
+
+
+def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, rounds: int) -> None:
+    """Batched compass search around ``x``: every coordinate +-step in one call, step halved when stuck."""
+    step = 0.05 * (enc.hi - enc.lo)
+    eye = np.eye(x.shape[0])
+    fx = float(evaluate(x[None])[0])
+    for _ in range(rounds):
+        cand = np.clip(np.concatenate([x + step * eye, x - step * eye]), enc.lo, enc.hi)
+        f = evaluate(cand)
+        i = int(np.argmin(f))
+        if f[i] < fx:
+            x, fx = cand[i], float(f[i])
+        else:
+            step = 0.5 * step
+
+
+def finalize(problem: Problem, enc: Encoding, genes: FloatArray) -> Trajectory:
+    """Resample one individual at the plan's sample period: final time rounded up to a whole sample, forces held
+    over each sample (taken at its midpoint) and levels re-solved on that grid, so the plan ends exactly."""
+    dt = problem.tuning.sample_period_s
+    n = max(2, math.ceil(float(pulses(enc, genes[None]).t_f[0]) / dt - 1e-9))
+    p = pulses(enc, genes[None], t_final=n * dt)
+    t_mid = ((np.arange(n, dtype=np.float64) + 0.5) * dt)[None, None, :]
+    value, integral = p.value(t_mid), p.integral(t_mid)
+    decay = decay_rates(problem.vehicle)
+    pf, vf, wp, wv = terminal_map(problem.p0[None], problem.v0[None], np.array([dt]), n, decay)
+    dirs = enc.directions
+    # held force per unit level, and the terminal state it causes (the held forces' map is exact)
+    unit = np.swapaxes(value, 1, 2)[..., None] * dirs + decay * (np.swapaxes(integral, 1, 2)[..., None] * dirs)
+    m_pos = np.einsum("pkmj,pkj->pjm", unit, wp)
+    m_vel = np.einsum("pkmj,pkj->pjm", unit, wv)
+    hold = decay * problem.v0
+    rhs = np.concatenate(
+        [
+            problem.target - pf - np.sum(wp, axis=1) * hold,
+            problem.touchdown_velocity_mps - vf - np.sum(wv, axis=1) * hold,
+        ],
+        axis=1,
+    )
+    levels = _solve(np.concatenate([m_pos, m_vel], axis=1), rhs)
+    force = _to_force(problem, _specific_force(problem, enc, levels, value, integral))
+    return build_from_thrust_vectors(problem.vehicle, problem.request, force[0], dt)
+
+
+def candidates(best: FloatArray, ranked: FloatArray) -> list[FloatArray]:
+    """What to resample, in order, if the best does not survive the fine check: a little slower, then others."""
+    out = [best]
+    for stretch in (0.01, 0.03):
+        slower = best.copy()
+        slower[-1] = min(slower[-1] + stretch, _HI[-1])
+        out.append(slower)
+    out.extend(ranked[1:3])
+    return out
+
+
+def _first_feasible(problem: Problem, enc: Encoding, genes: list[FloatArray]) -> Trajectory:
+    """The first candidate whose fine resample meets the real bounds, else the first one (reported as is)."""
+    first: Trajectory | None = None
+    for x in genes:
+        traj = finalize(problem, enc, x)
+        if check_trajectory(problem.bounds, traj, problem.tuning.active_fraction).feasible:
+            return traj
+        first = first or traj
+    assert first is not None
+    return first
+
+
+def search(problem: Problem, deadline: Deadline, rng: np.random.Generator, progress: Progress | None) -> SearchResult:
+    cfg = problem.tuning.horizon
+    enc, evaluate = prepare(problem)
+    opt = make_optimizer(problem.request.algorithm, enc.lo, enc.hi, cfg.population, cfg.ga, cfg.pso, rng, SEEDS)
+    best, stall, stopped = math.inf, 0, False
+    for gen in range(cfg.max_generations + 1):
+        opt.tell(evaluate(opt.ask()))
+        if opt.best_cost < best - 1e-3 * min(abs(best), 1e9):
+            best, stall = opt.best_cost, 0
+        else:
+            stall += 1
+        if progress is not None:
+            progress(min(1.0, (gen + 1) / (cfg.max_generations + 1)))
+        if deadline.expired():
+            stopped = True
+            break
+        if stall >= cfg.stall_generations:
+            break
+    if not stopped:
+        _polish(evaluate, enc, evaluate.best_x if evaluate.best_x is not None else opt.best_x, cfg.polish_rounds)
+    search_time = deadline.elapsed_s()
+    if progress is not None:
+        progress(1.0)
+    if evaluate.best_x is None:
+        trajectory = finalize(problem, enc, opt.best_x)
+    else:
+        trajectory = _first_feasible(problem, enc, candidates(evaluate.best_x, opt.ranked()))
+    return SearchResult(
+        trajectory=trajectory,
+        evaluations=evaluate.evaluations,
+        generations=opt.generations,
+        search_time_s=search_time,
+        stopped_by_deadline=stopped,
+        notes=() if evaluate.best_x is not None else ("search: no member met every bound on the search grid",),
+    )

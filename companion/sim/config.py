@@ -1,0 +1,156 @@
+"""Configuration of the fake autopilot (frozen dataclasses; every field has a PX4-like default)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+from companion.errors import InputError
+from companion.model.motor import DegradationLaw
+from companion.sim.vehicle import GustConfig
+
+N_MOTORS = 4
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """White noise (1 sigma) added to the telemetry, like an EKF output; the controller flies on truth."""
+
+    position_m: float = 0.02
+    velocity_mps: float = 0.02
+    altitude_m: float = 0.03
+    attitude_rad: float = 0.002
+    rate_radps: float = 0.003
+    rpm_fraction: float = 0.02  # ESC rpm, relative
+    current_fraction: float = 0.03
+
+    @classmethod
+    def off(cls) -> NoiseConfig:
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ScheduledFault:
+    """Degrade ``motor`` (1-based, PX4 order) to ``effectiveness`` under ``law`` at sim time ``at_s``."""
+
+    at_s: float
+    motor: int
+    effectiveness: float
+    law: DegradationLaw = "cap"
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.at_s) and self.at_s >= 0.0):
+            raise InputError(f"fault time must be >= 0 s, got {self.at_s}")
+        if not 1 <= self.motor <= N_MOTORS:
+            raise InputError(f"fault motor must be 1..{N_MOTORS}, got {self.motor}")
+        if not (math.isfinite(self.effectiveness) and 0.0 <= self.effectiveness <= 1.0):
+            raise InputError(f"fault effectiveness must be in [0, 1], got {self.effectiveness}")
+        if self.law not in ("cap", "scale"):
+            raise InputError(f"fault law must be 'cap' or 'scale', got {self.law!r}")
+
+
+# Default stream rates [Hz] on the onboard link (0 = off until requested, like PX4's ACTUATOR_OUTPUT_STATUS)
+DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = MappingProxyType(
+    {
+        "HEARTBEAT": 1.0,
+        "SYS_STATUS": 2.0,
+        "EXTENDED_SYS_STATE": 2.0,
+        "ATTITUDE": 50.0,
+        "ATTITUDE_QUATERNION": 50.0,
+        "LOCAL_POSITION_NED": 30.0,
+        "GLOBAL_POSITION_INT": 30.0,
+        "GPS_RAW_INT": 5.0,
+        "VFR_HUD": 4.0,
+        "HOME_POSITION": 0.5,
+        "BATTERY_STATUS": 1.0,
+        "ACTUATOR_OUTPUT_STATUS": 0.0,
+        "ESC_STATUS": 10.0,
+        "ESC_INFO": 10.0,
+    }
+)
+
+
+def _frozen(m: Mapping[str, float]) -> Mapping[str, float]:
+    return MappingProxyType(dict(m))
+
+
+@dataclass(frozen=True)
+class FakeConfig:
+    """How to run one fake autopilot. Positions are in the paper's ENU frame about home, metres."""
+
+    host: str = "127.0.0.1"
+    port: int = 0  # 0: pick a free port (see FakeAutopilot.port)
+    remote: str | None = None  # also send to HOST:PORT (PX4's API link sends to 127.0.0.1:14540)
+    physics_rate_hz: float = 250.0
+    position_rate_hz: float = 50.0
+    spawn_enu_m: tuple[float, float, float] | None = None  # None: on the ground at home, disarmed
+    spawn_heading_deg: float = 0.0  # NED heading (0 = north)
+    home_lat_deg: float = 47.397742
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    motor_limits: tuple[float, ...] = (1.0,) * N_MOTORS
+    motor_laws: tuple[DegradationLaw, ...] = ("cap", "cap", "cap", "cap")
+    faults: tuple[ScheduledFault, ...] = ()
+    esc_telemetry: bool = True  # False: like PX4 SIH, actuator outputs only
+    stream_rates_hz: Mapping[str, float] = field(default_factory=lambda: _frozen({}))
+    params: Mapping[str, float] = field(default_factory=lambda: _frozen({}))
+    seed: int = 0
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    gust: GustConfig = field(default_factory=GustConfig)
+    crash_speed_mps: float = 1.0
+    crash_tilt_deg: float = 60.0
+    record_path: Path | None = None
+    record_rate_hz: float = 50.0
+    max_catchup_s: float = 0.25  # beyond this the sim drops time instead of running faster than real time
+
+    def __post_init__(self) -> None:
+        if not 50.0 <= self.physics_rate_hz <= 2000.0:
+            raise InputError(f"physics rate must be in 50..2000 Hz, got {self.physics_rate_hz}")
+        if not 1.0 <= self.position_rate_hz <= self.physics_rate_hz:
+            raise InputError(f"position rate must be in 1..{self.physics_rate_hz} Hz, got {self.position_rate_hz}")
+        if not 0 <= self.port <= 65535:
+            raise InputError(f"port must be 0..65535, got {self.port}")
+        if len(self.motor_limits) != N_MOTORS or len(self.motor_laws) != N_MOTORS:
+            raise InputError(f"motor_limits and motor_laws need {N_MOTORS} entries")
+        for e in self.motor_limits:
+            if not (math.isfinite(e) and 0.0 <= e <= 1.0):
+                raise InputError(f"motor limits must be fractions in [0, 1], got {self.motor_limits}")
+        for law in self.motor_laws:
+            if law not in ("cap", "scale"):
+                raise InputError(f"motor laws must be 'cap' or 'scale', got {self.motor_laws}")
+        if self.spawn_enu_m is not None and not all(math.isfinite(v) for v in self.spawn_enu_m):
+            raise InputError(f"spawn position must be finite, got {self.spawn_enu_m}")
+        if self.spawn_enu_m is not None and self.spawn_enu_m[2] < 0.0:
+            raise InputError(f"spawn altitude must be >= 0 m, got {self.spawn_enu_m[2]}")
+        unknown = set(self.stream_rates_hz) - set(DEFAULT_STREAM_RATES_HZ)
+        if unknown:
+            raise InputError(f"unknown streams {sorted(unknown)}; known: {sorted(DEFAULT_STREAM_RATES_HZ)}")
+        if self.crash_speed_mps <= 0.0 or self.record_rate_hz <= 0.0:
+            raise InputError("crash_speed_mps and record_rate_hz must be positive")
+        if self.remote is not None:
+            parse_hostport(self.remote)
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.physics_rate_hz
+
+
+def parse_hostport(text: str) -> tuple[str, int]:
+    """``"127.0.0.1:14540"`` or ``"udpout://127.0.0.1:14540"`` -> (host, port)."""
+    t = text.strip()
+    for prefix in ("udpout://", "udp://", "udpin://"):
+        if t.startswith(prefix):
+            t = t[len(prefix) :]
+    host, sep, port = t.rpartition(":")
+    if not sep or not host:
+        raise InputError(f"remote {text!r}: expected HOST:PORT, e.g. 127.0.0.1:14540")
+    try:
+        p = int(port)
+    except ValueError:
+        raise InputError(f"remote {text!r}: port {port!r} is not a number") from None
+    if not 1 <= p <= 65535:
+        raise InputError(f"remote {text!r}: port must be 1..65535")
+    return host, p

@@ -1,0 +1,134 @@
+"""The fake autopilot's MAVLink dialect: pymavlink's ``common`` plus ESC_INFO (290) and ESC_STATUS (291).
+
+pymavlink 2.4.50's bundled dialects lack the two ESC messages (``common`` already has ACTUATOR_OUTPUT_STATUS,
+EXTENDED_SYS_STATE, AUTOPILOT_VERSION ...). We ship ``_dialect/companion_px4.xml`` and generate the Python module
+with pymavlink's mavgen on first use, into a cache directory keyed by a hash of the inputs, so a fresh checkout
+works and an upgraded pymavlink regenerates. Generation writes to a temporary file in the cache directory and
+renames it into place, so two processes generating at once both end up importing a complete file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.util
+import io
+import logging
+import os
+import sys
+import tempfile
+from pathlib import Path
+from types import ModuleType
+
+from companion.errors import CompanionError
+
+log = logging.getLogger(__name__)
+
+XML_PATH = Path(__file__).resolve().parent / "_dialect" / "companion_px4.xml"
+_PACKAGE_CACHE = Path(__file__).resolve().parent / "_dialect" / "generated"
+_MODULE_PREFIX = "companion_px4_"
+ENV_CACHE_DIR = "COMPANION_DIALECT_DIR"
+
+
+class DialectError(CompanionError):
+    """The dialect could not be generated or imported."""
+
+
+def _pymavlink_dir() -> Path:
+    spec = importlib.util.find_spec("pymavlink")
+    if spec is None or spec.origin is None:
+        raise DialectError("pymavlink is not installed")
+    return Path(spec.origin).resolve().parent
+
+
+def _common_xml() -> Path:
+    path = _pymavlink_dir() / "dialects" / "v20" / "common.xml"
+    if not path.exists():
+        raise DialectError(f"pymavlink's common.xml not found at {path}")
+    return path
+
+
+def _cache_key() -> str:
+    """Hash of everything the generated code depends on: our XML, pymavlink's XMLs and its generator."""
+    base = _pymavlink_dir()
+    h = hashlib.sha256()
+    h.update(XML_PATH.read_bytes())
+    for name in ("common.xml", "standard.xml", "minimal.xml"):
+        p = base / "dialects" / "v20" / name
+        if p.exists():
+            h.update(p.read_bytes())
+    h.update((base / "generator" / "mavgen_python.py").read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _writable_dir(path: Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK | os.X_OK)
+
+
+def cache_dir() -> Path:
+    """Where generated modules live: $COMPANION_DIALECT_DIR, the user cache, the package folder, or /tmp.
+
+    The user cache comes before the (git-ignored) package folder so that the 17k-line generated module stays
+    out of the source tree that mypy and other tools walk.
+    """
+    candidates: list[Path] = []
+    env = os.environ.get(ENV_CACHE_DIR)
+    if env:
+        candidates.append(Path(env))
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    candidates.append((Path(xdg) if xdg else Path.home() / ".cache") / "companion" / "dialect")
+    candidates.append(_PACKAGE_CACHE)
+    candidates.append(Path(tempfile.gettempdir()) / f"companion-dialect-{os.getuid()}")
+    for c in candidates:
+        if _writable_dir(c):
+            return c
+    raise DialectError(f"no writable cache directory for the MAVLink dialect (tried {candidates})")
+
+
+def _generate(target: Path) -> None:
+    """Run mavgen into a temporary file next to ``target`` and rename it into place (atomic on POSIX)."""
+    from pymavlink.generator import mavgen, mavparse
+
+    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".gen-") as tmp:
+        xml = Path(tmp) / "companion_px4.xml"
+        # mavgen resolves includes relative to the including file; an absolute path points it at pymavlink's
+        text = XML_PATH.read_text(encoding="utf-8").replace(
+            "<include>common.xml</include>", f"<include>{_common_xml()}</include>"
+        )
+        xml.write_text(text, encoding="utf-8")
+        out = Path(tmp) / target.name
+        opts = mavgen.Opts(str(out), wire_protocol=mavparse.PROTOCOL_2_0, language="Python3", validate=False)
+        chatter = io.StringIO()
+        with contextlib.redirect_stdout(chatter):  # mavgen prints every step
+            ok = mavgen.mavgen(opts, [str(xml)])
+        if not ok or not out.exists():
+            raise DialectError(f"mavgen failed for {XML_PATH}:\n{chatter.getvalue()[-2000:]}")
+        os.replace(out, target)
+    log.info("generated MAVLink dialect %s", target)
+
+
+def load_dialect() -> ModuleType:
+    """Import (generating on first use) the dialect module; cached in ``sys.modules`` per process."""
+    key = _cache_key()
+    name = _MODULE_PREFIX + key
+    loaded = sys.modules.get(name)
+    if loaded is not None:
+        return loaded
+    target = cache_dir() / f"{name}.py"
+    if not target.exists():
+        _generate(target)
+    spec = importlib.util.spec_from_file_location(name, target)
+    if spec is None or spec.loader is None:
+        raise DialectError(f"cannot import {target}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except Exception as e:
+        del sys.modules[name]
+        raise DialectError(f"generated dialect {target} does not import: {e}") from e
+    return module

@@ -1,0 +1,223 @@
+"""The simulated airframe: the project's model (ENU world / FLU body) with motors, degradation and ground.
+
+Per step: normalized motor command -> healthy rotor speed (the profile's output curve) -> degradation law
+(``cap`` or ``scale``, per motor) -> first-order motor lag -> inputs ``[u_z, moments]`` from the rotor speeds
+(thrust ``b rpm^2``) and the gyroscopic rotor speed -> one RK4 step of the model, with an optional gust
+acceleration. The ground is the plane z = 0: no penetration, friction stops sliding and levels the airframe,
+and every touchdown is reported with its vertical speed.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.errors import InputError
+from companion.frames import enu_to_ned, euler_enu_to_ned, flu_to_frd, quat_from_euler
+from companion.model import motor
+from companion.model.integrate import rk4_step
+from companion.model.layout import S
+from companion.model.mixer import gyro_speed_radps, inputs_from_rotor_speeds
+from companion.model.motor import DegradationLaw
+from companion.profile import Vehicle
+from companion.sim.controller import NedState
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+LAWS: tuple[DegradationLaw, DegradationLaw] = ("cap", "scale")
+
+
+@dataclass(frozen=True)
+class GustConfig:
+    """Gust disturbance: an Ornstein-Uhlenbeck acceleration per world axis (0 std = off)."""
+
+    std_mps2: float = 0.0
+    time_constant_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """A transition from airborne to ground contact."""
+
+    speed_mps: float  # vertical speed at contact (positive down)
+    horizontal_speed_mps: float
+    tilt_rad: float
+
+
+@dataclass(frozen=True)
+class MotorState:
+    """One snapshot of the motors for telemetry and the record."""
+
+    commands: tuple[float, ...]  # normalized, what the autopilot sent
+    rpm: tuple[float, ...]  # actual rotor speed
+    effectiveness: tuple[float, ...]
+    laws: tuple[DegradationLaw, ...]
+
+
+def hover_command(vehicle: Vehicle) -> float:
+    """Normalized command at which four healthy motors carry the weight (thrust linear in command, k = 0)."""
+    v = vehicle
+    f_idle = v.thrust_coeff * v.idle_rpm**2
+    fraction = (v.weight_n / len(v.yaw_sign) - f_idle) / (v.max_motor_thrust_n - f_idle)
+    return float(motor.command_from_thrust_fraction(fraction, v))
+
+
+class Airframe:
+    """State and motors of one vehicle, integrated with fixed steps."""
+
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        x0: npt.ArrayLike,
+        rng: np.random.Generator,
+        gust: GustConfig | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.x = np.array(x0, dtype=np.float64)
+        if self.x.shape != (12,):
+            raise InputError(f"initial state must have 12 entries, got shape {self.x.shape}")
+        self._rng = rng
+        self.gust = gust or GustConfig()
+        self._gust_acc = np.zeros(3)
+        n = len(vehicle.yaw_sign)
+        self.n_motors = n
+        self.commands = np.zeros(n)
+        self.rpm = np.zeros(n)
+        self.effectiveness = np.ones(n)
+        self._laws: list[DegradationLaw] = ["cap"] * n
+        self._laws_arr = np.array(self._laws)
+        self.contact = bool(self.x[S.Z] <= 0.0)
+        if self.contact:
+            self.x[S.Z] = 0.0
+
+    # -- motors --------------------------------------------------------------------------------------------
+
+    def set_motor(self, index: int, effectiveness: float, law: DegradationLaw | None = None) -> None:
+        """Degrade motor ``index`` (0-based) to ``effectiveness`` (fraction of max rotor speed) under ``law``."""
+        if not 0 <= index < self.n_motors:
+            raise InputError(f"motor index {index} out of range 0..{self.n_motors - 1}")
+        if not (math.isfinite(effectiveness) and 0.0 <= effectiveness <= 1.0):
+            raise InputError(f"motor {index + 1}: effectiveness must be in [0, 1], got {effectiveness}")
+        self.effectiveness[index] = effectiveness
+        if law is not None:
+            if law not in LAWS:
+                raise InputError(f"motor {index + 1}: law must be 'cap' or 'scale', got {law!r}")
+            self._laws[index] = law
+            self._laws_arr = np.array(self._laws)
+
+    @property
+    def laws(self) -> tuple[DegradationLaw, ...]:
+        return tuple(self._laws)
+
+    def motor_state(self) -> MotorState:
+        return MotorState(
+            tuple(self.commands.tolist()),
+            tuple(self.rpm.tolist()),
+            tuple(self.effectiveness.tolist()),
+            tuple(self._laws),
+        )
+
+    def ned_state(self) -> NedState:
+        """The state as PX4 sees it: NED position/velocity, FRD-to-NED quaternion and FRD body rates."""
+        x = self.x
+        pos = enu_to_ned(x[S.X : S.Z + 1])
+        vel = enu_to_ned(x[S.VX : S.VZ + 1])
+        euler = euler_enu_to_ned(x[S.ROLL : S.YAW + 1])
+        q = quat_from_euler(euler)
+        rates = flu_to_frd(x[S.P : S.R + 1])
+        return NedState(
+            (float(pos[0]), float(pos[1]), float(pos[2])),
+            (float(vel[0]), float(vel[1]), float(vel[2])),
+            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            (float(rates[0]), float(rates[1]), float(rates[2])),
+            (float(euler[0]), float(euler[1]), float(euler[2])),
+        )
+
+    # -- integration ---------------------------------------------------------------------------------------
+
+    def _update_gust(self, dt: float) -> FloatArray | None:
+        g = self.gust
+        if g.std_mps2 <= 0.0:
+            return None
+        a = math.exp(-dt / g.time_constant_s)
+        self._gust_acc = a * self._gust_acc + g.std_mps2 * math.sqrt(1.0 - a * a) * self._rng.standard_normal(3)
+        return self._gust_acc
+
+    def step(self, commands: FloatArray, armed: bool, dt: float) -> Touchdown | None:
+        """Advance ``dt`` with normalized motor ``commands`` (ignored when disarmed: motors stop)."""
+        v = self.vehicle
+        if armed:
+            self.commands = np.clip(commands, 0.0, 1.0)
+            target = motor.degraded_rpm(motor.rpm_from_command(self.commands, v), self.effectiveness, self._laws_arr, v)
+        else:
+            self.commands = np.zeros(self.n_motors)
+            target = np.zeros(self.n_motors)
+        self.rpm = motor.lag_step(self.rpm, target, dt, v)
+        u = inputs_from_rotor_speeds(self.rpm, v)
+        gyro = gyro_speed_radps(self.rpm, v)
+        ext = self._update_gust(dt)
+        if self.contact:
+            ext = None  # the ground takes the gust
+        self.x = rk4_step(self.x, u, dt, v, float(gyro), ext)
+        return self._ground(float(u[0]))
+
+    def _ground(self, thrust_n: float) -> Touchdown | None:
+        x = self.x
+        if x[S.Z] > 0.0:
+            self.contact = False
+            return None
+        event = None
+        if not self.contact:
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(x[S.ROLL]) * math.cos(x[S.PITCH]))))
+            event = Touchdown(float(-x[S.VZ]), float(math.hypot(x[S.VX], x[S.VY])), tilt)
+        self.contact = True
+        x[S.Z] = 0.0
+        # friction and the legs: no sliding, no sinking, level, no rotation; lift-off needs thrust > weight
+        x[S.VX] = x[S.VY] = 0.0
+        x[S.VZ] = max(x[S.VZ], 0.0)
+        if thrust_n < self.vehicle.weight_n:
+            x[S.ROLL] = x[S.PITCH] = 0.0
+            x[S.P] = x[S.Q] = x[S.R] = 0.0
+        return event
+
+
+@dataclass(frozen=True)
+class ElectricalConfig:
+    """A 4S LiPo and ESC current ~ rotor power (rpm^3); only for plausible telemetry."""
+
+    cells: int = 4
+    capacity_mah: float = 5000.0
+    internal_resistance_ohm: float = 0.02
+    motor_max_current_a: float = 12.0
+    avionics_current_a: float = 0.5
+
+
+class Battery:
+    """Coulomb counting with a linear open-circuit voltage curve and an internal resistance."""
+
+    def __init__(self, config: ElectricalConfig | None = None) -> None:
+        self.config = config or ElectricalConfig()
+        self.consumed_mah = 0.0
+        self.current_a = self.config.avionics_current_a
+
+    @property
+    def remaining(self) -> float:
+        return max(0.0, 1.0 - self.consumed_mah / self.config.capacity_mah)
+
+    @property
+    def voltage_v(self) -> float:
+        c = self.config
+        return c.cells * (3.5 + 0.7 * self.remaining) - self.current_a * c.internal_resistance_ohm
+
+    def esc_currents(self, rpm: FloatArray, max_rpm: float) -> FloatArray:
+        ratio = np.clip(rpm / max_rpm, 0.0, 1.5)
+        return self.config.motor_max_current_a * ratio**3
+
+    def step(self, esc_current_a: float, dt: float) -> None:
+        self.current_a = esc_current_a + self.config.avionics_current_a
+        self.consumed_mah += self.current_a * dt / 3.6

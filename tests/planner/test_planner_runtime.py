@@ -1,0 +1,87 @@
+"""Seeds reproduce plans exactly; the deadline is honoured on an injected clock (anytime behaviour)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion.planner import Plan, PlanRequest, plan_landing
+from companion.profile import Vehicle
+
+HEADLINE = PlanRequest(start_m=(100.0, 100.0, 20.0), target_m=(0.0, 0.0, 0.0), seed=7)
+
+
+class FakeClock:
+    """Advances by ``step`` seconds every time it is read."""
+
+    def __init__(self, step: float) -> None:
+        self.now, self.step, self.reads = 0.0, step, 0
+
+    def __call__(self) -> float:
+        self.now += self.step
+        self.reads += 1
+        return self.now
+
+
+def _same(a: Plan, b: Plan) -> None:
+    for field in dataclasses.fields(a.trajectory):
+        np.testing.assert_array_equal(getattr(a.trajectory, field.name), getattr(b.trajectory, field.name))
+    assert a.cost == b.cost and a.stats.evaluations == b.stats.evaluations
+
+
+@pytest.mark.parametrize("strategy", ["horizon", "stepwise"])
+@pytest.mark.parametrize("algorithm", ["mga", "mpso"])
+def test_a_seed_reproduces_the_plan_exactly(s500: Vehicle, strategy: str, algorithm: str) -> None:
+    start = (100.0, 100.0, 20.0) if strategy == "horizon" else (8.0, 6.0, 4.0)
+    req = dataclasses.replace(HEADLINE, start_m=start, strategy=strategy, algorithm=algorithm)
+    _same(plan_landing(s500, req), plan_landing(s500, req))
+
+
+def test_different_seeds_search_differently(s500: Vehicle) -> None:
+    a = plan_landing(s500, HEADLINE)
+    b = plan_landing(s500, dataclasses.replace(HEADLINE, seed=8))
+    assert a.stats.evaluations != b.stats.evaluations or not np.array_equal(
+        a.trajectory.thrust_n, b.trajectory.thrust_n
+    )
+
+
+@pytest.mark.parametrize("algorithm", ["mga", "mpso"])
+def test_deadline_stops_the_search_and_returns_the_best_feasible_so_far(s500: Vehicle, algorithm: str) -> None:
+    free = plan_landing(s500, dataclasses.replace(HEADLINE, algorithm=algorithm), clock=FakeClock(0.001))
+    clock = FakeClock(0.01)
+    req = dataclasses.replace(HEADLINE, algorithm=algorithm, deadline_s=0.035)
+    plan = plan_landing(s500, req, clock=clock)
+    assert plan.stats.stopped_by_deadline
+    assert plan.stats.generations < free.stats.generations
+    assert plan.stats.generations <= 3  # one clock read per generation: the budget allowed three
+    if plan.feasible:
+        assert plan.report.violations == ()
+    else:
+        assert any(v.startswith("deadline") for v in plan.report.violations)
+
+
+def test_an_expired_deadline_is_reported_not_hidden(s500: Vehicle) -> None:
+    plan = plan_landing(s500, dataclasses.replace(HEADLINE, deadline_s=1e-9), clock=FakeClock(1.0))
+    assert plan.stats.stopped_by_deadline
+    assert plan.feasible or any(v.startswith("deadline") for v in plan.report.violations)
+
+
+def test_stepwise_deadline(s500: Vehicle) -> None:
+    req = dataclasses.replace(HEADLINE, strategy="stepwise", deadline_s=5.0)
+    plan = plan_landing(s500, req, clock=FakeClock(1.0))
+    assert plan.stats.stopped_by_deadline and not plan.feasible
+    assert any(v.startswith("deadline") for v in plan.report.violations)
+
+
+def test_planning_time_is_measured_on_the_clock(s500: Vehicle) -> None:
+    # Without a deadline the clock is read when planning starts and when the optimisation ends.
+    plan = plan_landing(s500, HEADLINE, clock=FakeClock(0.5))
+    assert plan.stats.planning_time_s == 0.5
+
+
+def test_progress_is_reported_up_to_one(s500: Vehicle) -> None:
+    seen: list[float] = []
+    plan_landing(s500, HEADLINE, progress=seen.append)
+    assert seen and seen[-1] == 1.0 and all(0.0 <= f <= 1.0 for f in seen)
