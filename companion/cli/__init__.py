@@ -8,6 +8,11 @@ from typing import Annotated
 import typer
 
 from companion.cli import profile
+from companion.cli.demo import demo
+from companion.cli.detect import detect
+from companion.cli.plan import plan
+from companion.cli.run import run
+from companion.cli.sim import sim
 
 app = typer.Typer(
     help="Land a PX4 quadrotor with degraded motors in minimum time: plan, simulate, detect, fly.",
@@ -15,6 +20,11 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(profile.app, name="profile")
+app.command("demo")(demo)
+app.command("plan")(plan)
+app.command("run")(run)
+app.command("sim")(sim)
+app.command("detect")(detect)
 
 
 @app.callback()

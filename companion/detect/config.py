@@ -50,7 +50,7 @@ class DetectorConfig:
 
     rpm_noise_frac: float = 0.04
     rpm_noise_abs_rpm: float = 20.0
-    lag_uncertainty_frac: float = 0.3
+    lag_uncertainty_frac: float = 0.15
     timing_jitter_s: float = 0.005
     residual_clip: float = 4.0
     memory_s: float = 2.0

@@ -199,9 +199,10 @@ class RpmEvidence:
             if cusum[j] <= cfg.glr_on or sum(tr.flags) < cfg.debounce_k:
                 return
             onset = float(self.C_start[i, j])
-            self._restart_likelihood(i, t, onset)
-            est = self.estimate(i)
+            row, n_eff = self._likelihood_since(i, t, onset)
+            est = self._estimate(row)
             if est.hi < cfg.degraded_below:
+                self.L[i], self.n_eff[i] = row, n_eff
                 tr.state, tr.latched, tr.onset_s, tr.detected_s = "degraded", est, onset, t
                 tr.peak_glr = float(cusum[j])
                 logger.info("motor %d: rpm evidence trips at %.3f s: e=%.3f (%s), onset %.3f s",
@@ -217,12 +218,11 @@ class RpmEvidence:
         elif tr.latched is not None and row[tr.latched.index] - row[self.healthy] > cfg.glr_on:
             self._clear(i, t, "reached well above its latched limit")
 
-    def _restart_likelihood(self, i: int, t: float, onset_s: float) -> None:
+    def _likelihood_since(self, i: int, t: float, onset_s: float) -> tuple[FloatArray, float]:
         """L and n_eff from the evidence since the onset only (pre-fault data fit "healthy", not the fault)."""
         since = [(tk, ell) for tk, ell in self.tracks[i].history if tk >= onset_s]
         w = np.exp(-(t - np.array([tk for tk, _ in since])) / self.config.memory_s)
-        self.L[i] = w @ np.array([ell for _, ell in since])
-        self.n_eff[i] = float(w.sum())
+        return w @ np.array([ell for _, ell in since]), float(w.sum())
 
     def _clear(self, i: int, t: float, why: str) -> None:
         tr = self.tracks[i]
@@ -233,8 +233,10 @@ class RpmEvidence:
     # ---- outputs --------------------------------------------------------------------------------------------
 
     def estimate(self, i: int) -> Estimate:
+        return self._estimate(self.L[i])
+
+    def _estimate(self, row: FloatArray) -> Estimate:
         cfg = self.config
-        row = self.L[i]
         dl = row - row.min()
         inside = dl <= cfg.interval_delta
         j = int(np.argmin(row))

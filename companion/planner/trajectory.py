@@ -114,7 +114,7 @@ def _spin_attitude(
     rates = np.zeros((n, 3))
     r = rate0
     moments = np.zeros(3)
-    for k in range(n):  # a scalar ODE; its step is cheap next to what a vectorized rewrite would cost in clarity
+    for k in range(n):  # sequential: the spin rate feeds back through the rotational drag
         rates[k, 2] = r
         moments[2] = yaw_moment[k]
         r += dt_s * float(angular_acceleration(rates[k], moments, vehicle)[2])

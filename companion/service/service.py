@@ -132,7 +132,7 @@ class CompanionService:
         self._pool = planner_pool
         self._own_pool = planner_pool is None
         self.result = ServiceResult()
-        self.machine = StateMachine(self._now, self._on_transition)
+        self.machine = StateMachine(self.now, self._on_transition)
         self._changed_params: dict[str, float] = {}  # name -> value before we changed it
         self._hover_thrust = 0.5
         self._offboard_loss_action: int | None = None
@@ -141,7 +141,8 @@ class CompanionService:
         self._home_lat_lon: tuple[float, float] | None = None
 
     # ----------------------------------------------------------------------------------------- plumbing
-    def _now(self) -> float:
+    def now(self) -> float:
+        """Seconds since the service started, on its (injected) clock: the time base of results and records."""
         return self._clock() - self._t0
 
     def _on_transition(self, tr: Transition) -> None:
@@ -280,7 +281,7 @@ class CompanionService:
         if act_fail != 0:
             log.warning("COM_ACT_FAIL_ACT=%d: PX4 will take over on its own motor-failure flag", act_fail)
         log.info("PX4: MPC_THR_HOVER=%.2f COM_OF_LOSS_T=%.1f s COM_OBL_RC_ACT=%d", self._hover_thrust, loss_t, action)
-        self._record.write("event", self._now(), what="preflight", hover_thrust=self._hover_thrust,
+        self._record.write("event", self.now(), what="preflight", hover_thrust=self._hover_thrust,
                            offboard_loss_s=loss_t, offboard_loss_action=action, actuator_failure_action=act_fail)
         await link.request_rates(self.cfg.setpoints.rate_hz, self.cfg.setpoints.rate_hz)
 
@@ -291,7 +292,7 @@ class CompanionService:
         return -kin.position_ned_m[2] >= self.cfg.safety.min_altitude_to_act_m
 
     def _acting_report(self) -> DetectionReport | None:
-        report = self._detector.report(self._now())
+        report = self._detector.report(self.now())
         c = self.cfg.detection
         weak = [m for m in report.motors if m.kind in ("degraded", "failed")
                 and m.limit_estimate < c.act_below_e and m.confidence >= c.min_confidence]
@@ -303,8 +304,8 @@ class CompanionService:
             report = self._acting_report() if self._airborne() else None
             if report is not None and report.motor_limits_estimate != handled:
                 self.result.report = report
-                self.result.detected_s = self._now()
-                self._record.write("report", self._now(), report=report.to_dict())
+                self.result.detected_s = self.now()
+                self._record.write("report", self.now(), report=report.to_dict())
                 return report
             try:
                 async with asyncio.timeout(TICK_S):
@@ -347,7 +348,7 @@ class CompanionService:
             await self.link.set_param(name, value)
             self._changed_params[name] = old
             log.warning("set %s: %g -> %g", name, old, value)
-            self._record.write("param", self._now(), name=name, old=old, new=value)
+            self._record.write("param", self.now(), name=name, old=old, new=value)
         if changes:
             # No waiting for PX4's rate controller to pick the change up (~1 s on PX4): every second in PX4's own
             # mode costs 2-4 m of sink with a weak motor; the tracker's feedback covers the transition.
@@ -361,7 +362,7 @@ class CompanionService:
                 log.error("could not restore %s to %g: %s", name, old, e)
                 continue
             log.warning("restored %s to %g", name, old)
-            self._record.write("param", self._now(), name=name, old=None, new=old, restored=True)
+            self._record.write("param", self.now(), name=name, old=None, new=old, restored=True)
             del self._changed_params[name]
         self.result.params_restored = not self._changed_params
 
@@ -389,7 +390,7 @@ class CompanionService:
         best: Landing | None = None
         t_start = self._clock()
         for site in sites[:3]:
-            sampled_at = self._now()
+            sampled_at = self.now()
             plan = await self._plan_to(site, limits, yaw_mode)
             if plan.feasible and (best is None or plan.cost < best.plan.cost):
                 best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2])
@@ -399,7 +400,7 @@ class CompanionService:
         if best is None:
             raise FallbackError("planner: no feasible landing plan to any site")
         self.result.plan = best.plan
-        self._record.write("plan", self._now(), plan=plan_to_dict(best.plan))
+        self._record.write("plan", self.now(), plan=plan_to_dict(best.plan))
         return best
 
     async def _plan_to(self, site: Site, limits: tuple[float, ...], yaw_mode: YawMode) -> Plan:
@@ -435,11 +436,11 @@ class CompanionService:
         stream = asyncio.create_task(streamer.run(flight.setpoint, stream_stop))
         try:
             await self._engage(stream)
-            self.result.engaged_s = self._now()
+            self.result.engaged_s = self.now()
             self.machine.go(State.TRACK, "offboard engaged")
             await self._track(flight, stream, stop)
             self.machine.go(State.TOUCHDOWN, "ground contact")
-            self.result.touchdown_s = self._now()
+            self.result.touchdown_s = self.now()
             flight.touching_down = True
             await asyncio.sleep(0.4)  # a few idle-thrust setpoints so the land detector settles
         finally:
@@ -504,7 +505,7 @@ class CompanionService:
                 if isinstance(exc, FallbackError):
                     # PX4's LAND would do worse with these motors than the current plan inside the new envelope
                     log.error("replan failed (%s): continuing the current plan within the new envelope", exc)
-                    self._record.write("event", self._now(), what="replan_failed", reason=str(exc))
+                    self._record.write("event", self.now(), what="replan_failed", reason=str(exc))
                     flight.limit_envelope(compute_envelope(self.vehicle, flight.limits, flight.yaw_mode))
                 elif exc is not None:
                     raise exc
@@ -521,7 +522,7 @@ class CompanionService:
         new = planning_limits(report)
         if any(n < old - 0.05 for n, old in zip(new, limits, strict=True)):
             merged = tuple(min(n, old) for n, old in zip(new, limits, strict=True))
-            self._record.write("report", self._now(), report=report.to_dict())
+            self._record.write("report", self.now(), report=report.to_dict())
             return merged
         return None
 
@@ -609,7 +610,7 @@ class _Flight:
         kin, att = hub.kinematics.value, hub.attitude.value
         if kin is None or att is None:
             return None
-        now = self._svc._now()
+        now = self._svc.now()
         dt = 0.0 if self._last_t is None else now - self._last_t
         self._last_t = now
         sp, self.status = self._tracker.update(

@@ -1,0 +1,86 @@
+"""``companion demo``: the fake PX4 and the real service on one machine, a motor failing on the way."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from companion.cli.options import parse_motor_limits
+from companion.errors import CompanionError
+from companion.profile import bundled_profile_path, load_profile
+
+log = logging.getLogger(__name__)
+
+
+def _table(s: dict[str, Any]) -> str:
+    def f(v: object, unit: str = "") -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.3f}{unit}"
+        return f"{v}{unit}"
+
+    rows = [
+        ("outcome", f(s["outcome"]) + (f" ({s['reason']})" if s["reason"] else "")),
+        ("motor limits (truth)", f(s["motor_limits"]) + f" {s['law']}"),
+        ("fault onset", f(s["fault_onset_s"], " s")),
+        ("detected", f(s["detected_s"], " s") + f"  (latency {f(s['detection_latency_s'], ' s')})"),
+        ("estimated limits", f(s["estimated_motor_limits"])),
+        ("yaw relaxation", f(s["yaw_level"])),
+        ("planning time", f(s["planning_time_s"], " s")),
+        ("offboard engaged", f(s["engaged_s"], " s")),
+        ("touchdown", f(s["touchdown_s"], " s") + f"  (landing {f(s['landing_time_s'], ' s')})"),
+        ("touchdown speed", f(s["touchdown_speed_mps"], " m/s")),
+        ("landing error", f(s["landing_error_m"], " m")),
+        ("max tilt", f(s["max_tilt_rad"], " rad")),
+        ("setpoint interval p99", f(s["setpoint_interval_p99_s"], " s")),
+        ("parameters restored", f(s["params_restored"])),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def demo(
+    profile: Annotated[Path | None, typer.Option("--profile", help="Vehicle profile (default: the S500).")] = None,
+    motor_limit: Annotated[
+        list[str] | None, typer.Option("--motor-limit", help="MOTOR:FRACTION, repeatable (default 2:0.6).")
+    ] = None,
+    law: Annotated[str, typer.Option("--law", help="cap (speed ceiling) or scale (weak motor).")] = "cap",
+    fault_at: Annotated[float, typer.Option("--fault-at", help="Fault onset, seconds after start.")] = 5.0,
+    cost: Annotated[str, typer.Option("--cost", help="min-time or min-distance.")] = "min-time",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulator noise and the planner.")] = 1,
+    plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG of the flight.")] = None,
+    json_out: Annotated[str | None, typer.Option("--json", help="Write the summary JSON here ('-' = stdout).")] = None,
+    record: Annotated[Path | None, typer.Option("--record", help="Write the service's flight record (JSONL).")] = None,
+) -> None:
+    """Fly the paper's scenario: airborne at (100, 100, 20), a motor degrades, the service lands it at home."""
+    from companion.demo import DemoSpec, landed_safely, plot_demo, run_demo
+
+    try:
+        vehicle = load_profile(profile or bundled_profile_path("s500"))
+        limits = parse_motor_limits(motor_limit or ["2:0.6"])
+        if law not in ("cap", "scale"):
+            raise CompanionError(f"--law must be cap or scale, got {law!r}")
+        if cost not in ("min-time", "min-distance"):
+            raise CompanionError(f"--cost must be min-time or min-distance, got {cost!r}")
+        spec = DemoSpec(motor_limits=limits, law=law, fault_at_s=fault_at, cost=cost, seed=seed, record_path=record)
+        outcome = asyncio.run(run_demo(vehicle, spec))
+    except CompanionError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+    s = outcome.summary
+    if plot is not None:
+        plot_demo(outcome, plot)
+    if json_out == "-":
+        typer.echo(json.dumps(s, indent=2))
+    else:
+        if json_out is not None:
+            Path(json_out).write_text(json.dumps(s, indent=2) + "\n")
+        typer.echo(f"companion demo: {vehicle.name}, start {list(spec.start_enu_m)} m, landing site home\n{_table(s)}")
+    if not landed_safely(s, vehicle.limits.touchdown_speed_mps):
+        raise typer.Exit(1)
