@@ -46,8 +46,10 @@ def _describe(m: MotorReport) -> str:
     times = "".join(
         f", {name} {t:.3f} s" for name, t in (("onset", m.onset_s), ("detected", m.detected_s)) if t is not None
     )
-    return (f"motor {m.motor}: {m.kind}, {e}, interval [{m.e_lower_bound:.3f}, {m.e_upper_bound:.3f}], "
-            f"confidence {m.confidence:.2f}{times}, evidence {'+'.join(m.evidence) or 'none'}")
+    return (
+        f"motor {m.motor}: {m.kind}, {e}, interval [{m.e_lower_bound:.3f}, {m.e_upper_bound:.3f}], "
+        f"confidence {m.confidence:.2f}{times}, evidence {'+'.join(m.evidence) or 'none'}"
+    )
 
 
 def _rows(result: ReplayResult, every_s: float) -> list[DetectionReport]:
@@ -60,12 +62,14 @@ def _rows(result: ReplayResult, every_s: float) -> list[DetectionReport]:
     return rows
 
 
-def _latencies(record: Record, final: DetectionReport) -> dict[int, float | None]:
+def _latencies(record: Record, result: ReplayResult) -> dict[int, float | None]:
+    """First detection of each recorded fault's motor after its onset, relative to that onset."""
     out: dict[int, float | None] = {}
     for f in record.faults:
-        if 1 <= f.motor <= len(final.motors):
-            detected = final.motors[f.motor - 1].detected_s
-            out[f.motor] = None if detected is None else detected - f.t_s
+        if 1 <= f.motor <= len(result.final.motors):
+            detected = (rep.motors[f.motor - 1].detected_s for rep in result.timeline)
+            first = next((d for d in detected if d is not None and d >= f.t_s), None)
+            out[f.motor] = None if first is None else first - f.t_s
     return out
 
 
@@ -89,9 +93,11 @@ def _text(record: Record, result: ReplayResult, rows: list[DetectionReport], pro
     lines += ["", f"detection at {result.final.t_s:.2f} s:"]
     lines += [f"  {_describe(m)}" for m in result.final.motors]
     lines.append("  motor limits estimate: " + " ".join(f"{e:.2f}" for e in result.final.motor_limits_estimate))
-    for motor, latency in _latencies(record, result.final).items():
-        lines.append(f"  motor {motor}: " + ("NOT detected" if latency is None else f"detected {latency:+.3f} s "
-                                             "after the recorded onset"))
+    for motor, latency in _latencies(record, result).items():
+        lines.append(
+            f"  motor {motor}: "
+            + ("NOT detected" if latency is None else f"detected {latency:+.3f} s after the recorded onset")
+        )
     return lines
 
 
@@ -119,7 +125,7 @@ def detect(
             "skipped": rec.skipped,
             "dropped": dict(rec.dropped),
             "truth": [{"t_s": f.t_s, "motor": f.motor, "e": f.e, "law": f.law} for f in rec.faults],
-            "latency_s": {str(k): v for k, v in _latencies(rec, result.final).items()},
+            "latency_s": {str(k): v for k, v in _latencies(rec, result).items()},
             "changes": [{"t_s": c.t_s, "motor": c.motor, "old": c.old, "new": c.new} for c in result.changes],
             "timeline": [r.to_dict() for r in rows],
             "final": result.final.to_dict(),

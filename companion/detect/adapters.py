@@ -109,8 +109,12 @@ class TelemetryAdapter:
                     self.dropped[f"{stream}: out of order"] += 1
                     return False
                 if time_usec < last_us:
-                    logger.warning("%s[%d]: time_usec jumped back %.1f s (autopilot reboot?): restarting",
-                                   stream, index, (last_us - time_usec) * 1e-6)
+                    logger.warning(
+                        "%s[%d]: time_usec jumped back %.1f s (autopilot reboot?): restarting",
+                        stream,
+                        index,
+                        (last_us - time_usec) * 1e-6,
+                    )
             elif t_s <= last_t:
                 self.dropped[f"{stream}: not newer"] += 1
                 return False

@@ -37,13 +37,13 @@ class DetectorConfig:
     bits that mean failure), ``esc_info_debounce`` / ``esc_info_clear`` consecutive reports to set / clear.
 
     outputs-only evidence (diagonal partners' command difference, see :mod:`companion.detect.outputs`):
-    ``outputs_window_s`` integration window, ``outputs_margin`` safety factor on the largest difference a
-    healthy manoeuvre can sustain, ``outputs_min_diff`` floor on the threshold, ``outputs_trim_tau_s``
-    learning time of the vehicle's trim, ``outputs_min_command`` below which the vehicle is not flying,
-    ``outputs_saturation`` command counted as saturated, ``outputs_estimate_tau_s`` averaging time of the
-    estimate,
-    ``outputs_sigma`` its one-sigma uncertainty, ``outputs_clear_s`` balance time needed to clear,
-    ``outputs_max_rate_radps`` rate limit assumed for healthy flight (None: the profile's).
+    ``outputs_window_s`` integration window; ``outputs_margin`` factor on the largest difference a healthy
+    manoeuvre can sustain (already a worst-case bound: aggressive synthetic flight stays below half of it);
+    ``outputs_min_diff`` floor on the threshold; ``outputs_trim_tau_s`` learning time of the vehicle's trim;
+    ``outputs_min_command`` below which the vehicle is not flying; ``outputs_saturation`` command counted as
+    saturated; ``outputs_estimate_tau_s`` averaging time of the estimate and ``outputs_sigma`` its one-sigma
+    uncertainty; ``outputs_clear_s`` balance time needed to clear; ``outputs_max_rate_radps`` rate limit
+    assumed for healthy flight (None: the profile's).
 
     ``history_s``: evidence history kept to estimate the onset. ``use_rpm`` / ``use_outputs`` switch paths.
     """
@@ -70,7 +70,7 @@ class DetectorConfig:
     esc_info_debounce: int = 2
     esc_info_clear: int = 3
     outputs_window_s: float = 1.0
-    outputs_margin: float = 2.0
+    outputs_margin: float = 1.0
     outputs_min_diff: float = 0.1
     outputs_trim_tau_s: float = 10.0
     outputs_min_command: float = 0.15

@@ -12,8 +12,10 @@ Evidence paths (each documented in its module) and how a motor's report combines
    consecutive reports -> **failed**; cleared by ``esc_info_clear`` clean reports.
 2. ``rpm`` (:mod:`companion.detect.rpm`): ESC rpm against the lagged curve -> **degraded** (or **failed** when
    even the interval's top is below ``failed_below``) with a measured e or a latched estimate.
-3. ``outputs`` (:mod:`companion.detect.outputs`): PX4 compensating one motor -> **degraded**, lower confidence;
-   when rpm also trips for the motor it corroborates (confidence combined).
+3. ``outputs`` (:mod:`companion.detect.outputs`): PX4 compensating one motor -> **degraded**, lower confidence,
+   when the motor has no fresh rpm evidence (fresh rpm that fits the curve outranks it: the outputs' inference
+   assumes the vehicle is under attitude control); when rpm also trips for the motor it corroborates
+   (confidence combined).
 4. otherwise **healthy** from whichever path has data; with no data at all, **unknown**.
 
 ``stale``: once ESC telemetry has been seen, a motor with no valid rpm for ``stale_s`` (and all motors when the
@@ -196,8 +198,13 @@ class MotorDetector:
                 h.first_bad_s = sample.t_s if h.bad_run == 1 else h.first_bad_s
                 if not h.failed and h.bad_run >= cfg.esc_info_debounce:
                     h.failed, h.failed_s = True, sample.t_s
-                    logger.warning("motor %d: ESC reports failure at %.3f s (online=%s, flags=0x%x)",
-                                   i + 1, sample.t_s, online, flags)
+                    logger.warning(
+                        "motor %d: ESC reports failure at %.3f s (online=%s, flags=0x%x)",
+                        i + 1,
+                        sample.t_s,
+                        online,
+                        flags,
+                    )
             else:
                 h.bad_run, h.good_run = 0, h.good_run + 1
                 if h.failed and h.good_run >= cfg.esc_info_clear:
@@ -218,18 +225,26 @@ class MotorDetector:
         rv = self._rpm.view(i)
         ov = self._outputs.view(i)
         h = self._esc[i]
+        rpm_stale = self._esc_seen and now_s - self._last_rpm_s[i] > cfg.stale_s
         if h.failed:
             r = _from_rpm(i, rv, "failed") if rv.state == "degraded" else _blank(i, "failed")
-            r = replace(r, confidence=_ESC_INFO_CONFIDENCE, onset_s=h.first_bad_s, detected_s=h.failed_s,
-                      evidence=(*r.evidence, "esc_info"))
+            r = replace(
+                r,
+                confidence=_ESC_INFO_CONFIDENCE,
+                onset_s=h.first_bad_s,
+                detected_s=h.failed_s,
+                evidence=(*r.evidence, "esc_info"),
+            )
         elif rv.state == "degraded":
             assert rv.estimate is not None
             kind: MotorKind = "failed" if rv.estimate.hi < cfg.failed_below else "degraded"
             r = _from_rpm(i, rv, kind)
             if ov.state == "degraded":
-                r = replace(r, confidence=1.0 - (1.0 - rv.confidence) * (1.0 - ov.confidence),
-                          evidence=("rpm", "outputs"))
-        elif ov.state == "degraded":
+                r = replace(
+                    r, confidence=1.0 - (1.0 - rv.confidence) * (1.0 - ov.confidence), evidence=("rpm", "outputs")
+                )
+        elif ov.state == "degraded" and (rv.state == "none" or rpm_stale):
+            # fresh rpm that fits the curve outranks the outputs' inference (which assumes attitude control)
             r = _from_outputs(i, ov, cfg)
         elif rv.state == "healthy":
             r = _from_rpm(i, rv, "healthy")
@@ -239,7 +254,6 @@ class MotorDetector:
             r = _from_outputs(i, ov, cfg)
         else:
             r = _blank(i, "unknown")
-        rpm_stale = self._esc_seen and now_s - self._last_rpm_s[i] > cfg.stale_s
         if rpm_stale or outputs_stale:
             if r.kind == "healthy":
                 r = replace(r, kind="unknown", confidence=0.0)
@@ -276,8 +290,9 @@ def _from_outputs(i: int, ov: OutputsView, cfg: DetectorConfig) -> MotorReport:
     if est is None:
         return _blank(i, "unknown")
     if ov.state == "healthy":
-        return MotorReport(i + 1, "healthy", None, est.lo, 1.0, None, "lower_bound", None, ov.confidence,
-                           None, None, ("outputs",))
+        return MotorReport(
+            i + 1, "healthy", None, est.lo, 1.0, None, "lower_bound", None, ov.confidence, None, None, ("outputs",)
+        )
     measured = est.e is not None
     sigma = cfg.outputs_sigma
     lo = max(0.0, est.lo - 2.0 * sigma) if measured else est.lo

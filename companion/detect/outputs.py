@@ -21,14 +21,23 @@ while (next paragraph), so the thrusts (``w(c)^2``, linear in thrust) are averag
 forgetting time ``outputs_estimate_tau_s`` before the balance is solved.
 
 Telling a weak motor from a manoeuvre. In healthy flight the pair's moment only changes the body rate about
-that axis: ``int (f_a - f_b) |p_a| dt = I_axis * delta_omega``, and PX4 limits roll and pitch rates to
-``omega_max`` each (so ``(|u_x| + |u_y|) omega_max`` about a diagonal axis u). Over any window, then,
-``|int (c_a - c_b) dt| <= B = 2 (|u_x| + |u_y|) omega_max I_axis / (|p_a| b (max^2 - idle^2))``
-(S500: 0.124 s). A weak motor's difference persists and its integral grows without bound. The detector trips
-when the difference's mean over ``outputs_window_s`` W, less the learned trim, exceeds
-``max(outputs_min_diff, outputs_margin * B / W)`` (S500: 0.248). Rotor gyroscopic moments and the motor lag let
-the synthetic aggressive flights reach 1.45 B, hence the margin of 2. Latency ~ ``margin * B / d_weak`` after
-PX4 reacts: ~0.4 s at e = 0.6 (difference 0.65), ~0.9 s for a scale of 0.8 (difference 0.27). One sample moves
+that axis, apart from the rotors' gyroscopic moment ``J_T Omega (q, -p)`` (eq. 14, ``Omega = sum s_i w_i``):
+
+    int (f_a - f_b) |p_a| dt = I_axis delta_omega - int J_T Omega (q, -p).u dt
+
+PX4 limits roll and pitch rates to ``omega_max`` each, so ``|delta_omega| <= 2 (|u_x| + |u_y|) omega_max``
+about a diagonal axis u; the body-rate integral about a horizontal axis is the attitude excursion, at most
+``2 tilt_max``. Over any window, then (thrust per unit command ``b (max^2 - idle^2)``):
+
+    |int (c_a - c_b) dt| <= B + G = [2 (|u_x| + |u_y|) omega_max I_axis + 2 tilt_max J_T max|Omega|]
+                                    / (|p_a| b (max^2 - idle^2))
+
+with ``Omega`` taken from the commanded speeds over the window (S500: B = 0.124 s, G ~ 0.05 s in a hard yaw
+manoeuvre; on the X500, with twice the rotor speed, G reaches 2.7 B). A weak motor's difference persists and
+its integral grows without bound. The detector trips when the difference's mean over ``outputs_window_s`` W,
+less the learned trim, exceeds ``max(outputs_min_diff, outputs_margin * (B + G) / W)``; the synthetic
+aggressive flights stay below half of it on both profiles. Latency ~ ``margin (B + G) / d_weak`` after PX4
+reacts: ~0.4 s at e = 0.6 (difference 0.65), ~0.7 s for a scale of 0.8 (difference 0.28). One sample moves
 the mean by at most ``dt / W``, so a glitch cannot trip it.
 
 Trim: a centre of gravity off the middle needs a steady difference ``d0`` in healthy flight too (1 cm is ~0.09
@@ -36,8 +45,10 @@ on the S500). It is learned slowly (``outputs_trim_tau_s``) while the pair looks
 subtracted; the balance then reads ``(e max)^2 = w(c_p)^2 +- span d0``.
 
 Limits: a cap above the speed the flight needs does not show at all (nothing to compensate); two weak motors
-on one diagonal cancel; faults are latched until the weak motor is commanded above its estimated limit while
-balanced (outputs cannot tell a recovered motor from a capped one that is asked for less).
+on one diagonal cancel; while one weak motor is saturated the other pair cannot trip (the vehicle may be
+losing attitude control, and the bound assumes it is not); faults are latched until the weak motor is
+commanded above its estimated limit while balanced (outputs cannot tell a recovered motor from a capped one
+that is asked for less).
 """
 
 from __future__ import annotations
@@ -77,18 +88,18 @@ def diagonal_pairs(vehicle: Vehicle) -> list[tuple[int, int]]:
     return pairs
 
 
-def pair_threshold(vehicle: Vehicle, config: DetectorConfig, a: int) -> float:
-    """Mean command difference a healthy manoeuvre cannot sustain over the window (see module doc)."""
+def pair_bounds(vehicle: Vehicle, config: DetectorConfig, a: int) -> tuple[float, float]:
+    """``(B, G / max|Omega|)`` of the module doc for the pair of motor ``a``: what healthy flight can sustain."""
     x, y = vehicle.motor_xy_flu_m[a]
     arm = math.hypot(x, y)
     ux, uy = y / arm, -x / arm
     inertia = ux * ux * vehicle.inertia_kgm2[0] + uy * uy * vehicle.inertia_kgm2[1]
-    # PX4 limits roll and pitch rates separately: about a diagonal axis the rate can reach |ux| + |uy| times it
-    rate = (abs(ux) + abs(uy)) * (config.outputs_max_rate_radps or vehicle.limits.max_body_rate_radps)
+    rate = config.outputs_max_rate_radps or vehicle.limits.max_body_rate_radps
     # thrust per unit command at c = 0.5 is b (max^2 - idle^2) for any THR_MDL_FAC
-    newton_per_command = vehicle.thrust_coeff * (vehicle.max_rpm**2 - vehicle.idle_rpm**2)
-    bound = 2.0 * rate * inertia / (arm * newton_per_command)
-    return max(config.outputs_min_diff, float(config.outputs_margin * bound / config.outputs_window_s))
+    moment_per_command = arm * vehicle.thrust_coeff * (vehicle.max_rpm**2 - vehicle.idle_rpm**2)
+    bound = 2.0 * (abs(ux) + abs(uy)) * rate * inertia / moment_per_command
+    gyro = 2.0 * vehicle.limits.max_tilt_rad * vehicle.rotor_inertia_kgm2 / moment_per_command
+    return float(bound), float(gyro)
 
 
 @dataclass(frozen=True)
@@ -112,7 +123,8 @@ class OutputsView:
 class _Pair:
     a: int
     b: int
-    threshold: float
+    bound_s: float  # B
+    gyro_s_per_radps: float  # G per rad/s of max|Omega|
     history: deque[tuple[float, float, float]]  # (t, dt, c_a - c_b) segments for the onset
     trim: float = 0.0
     weak: int | None = None
@@ -131,12 +143,11 @@ class OutputsEvidence:
         self.vehicle = vehicle
         self.config = config
         self.n = n_motors
-        self.pairs = [
-            _Pair(a, b, pair_threshold(vehicle, config, a), deque()) for a, b in diagonal_pairs(vehicle)
-        ]
+        self.pairs = [_Pair(a, b, *pair_bounds(vehicle, config, a), deque()) for a, b in diagonal_pairs(vehicle)]
         self.span = vehicle.max_rpm**2 - vehicle.idle_rpm**2
-        # (t_end, dt, held commands, their w(c)^2): the last outputs_window_s
-        self.segments: deque[tuple[float, float, FloatArray, FloatArray]] = deque()
+        # (t_end, dt, held commands, their w(c)^2, |Omega| [rad/s]): the last outputs_window_s
+        self.segments: deque[tuple[float, float, FloatArray, FloatArray, float]] = deque()
+        self.rpm_to_radps = self.vehicle.yaw_sign * (2.0 * math.pi / 60.0)
         self.sum = np.zeros(n_motors)
         self.total_s = 0.0
         self.flying_s = 0.0
@@ -164,42 +175,65 @@ class OutputsEvidence:
         t_prev, c_prev = self.last
         dt = t - t_prev
         self.last = (t, c)
-        rpm2 = rpm_from_command(c_prev, self.vehicle) ** 2
-        self.segments.append((t, dt, c_prev, rpm2))
+        speeds = rpm_from_command(c_prev, self.vehicle)
+        rpm2 = speeds**2
+        self.segments.append((t, dt, c_prev, rpm2, abs(float(speeds @ self.rpm_to_radps))))
         self.sum += c_prev * dt
         self.total_s += dt
         while self.segments and self.segments[0][0] <= t - cfg.outputs_window_s:
-            _, dt_old, c_old, _ = self.segments.popleft()
+            _, dt_old, c_old, _, _ = self.segments.popleft()
             self.sum -= c_old * dt_old
             self.total_s -= dt_old
         mean = self.sum / self.total_s
         if self.total_s < 0.8 * cfg.outputs_window_s or mean.mean() < cfg.outputs_min_command:
             return
         self.flying_s += dt
+        omega_max = max(seg[4] for seg in self.segments)
+        # a saturated weak motor leaves too little roll/pitch authority for the bound to hold on the other pair
+        saturated = any(p.latched is not None and p.latched.saturated for p in self.pairs)
         for p in self.pairs:
-            self._step(p, t, dt, c_prev, rpm2, mean)
+            threshold = max(
+                cfg.outputs_min_diff,
+                cfg.outputs_margin * (p.bound_s + p.gyro_s_per_radps * omega_max) / cfg.outputs_window_s,
+            )
+            self._step(p, t, dt, c_prev, rpm2, mean, threshold, may_trip=not saturated)
 
-    def _step(self, p: _Pair, t: float, dt: float, c_prev: FloatArray, rpm2: FloatArray, mean: FloatArray) -> None:
+    def _step(
+        self,
+        p: _Pair,
+        t: float,
+        dt: float,
+        c_prev: FloatArray,
+        rpm2: FloatArray,
+        mean: FloatArray,
+        threshold: float,
+        may_trip: bool,
+    ) -> None:
         cfg = self.config
         p.history.append((t, dt, float(c_prev[p.a] - c_prev[p.b])))
         while p.history and t - p.history[0][0] > cfg.history_s:
             p.history.popleft()
         dev = float(mean[p.a] - mean[p.b]) - p.trim
-        balanced = abs(dev) < 0.5 * p.threshold
+        balanced = abs(dev) < 0.5 * threshold
         if p.weak is None:
             if balanced:  # running mean at first, then forgetting: learns the trim during the first hover
                 p.trim += dt / min(cfg.outputs_trim_tau_s, self.flying_s) * dev
-            elif abs(dev) > p.threshold:
+            elif abs(dev) > threshold and may_trip:
                 p.weak = p.a if dev > 0 else p.b
                 p.detected_s = t
-                p.onset_s = self._onset(p, 1.0 if dev > 0 else -1.0)
+                p.onset_s = self._onset(p, 1.0 if dev > 0 else -1.0, threshold)
                 p.acc_s, p.acc_rpm2, p.acc_sat_s = 0.0, (0.0, 0.0), 0.0
-                for t_end, dt_k, c_k, rpm2_k in self.segments:
+                for t_end, dt_k, c_k, rpm2_k, _ in self.segments:
                     if t_end > p.onset_s:
                         self._accumulate(p, dt_k, c_k, rpm2_k)
                 p.latched = self._estimate(p)
-                logger.info("motor %d: outputs evidence trips at %.3f s (difference %.3f, threshold %.3f)",
-                            p.weak + 1, t, dev, p.threshold)
+                logger.info(
+                    "motor %d: outputs evidence trips at %.3f s (difference %.3f, threshold %.3f)",
+                    p.weak + 1,
+                    t,
+                    dev,
+                    threshold,
+                )
             return
         if not balanced:
             self._accumulate(p, dt, c_prev, rpm2)
@@ -216,9 +250,9 @@ class OutputsEvidence:
             logger.info("motor %d: outputs evidence clears at %.3f s", p.weak + 1, t)
             p.weak = p.latched = p.onset_s = p.detected_s = p.balanced_since = None
 
-    def _onset(self, p: _Pair, sign: float) -> float:
+    def _onset(self, p: _Pair, sign: float, threshold: float) -> float:
         times = np.array([h[0] - h[1] for h in p.history])  # segment starts: the command changed there
-        excess = np.array([(sign * (h[2] - p.trim) - p.threshold) * h[1] for h in p.history])
+        excess = np.array([(sign * (h[2] - p.trim) - threshold) * h[1] for h in p.history])
         tail = np.cumsum(excess[::-1])[::-1]
         return float(times[tail.size - 1 - int(np.argmax(tail[::-1]))])
 

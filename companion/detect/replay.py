@@ -126,8 +126,11 @@ def samples_from_records(records: Iterable[JsonRecord], vehicle: Vehicle, source
             skipped += 1
             continue
         if kind == "fault" or scenario == "event":
-            fault = (_truth(rec.get("motor"), rec.get("e"), rec.get("law"), t) if kind == "fault"
-                     else _truth(rec.get("motor"), rec.get("effectiveness"), rec.get("law"), t))
+            fault = (
+                _truth(rec.get("motor"), rec.get("e"), rec.get("law"), t)
+                if kind == "fault"
+                else _truth(rec.get("motor"), rec.get("effectiveness"), rec.get("law"), t)
+            )
             if fault is None:
                 skipped += 1
             else:

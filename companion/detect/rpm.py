@@ -127,9 +127,7 @@ class RpmEvidence:
         self.t_last = np.full(n_motors, math.nan)
         self.running_since = np.full(n_motors, math.nan)
         self.snapshots: deque[_Snapshot] = deque(maxlen=_SNAPSHOTS)
-        self.tracks = [
-            _Track(flags=deque(maxlen=config.debounce_n), history=deque()) for _ in range(n_motors)
-        ]
+        self.tracks = [_Track(flags=deque(maxlen=config.debounce_n), history=deque()) for _ in range(n_motors)]
         self._lag_gain = config.lag_uncertainty_frac + config.timing_jitter_s / vehicle.motor_time_constant_s
 
     # ---- inputs ---------------------------------------------------------------------------------------------
@@ -205,8 +203,9 @@ class RpmEvidence:
                 self.L[i], self.n_eff[i] = row, n_eff
                 tr.state, tr.latched, tr.onset_s, tr.detected_s = "degraded", est, onset, t
                 tr.peak_glr = float(cusum[j])
-                logger.info("motor %d: rpm evidence trips at %.3f s: e=%.3f (%s), onset %.3f s",
-                            i + 1, t, est.e, est.law, onset)
+                logger.info(
+                    "motor %d: rpm evidence trips at %.3f s: e=%.3f (%s), onset %.3f s", i + 1, t, est.e, est.law, onset
+                )
             return
         row = self.L[i]
         est = self.estimate(i)

@@ -6,7 +6,10 @@ Motors and ESCs are indexed from 0 here; reports use PX4's 1-based motor numbers
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)

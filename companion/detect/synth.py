@@ -53,7 +53,7 @@ logger = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-JsonRecord = dict[str, object]
+RecordDict = dict[str, object]  # one line of the replay record format (companion.detect.replay)
 
 # PX4-like loop shapes, as closed-loop bandwidths so that the same cascade flies any profile:
 # MC_ROLL_P = 6.5; MC_ROLLRATE_P/I/D = 0.15/0.2/0.003 on the S500 give ~38 rad/s, I/P = 1.33 /s, D/P = 0.02 s.
@@ -86,8 +86,8 @@ class FlightSpec:
     faults: tuple[Fault, ...] = ()
     arm_s: float = 0.5
     takeoff_s: float = 1.5
-    altitude_m: float = 15.0
-    manoeuvre_start_s: float = 10.0
+    altitude_m: float = 10.0
+    manoeuvre_start_s: float = 6.0
     max_tilt_rad: float = 0.45
     step_interval_s: tuple[float, float] = (0.3, 1.5)
     max_yaw_rate_radps: float = 1.5
@@ -157,9 +157,7 @@ def _authority(vehicle: Vehicle, alloc_norm: FloatArray) -> FloatArray:
     return np.abs(np.diag(moments[1:, :])) / vehicle.inertia_kgm2
 
 
-def simulate_flights(
-    vehicle: Vehicle, specs: Sequence[FlightSpec], rng: np.random.Generator
-) -> list[SimulatedFlight]:
+def simulate_flights(vehicle: Vehicle, specs: Sequence[FlightSpec], rng: np.random.Generator) -> list[SimulatedFlight]:
     """Fly several flights of equal duration and physics rate as one batch."""
     if not specs:
         return []
@@ -299,7 +297,7 @@ def _stream_times(duration_s: float, hz: float, rng: np.random.Generator) -> Flo
 
 def telemetry_records(
     flight: SimulatedFlight, vehicle: Vehicle, telemetry: TelemetrySpec, rng: np.random.Generator
-) -> list[JsonRecord]:
+) -> list[RecordDict]:
     """The flight as the companion would receive it, in the replay record format, sorted by ``t_s``.
 
     Record shapes are those documented in :mod:`companion.detect.replay` (MAVLink field names, PWM outputs,
@@ -307,7 +305,7 @@ def telemetry_records(
     """
     dt = flight.t_s[1] - flight.t_s[0]
     duration = float(flight.t_s[-1] + dt)
-    records: list[JsonRecord] = []
+    records: list[RecordDict] = []
 
     def at(times: FloatArray) -> npt.NDArray[np.intp]:
         idx: npt.NDArray[np.intp] = np.minimum((times / dt).astype(np.intp), flight.t_s.size - 1)
@@ -371,14 +369,12 @@ def telemetry_records(
     return sorted(records, key=_record_time)
 
 
-def _record_time(record: JsonRecord) -> float:
+def _record_time(record: RecordDict) -> float:
     t = record["t_s"]
     assert isinstance(t, float)
     return t
 
 
-def observe(
-    flight: SimulatedFlight, vehicle: Vehicle, telemetry: TelemetrySpec, rng: np.random.Generator
-) -> Record:
+def observe(flight: SimulatedFlight, vehicle: Vehicle, telemetry: TelemetrySpec, rng: np.random.Generator) -> Record:
     """The flight's telemetry, through the same adapters as live data, as a replayable record."""
     return samples_from_records(telemetry_records(flight, vehicle, telemetry, rng), vehicle, "<synthetic flight>")

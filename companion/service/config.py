@@ -30,16 +30,19 @@ class PlannerConfig(_Strict):
     algorithm: Literal["mga", "mpso"] = "mga"
     deadline_s: Positive = 0.5
     seed: int = 1
+    thrust_fraction: Annotated[float, Field(ge=0.5, le=1.0, allow_inf_nan=False)] = 0.88  # of the envelope's
 
 
 class DetectionConfig(_Strict):
     act_below_e: Fraction = 0.9  # act when a motor's estimated limit falls below this
     min_confidence: Fraction = 0.6
+    settle_s: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] = 0.4  # max wait for a sharp estimate
+    max_interval: Fraction = 0.08  # an estimate interval narrower than this is sharp enough to plan with
 
 
 class SetpointConfig(_Strict):
     rate_hz: Annotated[float, Field(ge=10.0, le=200.0, allow_inf_nan=False)] = 50.0
-    max_age_s: Positive = 0.25  # own watchdog: a setpoint older than this means the loop stalled
+    max_age_s: Positive = 0.5  # own watchdog: a gap this long means the loop stalled (PX4's COM_OF_LOSS_T is 1 s)
 
 
 class TrackingConfig(_Strict):
@@ -57,6 +60,8 @@ class YawRelaxationConfig(_Strict):
 class SafetyConfig(_Strict):
     fallback: Literal["land", "hold"] = "land"
     min_altitude_to_act_m: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 1.5
+    # below this thrust/weight (degraded envelope) the vehicle lands below instead of flying to a site
+    min_transit_margin: Annotated[float, Field(ge=1.0, le=2.0, allow_inf_nan=False)] = 1.15
 
 
 class LandingSite(_Strict):

@@ -27,7 +27,7 @@ from companion import frames
 from companion.detect import DetectionReport, DetectorConfig, MotorDetector, TelemetryAdapter
 from companion.envelope import Envelope, YawMode, compute_envelope
 from companion.errors import CompanionError, LinkError
-from companion.planner import Plan, PlanRequest, plan_landing, plan_to_dict
+from companion.planner import Plan, PlannerTuning, PlanRequest, plan_landing, plan_to_dict
 from companion.profile import Vehicle
 from companion.service.config import ServiceConfig
 from companion.service.hub import Topic
@@ -66,6 +66,7 @@ class Landing:
     envelope: Envelope
     sampled_at_s: float
     ground_z_m: float  # ENU altitude of the landing surface; the plan ends final_descent_height_m above it
+    thrust_ceiling_n: float  # what the tracker may ask for: the point estimate's envelope, if above the plan's
 
 
 @dataclass
@@ -86,6 +87,7 @@ class ServiceResult:
     setpoint_interval_p50_s: float = math.nan
     setpoint_interval_p99_s: float = math.nan
     replans: int = 0
+    replans_failed: int = 0
     params_restored: bool = True
     max_setpoint_tilt_rad: float = 0.0
 
@@ -95,8 +97,20 @@ def planning_limits(report: DetectionReport) -> tuple[float, ...]:
     return tuple(1.0 if m.kind == "healthy" else min(m.limit_estimate, m.e_lower_bound) for m in report.motors)
 
 
-def _plan_in_worker(vehicle: Vehicle, request: PlanRequest) -> Plan:
-    return plan_landing(vehicle, request)
+def estimated_limits(report: DetectionReport) -> tuple[float, ...]:
+    """The detector's point estimates (the fallback when the conservative limits admit no landing)."""
+    return tuple(m.limit_estimate for m in report.motors)
+
+
+WORSE_BY = 0.05  # a motor estimate must drop this much below the handled one to count as a new fault
+
+
+def worse(new: tuple[float, ...], old: tuple[float, ...]) -> bool:
+    return any(n < o - WORSE_BY for n, o in zip(new, old, strict=True))
+
+
+def _plan_in_worker(vehicle: Vehicle, request: PlanRequest, tuning: PlannerTuning) -> Plan:
+    return plan_landing(vehicle, request, tuning)
 
 
 def _warm_up_worker(vehicle: Vehicle) -> None:
@@ -131,6 +145,7 @@ class CompanionService:
         )
         self._pool = planner_pool
         self._own_pool = planner_pool is None
+
         self.result = ServiceResult()
         self.machine = StateMachine(self.now, self._on_transition)
         self._changed_params: dict[str, float] = {}  # name -> value before we changed it
@@ -247,12 +262,12 @@ class CompanionService:
     async def _main(self, stop: asyncio.Event) -> None:
         await self._preflight()
         self._notifier.ready("monitoring")
-        handled: tuple[float, ...] | None = None
+        handled: tuple[float, ...] = (1.0,) * len(self.vehicle.yaw_sign)
         while not stop.is_set():
             report = await self._monitor(stop, handled)
             if report is None:
                 return
-            handled = report.motor_limits_estimate
+            handled = planning_limits(report)
             try:
                 finished = await self._act(report, stop)
             except FallbackError as fb:
@@ -298,11 +313,11 @@ class CompanionService:
                 and m.limit_estimate < c.act_below_e and m.confidence >= c.min_confidence]
         return report if weak else None
 
-    async def _monitor(self, stop: asyncio.Event, handled: tuple[float, ...] | None) -> DetectionReport | None:
-        """Wait for an airborne vehicle with a fault worth acting on (not one already handled)."""
+    async def _monitor(self, stop: asyncio.Event, handled: tuple[float, ...]) -> DetectionReport | None:
+        """Wait for an airborne vehicle with a fault worth acting on (worse than one already handled)."""
         while not stop.is_set():
             report = self._acting_report() if self._airborne() else None
-            if report is not None and report.motor_limits_estimate != handled:
+            if report is not None and worse(planning_limits(report), handled):
                 self.result.report = report
                 self.result.detected_s = self.now()
                 self._record.write("report", self.now(), report=report.to_dict())
@@ -321,6 +336,11 @@ class CompanionService:
         decision = self._yaw_decision(limits)
         if not self.cfg.dry_run:
             await self._relax_yaw(decision)
+        report = await self._settled_report(report)
+        limits = planning_limits(report)
+        decision = self._yaw_decision(limits)
+        if not self.cfg.dry_run:
+            await self._relax_yaw(decision)
         self.result.yaw_level = decision.level.value
         self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
         landing = await self._plan(limits, decision)
@@ -332,6 +352,24 @@ class CompanionService:
         self.machine.go(State.ENGAGE, f"plan to {plan.request.target_m} in {plan.landing_time_s:.1f} s")
         await self._fly(landing, decision, stop)
         return True
+
+    async def _settled_report(self, report: DetectionReport) -> DetectionReport:
+        """Give the estimate a moment to narrow: at the trip a slowing rotor fits several hypotheses.
+
+        Waits at most ``detection.settle_s`` (the vehicle may be sinking) for every weak motor's interval to be
+        narrower than ``detection.max_interval``; the conservative end of the latest interval is planned with.
+        """
+        c = self.cfg.detection
+        deadline = self._clock() + c.settle_s
+        while True:
+            weak = [m for m in report.motors if m.kind != "healthy"]
+            if all(m.e_upper_bound - m.e_lower_bound <= c.max_interval for m in weak) or self._clock() >= deadline:
+                break
+            await asyncio.sleep(TICK_S / 2)
+            report = self._detector.report(self.now())
+        self.result.report = report
+        self._record.write("report", self.now(), report=report.to_dict())
+        return report
 
     def _yaw_decision(self, limits: tuple[float, ...]) -> YawDecision:
         if not self.cfg.yaw_relaxation.enabled:
@@ -377,23 +415,41 @@ class CompanionService:
         return (float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])), yaw_enu
 
     async def _plan(self, limits: tuple[float, ...], decision: YawDecision) -> Landing:
+        """Plan with the conservative limits, else with the point estimates if those differ and can land."""
+        estimate = estimated_limits(self.result.report) if self.result.report is not None else limits
+        estimate = tuple(min(max(a, b), 1.0) for a, b in zip(estimate, limits, strict=True))
+        try:
+            return await self._plan_with(limits, decision, estimate)
+        except FallbackError:
+            if estimate == limits:
+                raise
+            log.warning("no landing with the conservative limits %s; planning with the estimates %s", limits, estimate)
+            return await self._plan_with(estimate, decision, estimate)
+
+    async def _plan_with(
+        self, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...]
+    ) -> Landing:
         """Plan to the best-ranked sites (at most three) in the worker process; keep the cheapest feasible."""
         yaw_mode: YawMode = "held" if decision.level is YawLevel.NONE else "relaxed"
         envelope = compute_envelope(self.vehicle, limits, yaw_mode)
+        ceiling = max(envelope.max_thrust_n, compute_envelope(self.vehicle, estimate, yaw_mode).max_thrust_n)
         kin = self.hub.kinematics.value
         if kin is None:
             raise FallbackError("no position estimate to plan from")
-        sites = rank_sites(
-            resolve_sites(self.cfg.landing_sites, self._home_lat_lon), kin.position_ned_m, self.cfg.planner.cost,
-            envelope, self.vehicle,
-        )
+        configured = resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
+        if envelope.thrust_margin < self.cfg.safety.min_transit_margin:
+            # Too little thrust beyond hover to tilt, brake and keep attitude authority on a transit: land below.
+            log.warning("thrust margin %.2f < %.2f: landing below instead of at a configured site",
+                        envelope.thrust_margin, self.cfg.safety.min_transit_margin)
+            configured = []
+        sites = rank_sites(configured, kin.position_ned_m, self.cfg.planner.cost, envelope, self.vehicle)
         best: Landing | None = None
         t_start = self._clock()
         for site in sites[:3]:
             sampled_at = self.now()
-            plan = await self._plan_to(site, limits, yaw_mode)
+            plan = await self._plan_to(site, limits, yaw_mode, envelope)
             if plan.feasible and (best is None or plan.cost < best.plan.cost):
-                best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2])
+                best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2], ceiling)
             if best is not None and self._clock() - t_start > self.cfg.planner.deadline_s:
                 break
         self.result.planning_time_s = self._clock() - t_start
@@ -403,7 +459,14 @@ class CompanionService:
         self._record.write("plan", self.now(), plan=plan_to_dict(best.plan))
         return best
 
-    async def _plan_to(self, site: Site, limits: tuple[float, ...], yaw_mode: YawMode) -> Plan:
+    def _tuning(self, envelope: Envelope) -> PlannerTuning:
+        """The tracker needs thrust beyond the plan's to correct drift (and, with yaw torque, to keep the healthy
+        pair out of saturation): plans use ``planner.thrust_fraction`` of the envelope's thrust, or as much more
+        (up to the planner's own 95 %) as it takes to keep 5 % above hover on a marginal vehicle."""
+        need = 1.05 * self.vehicle.weight_n / max(envelope.max_thrust_n, 1e-9)
+        return PlannerTuning(thrust_margin=min(0.95, max(self.cfg.planner.thrust_fraction, need)))
+
+    async def _plan_to(self, site: Site, limits: tuple[float, ...], yaw_mode: YawMode, envelope: Envelope) -> Plan:
         start, velocity, yaw = self._state_enu()
         target = frames.ned_to_enu(site.position_ned_m)
         # the plan ends above the site; the tracker flies the last metres slowly (PX4's EKF is noisy there)
@@ -417,10 +480,11 @@ class CompanionService:
             yaw_mode=yaw_mode,
             seed=self.cfg.planner.seed, deadline_s=self.cfg.planner.deadline_s,
         )
+        tuning = self._tuning(envelope)
         loop = asyncio.get_running_loop()
         try:
             async with asyncio.timeout(self.cfg.planner.deadline_s + 2.0):
-                plan = await loop.run_in_executor(self._pool, _plan_in_worker, self.vehicle, request)
+                plan = await loop.run_in_executor(self._pool, _plan_in_worker, self.vehicle, request, tuning)
         except TimeoutError:
             raise FallbackError(f"planner missed its deadline ({self.cfg.planner.deadline_s} s)") from None
         log.info("plan to %s: feasible=%s cost=%.2f (%d evaluations)", site.name, plan.feasible, plan.cost,
@@ -507,6 +571,7 @@ class CompanionService:
                     log.error("replan failed (%s): continuing the current plan within the new envelope", exc)
                     self._record.write("event", self.now(), what="replan_failed", reason=str(exc))
                     flight.limit_envelope(compute_envelope(self.vehicle, flight.limits, flight.yaw_mode))
+                    self.result.replans_failed += 1
                 elif exc is not None:
                     raise exc
                 else:
@@ -516,11 +581,16 @@ class CompanionService:
             await asyncio.sleep(TICK_S)
 
     def _new_fault(self, limits: tuple[float, ...]) -> tuple[float, ...] | None:
+        """Limits worse than those flown with, once the estimate behind them is sharp; else None."""
         report = self._acting_report()
         if report is None:
             return None
+        if any(m.e_upper_bound - m.e_lower_bound > self.cfg.detection.max_interval
+               for m in report.motors if m.kind != "healthy"):
+            return None
         new = planning_limits(report)
-        if any(n < old - 0.05 for n, old in zip(new, limits, strict=True)):
+        if worse(new, limits):
+            self.result.report = report
             merged = tuple(min(n, old) for n, old in zip(new, limits, strict=True))
             self._record.write("report", self.now(), report=report.to_dict())
             return merged
@@ -588,15 +658,17 @@ class _Flight:
         ref = Reference.from_states(tr.t_s, tr.position_m, tr.velocity_mps, tr.euler_rad, tr.thrust_n,
                                     self._svc.vehicle)
         hover = hover_thrust if hover_thrust is not None else self._tracker.hover_thrust
-        self._tracker = Tracker(
-            self._svc.vehicle, landing.envelope, ref, hover, self._svc._gains, ground_z_m=landing.ground_z_m
-        )
-        self.ground_z_m = landing.ground_z_m
-        self._plan_t0 = landing.sampled_at_s
         self._sizer = None
         if self.decision.level is YawLevel.TORQUE:
             weak = int(np.argmin(self.limits)) + 1
             self._sizer = YawTorqueSizer(self._svc.vehicle, weak, float(min(self.limits)))
+        self._tracker = Tracker(
+            self._svc.vehicle, landing.envelope, ref, hover, self._svc._gains, ground_z_m=landing.ground_z_m,
+            max_thrust_n=landing.thrust_ceiling_n,
+            max_thrust_norm=1.0 if self._sizer is None else self._sizer.max_collective,
+        )
+        self.ground_z_m = landing.ground_z_m
+        self._plan_t0 = landing.sampled_at_s
 
     @property
     def yaw_mode(self) -> YawMode:

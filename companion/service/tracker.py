@@ -117,14 +117,21 @@ class Tracker:
     def __init__(
         self, vehicle: Vehicle, envelope: Envelope, reference: Reference, hover_thrust: float,
         gains: TrackerGains | None = None, min_thrust: float = 0.05, ground_z_m: float | None = None,
+        max_thrust_n: float | None = None, max_thrust_norm: float = 1.0,
     ) -> None:
         self._v = vehicle
         self._env = envelope
         self._ref = reference
         self._g = gains or TrackerGains()
         self._hover = float(np.clip(hover_thrust, 0.1, 0.9))
+        self._hover_bounds = (max(0.1, 0.7 * self._hover), min(0.9, 1.3 * self._hover))
         self._min_thrust = min_thrust
         self._ground_z = ground_z_m  # None: hold the reference's end point instead of landing
+        # vertical ceiling: the envelope of the detector's point estimate may be above the (conservative) plan's
+        self._max_thrust_n = max(envelope.max_thrust_n, max_thrust_n or 0.0)
+        # With a yaw-torque command, a collective command above the envelope's (in PX4's normalized units) would
+        # eat the torque's headroom on the healthy pair and saturate the weak motor again: a hard ceiling.
+        self._max_thrust_norm = max_thrust_norm
         self._descent_z: float | None = None  # final-descent reference altitude (ENU z)
         self._last_t: float | None = None
 
@@ -135,6 +142,7 @@ class Tracker:
     def set_envelope(self, envelope: Envelope) -> None:
         """Clamp to a new envelope from now on (a motor got weaker and no new plan exists)."""
         self._env = envelope
+        self._max_thrust_n = min(self._max_thrust_n, max(envelope.max_thrust_n, self._v.weight_n))
 
     def _reference(self, t_s: float, dt_s: float) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
         p, v, a = self._ref.sample(t_s)
@@ -171,16 +179,21 @@ class Tracker:
         kd = np.array([g.kd_horizontal, g.kd_horizontal, g.kd_vertical])
         a_cmd = a_ref + kp * e_p + kd * e_v
 
-        # hover-thrust estimate: a steady vertical speed error means the thrust scale is off
-        self._hover = float(np.clip(self._hover + g.hover_gain * (e_v[2] + 0.3 * e_p[2]) * dt, 0.1, 0.9))
-
-        a_cmd = self._clamp(a_cmd)
-        acc_ned = frames.enu_to_ned(a_cmd)
+        a_clamped = self._clamp(a_cmd)
+        acc_ned = frames.enu_to_ned(a_clamped)
         roll, pitch, thrust_n = frames.attitude_from_acceleration_ned(
             acc_ned, yaw_ned_rad, self._v.mass_kg, self._v.gravity_mps2
         )
-        thrust = float(frames.thrust_n_to_normalized(thrust_n, self._hover, self._v.weight_n))
-        thrust = float(np.clip(thrust, self._min_thrust, 1.0))
+        raw = float(frames.thrust_n_to_normalized(thrust_n, self._hover, self._v.weight_n))
+        thrust = float(np.clip(raw, self._min_thrust, self._max_thrust_norm))
+
+        # Hover-thrust estimate: a steady vertical speed error means the thrust scale is off. Anti-windup: no
+        # raising it while the demand is clipped (a vehicle that cannot climb says nothing about the scale), and
+        # it stays within 30 % of the initial value (PX4's MPC_THR_HOVER).
+        correction = g.hover_gain * (e_v[2] + 0.3 * e_p[2]) * dt
+        saturated = a_clamped[2] < a_cmd[2] - 1e-9 or raw > self._max_thrust_norm
+        if not (saturated and correction > 0):
+            self._hover = float(np.clip(self._hover + correction, *self._hover_bounds))
         sp = AttitudeSetpoint(float(roll), float(pitch), float(frames.wrap_angle(yaw_ned_rad)), thrust)
         status = TrackingStatus(
             position_error_m=float(np.linalg.norm(e_p)),
@@ -194,7 +207,7 @@ class Tracker:
     def _clamp(self, a: FloatArray) -> FloatArray:
         """Vertical first: keep thrust within the envelope, then limit tilt and the horizontal share."""
         m, grav = self._v.mass_kg, self._v.gravity_mps2
-        t_max = self._g.thrust_margin * self._env.max_thrust_n
+        t_max = self._g.thrust_margin * self._max_thrust_n
         az_max = t_max / m - grav
         az = float(np.clip(a[2], -self._g.max_descent_accel_mps2, az_max))
         lift = grav + az  # required vertical specific force

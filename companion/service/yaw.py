@@ -72,32 +72,45 @@ def normalized_allocation(vehicle: Vehicle) -> FloatArray:
     return alloc
 
 
-def zero_feedback_max_thrust_n(vehicle: Vehicle, motor_limits: npt.ArrayLike, iterations: int = 60) -> float:
+def _zero_feedback_thrust(
+    commands: FloatArray, alloc: FloatArray, cap: FloatArray, iterations: int
+) -> tuple[FloatArray, FloatArray]:
+    """Physical thrust fractions (sum per command) and whether roll/pitch balance was reached."""
+    rp = np.zeros((commands.size, 2))
+    zeros = np.zeros_like(commands)
+    for _ in range(iterations):
+        u = desaturate(np.stack([commands, rp[:, 0], rp[:, 1], zeros], axis=-1), alloc, 0.0, 1.0)
+        # physical roll/pitch moments in the normalized frame (columns are +-1 patterns)
+        moment = np.minimum(u, cap) @ alloc[:, [U.ROLL, U.PITCH]] / 4.0
+        rp = rp - moment  # unit gain: one-step convergence while no motor is saturated
+    f = np.minimum(desaturate(np.stack([commands, rp[:, 0], rp[:, 1], zeros], axis=-1), alloc, 0.0, 1.0), cap)
+    balanced = np.abs(f @ alloc[:, [U.ROLL, U.PITCH]] / 4.0).max(axis=1) < 1e-5
+    return f.sum(axis=1), balanced
+
+
+def zero_feedback_max_thrust_n(vehicle: Vehicle, motor_limits: npt.ArrayLike, iterations: int = 20) -> float:
     """Collective thrust PX4 can hold level with zero yaw feedback and an allocator unaware of the caps.
 
     For each collective command the attitude loop's integrators settle roll/pitch commands that balance the
     *physical* moments (the weak motor gives ``min(command, e^2)`` of its thrust); the answer is the largest
-    physical thrust over commands whose balance is reached. Solved by iterating that integrator for a grid of
-    commands at once.
+    physical thrust over commands whose balance is reached. Solved by iterating that integrator for a coarse
+    grid of commands at once, then for a fine grid around the best one.
     """
     e = check_motor_limits(motor_limits)
     alloc = normalized_allocation(vehicle)
     cap = e**2  # thrust fraction available per motor (command ~ thrust with THR_MDL_FAC = 0)
-    commands = np.linspace(0.2, 1.0, 801)
-    rp = np.zeros((commands.size, 2))
-    for _ in range(iterations):
-        control = np.stack([commands, rp[:, 0], rp[:, 1], np.zeros_like(commands)], axis=-1)
-        u = desaturate(control, alloc, 0.0, 1.0)
-        f = np.minimum(u, cap)
-        # physical roll/pitch moments in the normalized frame (columns are +-1 patterns)
-        moment = f @ alloc[:, [U.ROLL, U.PITCH]] / 4.0
-        rp = rp - moment  # unit gain: one-step convergence while no motor is saturated
-    control = np.stack([commands, rp[:, 0], rp[:, 1], np.zeros_like(commands)], axis=-1)
-    f = np.minimum(desaturate(control, alloc, 0.0, 1.0), cap)
-    balanced = np.abs(f @ alloc[:, [U.ROLL, U.PITCH]] / 4.0).max(axis=1) < 1e-5
-    if not balanced.any():
-        return 0.0
-    return float((f.sum(axis=1)[balanced]).max() * vehicle.max_motor_thrust_n)
+    best = 0.0
+    lo, hi = 0.2, 1.0
+    for _ in range(3):  # coarse grid, then two refinements around the best balanced command
+        commands = np.linspace(lo, hi, 21)
+        total, balanced = _zero_feedback_thrust(commands, alloc, cap, iterations)
+        if not balanced.any():
+            break
+        i = int(np.argmax(np.where(balanced, total, -np.inf)))
+        best = max(best, float(total[i]))
+        step = commands[1] - commands[0]
+        lo, hi = max(0.0, commands[i] - step), min(1.0, commands[i] + step)
+    return best * vehicle.max_motor_thrust_n
 
 
 @dataclass(frozen=True)
@@ -126,12 +139,14 @@ class YawTorqueSizer:
 
     ``T`` is the collective command; with thrust linear in command the weak motor gives ``e^2`` at most, and a
     yaw torque of ``T - e^2`` moves its diagonal pair's load onto the healthy pair (derivation in
-    ``docs/service.md``). The bound keeps the healthy pair out of saturation: their command is ``T + |Y|``.
+    ``docs/service.md``). The healthy pair then runs at ``T + |Y| = 2 T - e^2 + margin``; it must stay below
+    ``top`` so PX4's allocator keeps roll/pitch authority (at saturation it cuts the collective thrust). Hence
+    the collective ceiling :attr:`max_collective` that the tracker must respect in this mode.
     """
 
     def __init__(
         self, vehicle: Vehicle, weak_motor: int, limit_e: float, margin: float = 0.03,
-        max_torque: float = 0.7, rate_per_s: float = 0.6,
+        max_torque: float = 0.7, rate_per_s: float = 1.5, top: float = 0.97,
     ) -> None:
         if not 1 <= weak_motor <= len(vehicle.yaw_sign):
             raise InputError(f"weak motor must be 1..{len(vehicle.yaw_sign)}, got {weak_motor}")
@@ -141,10 +156,16 @@ class YawTorqueSizer:
         self._margin = margin
         self._max = max_torque
         self._rate = rate_per_s
+        self._top = top
         self._value = 0.0
 
+    @property
+    def max_collective(self) -> float:
+        """The largest useful collective command: above it the healthy pair loses its control headroom."""
+        return (self._top + self._cap - self._margin) / 2.0
+
     def update(self, thrust_command: float, dt_s: float) -> float:
-        magnitude = min(max(thrust_command - self._cap + self._margin, 0.0), self._max, 0.98 - thrust_command)
+        magnitude = min(max(thrust_command - self._cap + self._margin, 0.0), self._max, self._top - thrust_command)
         target = self._sign * max(magnitude, 0.0)
         step = self._rate * max(dt_s, 0.0)
         self._value += min(max(target - self._value, -step), step)

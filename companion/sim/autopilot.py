@@ -260,6 +260,16 @@ class FakeAutopilot:
     def set_param(self, name: str, value: float) -> float:
         return self.params.set(name, value)
 
+    def set_link(self, up: bool) -> None:
+        """Cut (False) or restore (True) the MAVLink link: datagrams in both directions are lost while cut."""
+        if self.endpoint.link_up != up:
+            self.endpoint.link_up = up
+            self._emit(self.sim_time_s, "link", {"up": up})
+
+    def pilot_mode(self, mode: FlightMode) -> None:
+        """Switch mode as the pilot's RC would (the companion is not asked)."""
+        self.commander.pilot_mode(mode, self.sim_time_s)
+
     def set_motor_limit(self, motor: int, effectiveness: float, law: DegradationLaw = "cap") -> None:
         """Degrade motor ``motor`` (1-based) now; same as setting SIM_MOTn_EFF / SIM_MOTn_LAW."""
         if not 1 <= motor <= self.airframe.n_motors:

@@ -182,6 +182,8 @@ class Commander:
         return ACCEPTED
 
     def request_mode(self, mode: FlightMode, now: float) -> int:
+        if mode is FlightMode.OFFBOARD and self._p("SIM_OFFB_REJECT") >= 1.0:
+            return DENIED
         if mode is FlightMode.OFFBOARD and not self.offboard_fresh(now):
             return TEMPORARILY_REJECTED
         if mode is FlightMode.TAKEOFF:
@@ -189,6 +191,10 @@ class Commander:
         if mode is not self.mode:
             self._set_mode(mode, now, self._last_est, "command")
         return ACCEPTED
+
+    def pilot_mode(self, mode: FlightMode, now: float) -> None:
+        """A mode switch from the pilot's RC: it always wins, whatever the companion streams."""
+        self._set_mode(mode, now, self._last_est, "pilot")
 
     def set_offboard(self, sp: OffboardSetpoint) -> None:
         self.offboard = sp

@@ -58,6 +58,7 @@ class UdpEndpoint:
         self.tx = self.mavlink.MAVLink(_Writer(self), srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self._rx = self.mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self._rx.robust_parsing = True
+        self.link_up = True  # False: every datagram in and out is lost (a cut radio or cable)
         self.rx_packets = 0
         self.rx_errors = 0
         self.handler_errors = 0
@@ -89,7 +90,7 @@ class UdpEndpoint:
 
     def send_bytes(self, data: bytes) -> None:
         t = self._transport
-        if t is None:
+        if t is None or not self.link_up:
             return
         for addr in self.destinations:
             t.sendto(data, addr)
@@ -102,6 +103,8 @@ class UdpEndpoint:
         self.tx.send(msg)
 
     def on_datagram(self, data: bytes, addr: Address) -> None:
+        if not self.link_up:
+            return
         self.peer = addr
         rx = self._rx
         # fresh parser state per datagram: UDP carries whole packets

@@ -122,6 +122,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     *(_f(f"SIM_MOT{i}_EFF", 1.0, f"motor {i} effectiveness: fraction of max rotor speed") for i in range(1, 5)),
     *(_i(f"SIM_MOT{i}_LAW", 0, f"motor {i} degradation law: 0 cap, 1 scale") for i in range(1, 5)),
     _f("SIM_MOT_SLOW_EFF", 0.6, "effectiveness applied by MAV_CMD_INJECT_FAILURE motor 'slow'"),
+    _i("SIM_OFFB_REJECT", 0, "1: refuse every switch to OFFBOARD (DENIED), to test a companion's fallback"),
 )
 
 ParamListener = Callable[[str, float], None]

@@ -114,8 +114,15 @@ def test_esc_status_duplicates_out_of_order_reboot_and_batches(s500: Vehicle) ->
 def test_esc_info_online_bitmask_count_flags_and_temperatures(s500: Vehicle) -> None:
     ad = TelemetryAdapter(s500)
     s = ad.esc_info_json(
-        info_json(index=0, time_usec=1, count=3, info=0b101, failure_flags=[0, 32, None, 0],
-                  error_count=[0, 7], temperature=[3512, 32767, None, 0]),
+        info_json(
+            index=0,
+            time_usec=1,
+            count=3,
+            info=0b101,
+            failure_flags=[0, 32, None, 0],
+            error_count=[0, 7],
+            temperature=[3512, 32767, None, 0],
+        ),
         1.0,
     )
     assert isinstance(s, EscInfoSample)
@@ -152,8 +159,23 @@ _json_values = st.recursive(
     lambda inner: st.lists(inner, max_size=6) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
     max_leaves=12,
 )
-_keys = st.sampled_from(["index", "time_usec", "rpm", "current", "voltage", "count", "info", "failure_flags",
-                         "error_count", "temperature", "active", "actuator", "message_name"])
+_keys = st.sampled_from(
+    [
+        "index",
+        "time_usec",
+        "rpm",
+        "current",
+        "voltage",
+        "count",
+        "info",
+        "failure_flags",
+        "error_count",
+        "temperature",
+        "active",
+        "actuator",
+        "message_name",
+    ]
+)
 
 
 @settings(max_examples=300, deadline=None)

@@ -9,9 +9,9 @@ import pytest
 
 from companion.detect.config import DetectorConfig
 from companion.detect.detector import MotorDetector
-from companion.detect.outputs import diagonal_pairs, pair_threshold
+from companion.detect.outputs import diagonal_pairs, pair_bounds
 from companion.detect.replay import ReplayResult, replay
-from companion.detect.samples import ActuatorSample
+from companion.detect.samples import ActuatorSample, EscSample
 from companion.detect.synth import SimulatedFlight, TelemetrySpec, observe
 from companion.model.motor import command_from_rpm, rpm_from_command
 from companion.profile import Vehicle
@@ -28,8 +28,12 @@ def run(vehicle: Vehicle, flight: SimulatedFlight, seed: int = 1) -> ReplayResul
 def test_diagonal_partners_and_the_manoeuvre_bound(s500: Vehicle, x500: Vehicle) -> None:
     assert diagonal_pairs(s500) == [(0, 1), (2, 3)]
     assert diagonal_pairs(x500) == [(0, 1), (2, 3)]
-    # S500: 2 * (sqrt(2) * 3.84 rad/s) * 0.0217 kg m^2 / (0.243 m * 7.82 N) = 0.124 s, times the margin 2
-    assert pair_threshold(s500, DetectorConfig(), 0) == pytest.approx(0.248, abs=0.002)
+    # S500: B = 2 * (sqrt(2) * 3.84 rad/s) * 0.0217 kg m^2 / (0.243 m * 7.82 N) = 0.124 s;
+    # G per rad/s of net rotor speed = 2 * 0.61 rad * 6.8e-4 kg m^2 / (0.243 m * 7.82 N) = 4.4e-4 s
+    bound, gyro = pair_bounds(s500, DetectorConfig(), 0)
+    assert bound == pytest.approx(0.124, abs=0.001)
+    assert gyro == pytest.approx(4.37e-4, rel=0.01)
+    assert pair_bounds(s500, DetectorConfig(), 2) == pytest.approx((bound, gyro))
 
 
 @pytest.mark.parametrize(("case", "partner_px4_sih"), [("cap_0.6", 0.36), ("cap_0.5", 0.27), ("cap_0.4", 0.16)])
@@ -78,8 +82,9 @@ def test_outputs_only_healthy_aggressive_flight(s500: Vehicle, flights: dict[str
     for seed in (1, 2):
         result = run(s500, flights["healthy"], seed)
         assert not any(r.any_fault for r in result.timeline)
-        assert all(m.kind == "healthy" and m.evidence == ("outputs",) and m.confidence < 0.5
-                   for m in result.final.motors)
+        assert all(
+            m.kind == "healthy" and m.evidence == ("outputs",) and m.confidence < 0.5 for m in result.final.motors
+        )
 
 
 def steady(det: MotorDetector, commands: tuple[float, float, float, float], t0: float, t1: float) -> None:
@@ -96,7 +101,7 @@ def test_thrust_balance_gives_e_from_the_partner_command(s500: Vehicle) -> None:
     m = det.report(9.0).motors[0]
     assert m.kind == "degraded" and m.bound_kind == "measured"
     assert m.e_estimate == pytest.approx(e, abs=0.005)
-    assert m.detected_s is not None and m.detected_s - 5.0 < 0.4  # 0.248 s threshold / 0.77 difference
+    assert m.detected_s is not None and m.detected_s - 5.0 < 0.4  # threshold B + G ~ 0.2 / difference 0.77
     # not saturated: the cap reading is the lower end, the scale reading the upper end
     det = MotorDetector(s500)
     steady(det, (0.5, 0.5, 0.5, 0.5), 0.0, 5.0)
@@ -119,3 +124,32 @@ def test_a_learned_trim_is_taken_out_of_the_balance(s500: Vehicle) -> None:
     expected = math.sqrt(float(rpm_from_command(c_p, s500)) ** 2 + span * 0.05) / s500.max_rpm
     assert m.kind == "degraded" and m.e_estimate == pytest.approx(expected, abs=0.005)
     assert expected - float(rpm_from_command(c_p, s500)) / s500.max_rpm > 0.03  # the correction matters
+
+
+def test_fresh_rpm_that_fits_outranks_the_outputs(s500: Vehicle) -> None:
+    """PX4 commands motor 1 far above its partner, yet its ESC shows exactly the commanded speed."""
+    det = MotorDetector(s500)
+    commands = (0.5, 0.5, 0.5, 0.5)
+    for k in range(450):
+        t = k * 0.02
+        if t >= 5.0:
+            commands = (1.0, 0.25, 0.4, 0.4)
+        det.update_actuators(ActuatorSample(t, commands, (True,) * 4))
+        rpm = tuple(float(r) for r in rpm_from_command(np.array(commands), s500))
+        det.update_esc(EscSample(t + 0.01, 0, rpm, (math.nan,) * 4, (math.nan,) * 4))
+    m = det.report(9.0).motors[0]
+    assert m.kind == "healthy" and m.evidence == ("rpm",)  # the outputs' verdict is not used...
+    assert det.report(9.0).motors[1].kind == "healthy"
+    blind = MotorDetector(s500, DetectorConfig(use_rpm=False))  # ...but it is there without rpm
+    for k in range(450):
+        t = k * 0.02
+        blind.update_actuators(ActuatorSample(t, (0.5,) * 4 if t < 5.0 else (1.0, 0.25, 0.4, 0.4), (True,) * 4))
+    assert blind.report(9.0).motors[0].kind == "degraded"
+
+
+def test_no_second_pair_while_a_weak_motor_is_saturated(s500: Vehicle) -> None:
+    det = MotorDetector(s500)
+    steady(det, (0.5, 0.5, 0.5, 0.5), 0.0, 5.0)
+    steady(det, (1.0, 0.3, 0.4, 0.4), 5.0, 8.0)  # motor 1 saturated: detected
+    steady(det, (1.0, 0.3, 0.7, 0.3), 8.0, 11.0)  # then pair 3/4 splits too
+    assert det.report(11.0).degraded_motors == (1,)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import struct
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from typer.testing import CliRunner
 from companion.cli.detect import detect
 from companion.detect.replay import read_record, replay, write_jsonl
 from companion.detect.samples import ActuatorSample, EscInfoSample, EscSample
-from companion.detect.synth import JsonRecord, SimulatedFlight, TelemetrySpec, telemetry_records
+from companion.detect.synth import RecordDict, SimulatedFlight, TelemetrySpec, telemetry_records
 from companion.errors import InputError
 from companion.model.motor import pwm_from_command
 from companion.profile import Vehicle, bundled_profile_path
@@ -42,12 +43,12 @@ def profile_path() -> str:
 
 
 @pytest.fixture(scope="module")
-def fault_records(s500: Vehicle, flights: dict[str, SimulatedFlight]) -> list[JsonRecord]:
+def fault_records(s500: Vehicle, flights: dict[str, SimulatedFlight]) -> list[RecordDict]:
     return telemetry_records(flights["cap_0.6"], s500, TelemetrySpec(esc_hz=10.0), np.random.default_rng(8))
 
 
 def test_cli_replays_a_recorded_flight_with_known_onset(
-    tmp_path: Path, profile_path: str, fault_records: list[JsonRecord]
+    tmp_path: Path, profile_path: str, fault_records: list[RecordDict]
 ) -> None:
     path = tmp_path / "flight.jsonl"
     write_jsonl(path, fault_records)
@@ -75,7 +76,7 @@ def test_cli_replays_a_recorded_flight_with_known_onset(
     assert all(b - a >= 2.0 - 1e-6 for a, b in itertools.pairwise(times[:-1]))  # the last row is the end
 
 
-def test_cli_json_file_and_outputs_only(tmp_path: Path, profile_path: str, fault_records: list[JsonRecord]) -> None:
+def test_cli_json_file_and_outputs_only(tmp_path: Path, profile_path: str, fault_records: list[RecordDict]) -> None:
     path = tmp_path / "flight.jsonl"
     write_jsonl(path, fault_records)
     out_json = tmp_path / "result.json"
@@ -106,7 +107,7 @@ def test_cli_errors_exit_2_with_a_message(tmp_path: Path, profile_path: str) -> 
 
 
 def test_service_style_record_with_nested_fields_and_noise(
-    tmp_path: Path, s500: Vehicle, fault_records: list[JsonRecord]
+    tmp_path: Path, s500: Vehicle, fault_records: list[RecordDict]
 ) -> None:
     lines: list[str] = []
     for rec in reversed(fault_records):  # written out of order: replay sorts by t_s
@@ -115,8 +116,12 @@ def test_service_style_record_with_nested_fields_and_noise(
             lines.append(json.dumps({"type": rec["type"], "t_s": rec["t_s"], "fields": fields}))
         else:
             lines.append(json.dumps(rec))
-    lines += ["", "garbage", json.dumps({"type": "report", "t_s": 3.0, "motors": []}),
-              json.dumps({"type": "esc_status", "t_s": "soon", "index": 0})]
+    lines += [
+        "",
+        "garbage",
+        json.dumps({"type": "report", "t_s": 3.0, "motors": []}),
+        json.dumps({"type": "esc_status", "t_s": "soon", "index": 0}),
+    ]
     path = tmp_path / "service.jsonl"
     path.write_text("\n".join(lines) + "\n")
     record = read_record(path, s500)
@@ -130,8 +135,16 @@ def test_fake_autopilot_scenario_record(tmp_path: Path, s500: Vehicle, flights: 
     f = flights["cap_0.6"]
     lines = [{"kind": "header", "t": 0.0, "profile": "s500"}]
     for k in range(0, f.t_s.size, 5):  # 50 Hz state lines, as companion.sim.record writes them
-        lines.append({"kind": "state", "t": round(float(f.t_s[k]), 6), "commands": f.commands[k].tolist(),
-                      "rpm": f.rotor_rpm[k].tolist(), "armed": bool(f.armed[k]), "mode": "POSCTL"})
+        lines.append(
+            {
+                "kind": "state",
+                "t": round(float(f.t_s[k]), 6),
+                "commands": f.commands[k].tolist(),
+                "rpm": f.rotor_rpm[k].tolist(),
+                "armed": bool(f.armed[k]),
+                "mode": "POSCTL",
+            }
+        )
     lines.append({"kind": "event", "t": ONSET_S, "event": "fault", "motor": 2, "effectiveness": 0.6, "law": "cap"})
     path = tmp_path / "scenario.jsonl"
     write_jsonl(path, lines)
@@ -171,6 +184,7 @@ ULOG_FORMATS = [
 
 
 def test_px4_ulog(tmp_path: Path, s500: Vehicle, flights: dict[str, SimulatedFlight]) -> None:
+    pytest.importorskip("pyulog", reason="pyulog is the optional 'ulog' extra")
     f = flights["cap_0.6"]
     rng = np.random.default_rng(9)
     outputs, escs = [], []
@@ -182,8 +196,7 @@ def test_px4_ulog(tmp_path: Path, s500: Vehicle, flights: dict[str, SimulatedFli
         reports = [(ts, round(float(r)), 0) for r in rpm] + [(0, 0, 0)] * 4
         escs.append((ts + 300, 4, 0b1111, *[x for rep in reports for x in rep]))
     path = tmp_path / "flight.ulg"
-    write_ulog(path, [("actuator_outputs", "<QI16f", outputs), ("esc_status", "<QBB" + "QiH" * 8, escs)],
-               ULOG_FORMATS)
+    write_ulog(path, [("actuator_outputs", "<QI16f", outputs), ("esc_status", "<QBB" + "QiH" * 8, escs)], ULOG_FORMATS)
     record = read_record(path, s500)
     kinds = [type(s) for s in record.samples]
     assert kinds.count(ActuatorSample) == len(outputs)
@@ -198,3 +211,11 @@ def test_px4_ulog(tmp_path: Path, s500: Vehicle, flights: dict[str, SimulatedFli
     write_ulog(no_outputs, [("esc_status", "<QBB" + "QiH" * 8, escs)], ULOG_FORMATS)
     with pytest.raises(InputError, match="no actuator_outputs"):
         read_record(no_outputs, s500)
+
+
+def test_ulog_without_pyulog_is_a_clear_error(tmp_path: Path, s500: Vehicle, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "flight.ulg"
+    path.write_bytes(b"ULog")
+    monkeypatch.setitem(sys.modules, "pyulog", None)  # as if it were not installed
+    with pytest.raises(InputError, match=r"pip install 'companion\[ulog\]'"):
+        read_record(path, s500)

@@ -147,9 +147,7 @@ def test_one_sample_dips_in_flight_never_trip(s500: Vehicle, flights: dict[str, 
 
 
 @settings(max_examples=40, deadline=None)
-@given(
-    st.floats(1.0, 2.8), st.floats(0.0, 0.95), st.integers(0, 3), st.floats(0.3, 0.9), st.sampled_from([10.0, 50.0])
-)
+@given(st.floats(1.0, 2.8), st.floats(0.0, 0.95), st.integers(0, 3), st.floats(0.3, 0.9), st.sampled_from([10.0, 50.0]))
 def test_a_one_sample_dip_never_trips(
     s500: Vehicle, dip_t: float, depth: float, motor: int, command: float, esc_hz: float
 ) -> None:
@@ -169,8 +167,9 @@ def test_a_one_sample_dip_never_trips(
 
 def test_a_sustained_dip_does_trip(s500: Vehicle) -> None:
     """The counterpart of the one-sample test: five samples at half speed are a fault."""
-    samples = stream(s500, lambda t: 0.6, lambda t: 0.5 if 2.0 <= t < 2.1 else 1.0, "scale", 3.0,
-                     np.random.default_rng(0))
+    samples = stream(
+        s500, lambda t: 0.6, lambda t: 0.5 if 2.0 <= t < 2.1 else 1.0, "scale", 3.0, np.random.default_rng(0)
+    )
     det = MotorDetector(s500)
     feed(det, samples)
     m = det.report(3.0).motors[0]

@@ -48,10 +48,11 @@ def test_yaw_torque_is_sized_signed_bounded_and_rate_limited(s500: Vehicle) -> N
     for _ in range(200):
         value = sizer.update(0.55, 0.02)
     assert value == pytest.approx(-(0.55 - 0.16 + 0.03))
-    # never pushes the healthy pair into saturation: T + |Y| <= 0.98
+    # never pushes the healthy pair into saturation: T + |Y| <= 0.97, and says which collective is still useful
     for _ in range(200):
         value = sizer.update(0.8, 0.02)
-    assert 0.8 + abs(value) <= 0.98 + 1e-9
+    assert 0.8 + abs(value) <= 0.97 + 1e-9
+    assert sizer.max_collective == pytest.approx((0.97 + 0.16 - 0.03) / 2)
     cw = YawTorqueSizer(s500, weak_motor=3, limit_e=0.4)
     assert cw.update(0.55, 1.0) > 0
     with pytest.raises(InputError):
