@@ -11,6 +11,7 @@ from companion.cli import profile
 from companion.cli.demo import demo
 from companion.cli.detect import detect
 from companion.cli.plan import plan
+from companion.cli.report import report
 from companion.cli.run import run
 from companion.cli.sim import sim
 
@@ -25,6 +26,7 @@ app.command("plan")(plan)
 app.command("run")(run)
 app.command("sim")(sim)
 app.command("detect")(detect)
+app.command("report")(report)
 
 
 @app.callback()

@@ -260,6 +260,8 @@ class CompanionService:
 
     # ----------------------------------------------------------------------------------------- sequence
     async def _main(self, stop: asyncio.Event) -> None:
+        # lets a reader line this record up with other clocks (the service's own clock is monotonic)
+        self._record.write("event", self.now(), what="start", wall_time_s=time.time() - self.now())
         await self._preflight()
         self._notifier.ready("monitoring")
         handled: tuple[float, ...] = (1.0,) * len(self.vehicle.yaw_sign)
