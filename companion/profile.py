@@ -15,16 +15,16 @@ is ``rpm = sqrt(idle_rpm**2 + t * (max_rpm**2 - idle_rpm**2))``, so that thrust 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from companion.errors import ConfigError
+from companion.fileformats import parse_toml_model, read_text
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -232,50 +232,14 @@ def vehicle_from_model(m: ProfileModel, source: str = "<memory>") -> Vehicle:
     )
 
 
-def _format_loc(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part + 1}]"  # motors are numbered from 1, as in PX4
-        else:
-            out += ("." if out else "") + part
-    return out or "<document>"
-
-
-def validation_problems(err: ValidationError) -> list[str]:
-    problems = []
-    for e in err.errors():
-        loc = _format_loc(tuple(e["loc"]))
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif e["type"] == "missing":
-            msg = "missing field"
-        problems.append(f"{loc}: {msg}")
-    return problems
-
-
 def parse_profile(text: str, source: str = "<string>") -> Vehicle:
     """Parse and validate a profile's TOML text; raise :class:`ConfigError` naming the field."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(source, [f"not valid TOML: {e}"]) from None
-    try:
-        model = ProfileModel.model_validate(data)
-    except ValidationError as e:
-        raise ConfigError(source, validation_problems(e)) from None
-    return vehicle_from_model(model, source)
+    return vehicle_from_model(parse_toml_model(text, source, ProfileModel), source)
 
 
 def load_profile(path: str | Path) -> Vehicle:
     """Load a profile file; every failure is a :class:`ConfigError` naming the file (and the field)."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError(str(p), [f"cannot read: {e.strerror or e}"]) from None
-    return parse_profile(text, str(p))
+    return parse_profile(*read_text(path))
 
 
 def bundled_profile_path(name: str) -> Path:

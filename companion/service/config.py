@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from companion.errors import ConfigError
-from companion.profile import validation_problems
+from companion.fileformats import parse_toml_model, read_text, validation_problems
 
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 Fraction = Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
@@ -100,26 +99,12 @@ class ServiceConfig(_Strict):
 
 
 def parse_config(text: str, source: str = "<string>") -> ServiceConfig:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(source, [f"not valid TOML: {e}"]) from None
-    try:
-        return ServiceConfig.model_validate(data)
-    except ValidationError as e:
-        raise ConfigError(source, validation_problems(e)) from None
+    return parse_toml_model(text, source, ServiceConfig)
 
 
 def load_config(path: str | Path | None) -> ServiceConfig:
     """Load a config file (None = all defaults); errors name the file and the field."""
-    if path is None:
-        return ServiceConfig()
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError(str(p), [f"cannot read: {e.strerror or e}"]) from None
-    return parse_config(text, str(p))
+    return ServiceConfig() if path is None else parse_config(*read_text(path))
 
 
 def with_overrides(cfg: ServiceConfig, overrides: dict[str, object]) -> ServiceConfig:

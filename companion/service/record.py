@@ -11,26 +11,16 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import queue
 import threading
 from pathlib import Path
 from typing import Any
 
+from companion.fileformats import json_safe
+
 log = logging.getLogger(__name__)
 
 _STOP = object()
-
-
-def _clean(value: Any) -> Any:
-    """JSON has no NaN: write null instead of an invalid document."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
-    return value
 
 
 class FlightRecord:
@@ -75,6 +65,6 @@ class FlightRecord:
                 item = self._queue.get()
                 if item is _STOP:
                     break
-                f.write(json.dumps(_clean(item), separators=(",", ":")) + "\n")
+                f.write(json.dumps(json_safe(item), separators=(",", ":")) + "\n")
                 if self._queue.empty():
                     f.flush()

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 from companion.errors import InputError
+from companion.fileformats import json_safe
 
 log = logging.getLogger(__name__)
 
@@ -27,17 +27,6 @@ class Event:
     t_s: float
     kind: str
     data: Mapping[str, Any] = field(default_factory=dict)
-
-
-def _clean(v: Any) -> Any:
-    """JSON cannot carry NaN/Inf: write them as null."""
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    return v
 
 
 class Recorder:
@@ -57,7 +46,7 @@ class Recorder:
     def _write(self, obj: Mapping[str, Any]) -> None:
         if self._f is None:
             return
-        self._f.write(json.dumps(_clean(dict(obj)), separators=(",", ":")) + "\n")
+        self._f.write(json.dumps(json_safe(dict(obj)), separators=(",", ":")) + "\n")
         self._pending += 1
         if self._pending >= self._flush_every:
             self._f.flush()
