@@ -18,7 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from typer.testing import CliRunner
 
+from companion.cli import app
 from companion.envelope import compute_envelope
 from companion.model import S
 from companion.profile import Vehicle
@@ -137,6 +139,10 @@ async def test_cap_0_6_the_case_px4_cannot_survive(s500: Vehicle, tmp_path: Path
     assert f.result.engaged_s - 2.0 < 1.5  # fault onset to offboard engaged
     assert f.result.setpoint_interval_p99_s < 0.1
     assert any(r["type"] == "plan" for r in f.records)
+    # the flight record replays through the detector offline
+    replay = CliRunner().invoke(app, ["detect", str(tmp_path / "flight.jsonl"), "--json", "-"])
+    assert replay.exit_code == 0, replay.output
+    assert 2 in json.loads(replay.output)["final"]["degraded_motors"]
 
 
 async def test_cap_0_4_needs_the_yaw_torque(s500: Vehicle, tmp_path: Path) -> None:

@@ -1,7 +1,11 @@
 from __future__ import annotations
 
-import pytest
+from pathlib import Path
 
+import pytest
+from typer.testing import CliRunner
+
+from companion.cli import app
 from companion.envelope import compute_envelope
 from companion.errors import ConfigError
 from companion.profile import Vehicle
@@ -49,3 +53,11 @@ def test_config_errors_name_the_field() -> None:
         parse_config("[setpoints]\nrate_hz = 1000\n", "svc.toml")
     cfg = parse_config('[[landing_sites]]\nnorth_m = 1.0\neast_m = 2.0\n', "svc.toml")
     assert cfg.landing_sites[0].north_m == 1.0 and cfg.planner.cost == "min-time"
+
+
+def test_run_with_a_broken_config_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "companion.toml"
+    bad.write_text("[planner]\ncost = \"fastest\"\n")
+    res = CliRunner().invoke(app, ["run", "--config", str(bad)])
+    assert res.exit_code == 2
+    assert "planner.cost" in res.output
