@@ -15,6 +15,7 @@ is ``rpm = sqrt(idle_rpm**2 + t * (max_rpm**2 - idle_rpm**2))``, so that thrust 
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -245,7 +246,7 @@ def load_profile(path: str | Path) -> Vehicle:
 def bundled_profile_path(name: str) -> Path:
     """Path of a profile shipped in the repository's ``profiles/`` folder (or installed with the package)."""
     here = Path(__file__).resolve().parent
-    for folder in (here.parent / "profiles", here / "profiles"):
+    for folder in (here.parent / "profiles", Path(sys.prefix) / "share" / "companion" / "profiles"):
         candidate = folder / f"{name}.toml"
         if candidate.exists():
             return candidate
