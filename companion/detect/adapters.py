@@ -43,17 +43,23 @@ _REBOOT_JUMP_US = 1_000_000
 
 
 class ActuatorOutputStatusLike(Protocol):
-    """The shape of ``mavsdk.asyncio.plugins.telemetry.ActuatorOutputStatus``."""
+    """The shape of ``mavsdk.asyncio.plugins.telemetry.ActuatorOutputStatus`` (read-only is enough)."""
 
-    active: int
-    actuator: Sequence[float]
+    @property
+    def active(self) -> int: ...
+
+    @property
+    def actuator(self) -> Sequence[float]: ...
 
 
 class MavlinkMessageLike(Protocol):
-    """The shape of ``mavsdk.asyncio.plugins.mavlink_direct.MavlinkMessage``."""
+    """The shape of ``mavsdk.asyncio.plugins.mavlink_direct.MavlinkMessage`` (read-only is enough)."""
 
-    message_name: str
-    fields_json: str
+    @property
+    def message_name(self) -> str: ...
+
+    @property
+    def fields_json(self) -> str: ...
 
 
 def _number(value: object) -> float:
@@ -121,7 +127,8 @@ class TelemetryAdapter:
         self._last[key] = (time_usec, t_s)
         return True
 
-    def _parse(self, stream: str, fields_json: str, expected_name: str) -> Mapping[str, object] | None:
+    def parse_fields(self, stream: str, fields_json: str, expected_name: str) -> Mapping[str, object] | None:
+        """A MavlinkDirect ``fields_json`` as a mapping, or None (counted in :attr:`dropped`) if unusable."""
         try:
             fields = json.loads(fields_json)
         except (TypeError, ValueError):
@@ -166,7 +173,7 @@ class TelemetryAdapter:
 
     def esc_status_json(self, fields_json: str, t_s: float) -> EscSample | None:
         """MavlinkDirect ESC_STATUS ``fields_json`` received at ``t_s``."""
-        fields = self._parse("esc_status", fields_json, "ESC_STATUS")
+        fields = self.parse_fields("esc_status", fields_json, "ESC_STATUS")
         return None if fields is None else self.esc_status_fields(fields, t_s)
 
     def esc_status_fields(self, fields: Mapping[str, object], t_s: float) -> EscSample | None:
@@ -186,7 +193,7 @@ class TelemetryAdapter:
 
     def esc_info_json(self, fields_json: str, t_s: float) -> EscInfoSample | None:
         """MavlinkDirect ESC_INFO ``fields_json`` received at ``t_s``."""
-        fields = self._parse("esc_info", fields_json, "ESC_INFO")
+        fields = self.parse_fields("esc_info", fields_json, "ESC_INFO")
         return None if fields is None else self.esc_info_fields(fields, t_s)
 
     def esc_info_fields(self, fields: Mapping[str, object], t_s: float) -> EscInfoSample | None:
@@ -220,6 +227,6 @@ class TelemetryAdapter:
         if message.message_name == "ESC_INFO":
             return self.esc_info_json(message.fields_json, t_s)
         if message.message_name == "ACTUATOR_OUTPUT_STATUS":
-            fields = self._parse("actuator_outputs", message.fields_json, "ACTUATOR_OUTPUT_STATUS")
+            fields = self.parse_fields("actuator_outputs", message.fields_json, "ACTUATOR_OUTPUT_STATUS")
             return None if fields is None else self.actuator_outputs_fields(fields, t_s)
         return None

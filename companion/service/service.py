@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import dataclasses
-import json
 import logging
 import math
 import multiprocessing
@@ -229,24 +228,24 @@ class CompanionService:
             handle(stamped.value, stamped.t_s - self._t0)
 
     def _on_actuators(self, value: ActuatorOutputs, t_s: float) -> None:
-        sample = self._adapter.actuator_outputs_fields({"active": value.active, "actuator": value.actuator}, t_s)
+        sample = self._adapter.actuator_outputs(value, t_s)
         if sample is not None:
             self._detector.update_actuators(sample)
             self._record.write("actuator_outputs", t_s, active=value.active, actuator=list(value.actuator))
 
     def _on_esc_status(self, value: RawMessage, t_s: float) -> None:
-        raw = value.fields_json
-        sample = self._adapter.esc_status_json(raw, t_s)
+        fields = self._adapter.parse_fields("esc_status", value.fields_json, "ESC_STATUS")
+        sample = None if fields is None else self._adapter.esc_status_fields(fields, t_s)
         if sample is not None:
             self._detector.update_esc(sample)
-            self._record.write("esc_status", t_s, fields=json.loads(raw))
+            self._record.write("esc_status", t_s, fields=dict(fields or {}))
 
     def _on_esc_info(self, value: RawMessage, t_s: float) -> None:
-        raw = value.fields_json
-        sample = self._adapter.esc_info_json(raw, t_s)
+        fields = self._adapter.parse_fields("esc_info", value.fields_json, "ESC_INFO")
+        sample = None if fields is None else self._adapter.esc_info_fields(fields, t_s)
         if sample is not None:
             self._detector.update_esc_info(sample)
-            self._record.write("esc_info", t_s, fields=json.loads(raw))
+            self._record.write("esc_info", t_s, fields=dict(fields or {}))
 
     def _on_home(self, home: HomePosition, t_s: float) -> None:
         self._home_lat_lon = (home.lat_deg, home.lon_deg)
