@@ -58,6 +58,7 @@ class DemoOutcome:
     truth: Truth
     result: ServiceResult
     sim_offset_s: float  # service time + offset = sim time
+    weight_n: float
 
 
 async def _sample_truth(fa: FakeAutopilot, truth: Truth, stop: asyncio.Event) -> None:
@@ -104,7 +105,7 @@ async def run_demo(vehicle: Vehicle, spec: DemoSpec) -> DemoOutcome:
             sampler_stop.set()
             await sampler
         summary = _summary(vehicle, spec, fa, result, truth, offset, aborted)
-    return DemoOutcome(summary, truth, result, offset)
+    return DemoOutcome(summary, truth, result, offset, vehicle.weight_n)
 
 
 def _summary(
@@ -195,7 +196,7 @@ def plot_demo(outcome: DemoOutcome, path: Path) -> None:
     if res.plan is not None:
         p = res.plan.trajectory.position_m
         ax_xy.plot(p[:, 0], p[:, 1], "--", label="planned")
-        tp = res.plan.trajectory.t_s + (res.engaged_s or 0.0) + outcome.sim_offset_s
+        tp = res.plan.trajectory.t_s + (res.plan_start_s or 0.0) + outcome.sim_offset_s
         ax_z.plot(tp, p[:, 2], "--", label="planned")
     ax_xy.plot([0], [0], "kx", label="landing site")
     ax_xy.set(xlabel="x east [m]", ylabel="y north [m]", title="path")
@@ -207,12 +208,12 @@ def plot_demo(outcome: DemoOutcome, path: Path) -> None:
     ax_v.plot(t, np.linalg.norm(x[:, S.VX : S.VZ + 1], axis=1), label="speed")
     ax_v.plot(t, x[:, S.VZ], label="vz")
     ax_v.plot(t, np.degrees(x[:, S.R]) / 100.0, label="yaw rate / 100 [deg/s]")
-    ax_v.set(xlabel="t [s]", title=f"velocity (touchdown {s['touchdown_speed_mps']} m/s)")
+    ax_v.set(xlabel="t [s]", title=f"velocity (touchdown {s['touchdown_speed_mps'] or float('nan'):.2f} m/s)")
     ax_v.legend()
     if res.plan is not None:
-        tp = res.plan.trajectory.t_s + (res.engaged_s or 0.0) + outcome.sim_offset_s
+        tp = res.plan.trajectory.t_s + (res.plan_start_s or 0.0) + outcome.sim_offset_s
         ax_thr.plot(tp, res.plan.trajectory.thrust_n, label="planned u_z [N]")
-        ax_thr.axhline(res.plan.request.motor_limits and vehicle_weight(res), color="grey", lw=0.5, label="weight")
+    ax_thr.axhline(outcome.weight_n, color="grey", lw=0.5, label="weight")
     ax_thr.set(xlabel="t [s]", ylabel="N", title="collective thrust")
     ax_thr.legend()
     eff = np.array(truth.effectiveness)
@@ -234,6 +235,3 @@ def plot_demo(outcome: DemoOutcome, path: Path) -> None:
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
-
-def vehicle_weight(res: ServiceResult) -> float:
-    return 0.0 if res.plan is None else float(np.median(res.plan.trajectory.thrust_n))

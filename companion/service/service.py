@@ -78,6 +78,7 @@ class ServiceResult:
     report: DetectionReport | None = None
     detected_s: float | None = None
     plan: Plan | None = None
+    plan_start_s: float | None = None  # when the flown plan's start state was sampled (its t = 0)
     planning_time_s: float | None = None
     engaged_s: float | None = None
     touchdown_s: float | None = None
@@ -457,6 +458,7 @@ class CompanionService:
         if best is None:
             raise FallbackError("planner: no feasible landing plan to any site")
         self.result.plan = best.plan
+        self.result.plan_start_s = best.sampled_at_s
         self._record.write("plan", self.now(), plan=plan_to_dict(best.plan))
         return best
 
