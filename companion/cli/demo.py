@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
-from companion.cli.options import parse_motor_limits
+from companion.cli.options import fail, parse_motor_limits
 from companion.errors import CompanionError
 from companion.profile import bundled_profile_path, load_profile
 
@@ -71,8 +71,7 @@ def demo(
         spec = DemoSpec(motor_limits=limits, law=law, fault_at_s=fault_at, cost=cost, seed=seed, record_path=record)
         outcome = asyncio.run(run_demo(vehicle, spec))
     except CompanionError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+        raise fail(e) from None
     s = outcome.summary
     if plot is not None:
         plot_demo(outcome, plot)

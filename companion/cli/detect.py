@@ -14,6 +14,7 @@ from typing import Annotated
 
 import typer
 
+from companion.cli.options import fail
 from companion.detect.config import DetectorConfig
 from companion.detect.detector import DetectionReport, MotorReport
 from companion.detect.replay import Record, ReplayResult, read_record, replay
@@ -140,5 +141,4 @@ def detect(
                 raise InputError(f"--json {json_out}: cannot write: {e.strerror or e}") from None
         typer.echo("\n".join(_text(rec, result, rows, f"{vehicle.name} ({profile})")))
     except CompanionError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
+        raise fail(err) from None

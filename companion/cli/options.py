@@ -5,9 +5,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import typer
+
 from companion.errors import InputError
 
 N_MOTORS = 4
+
+
+def fail(err: Exception, code: int = 2) -> typer.Exit:
+    """Print a clean one-line error (no traceback) and return the Exit to raise: ``raise fail(e) from None``."""
+    typer.echo(f"error: {err}", err=True)
+    return typer.Exit(code)
 
 
 def parse_motor_limits(specs: Sequence[str] | None, n_motors: int = N_MOTORS) -> tuple[float, ...]:

@@ -16,7 +16,7 @@ from typing import Annotated, cast
 
 import typer
 
-from companion.cli.options import parse_motor_limits, parse_vector3
+from companion.cli.options import fail, parse_motor_limits, parse_vector3
 from companion.envelope import YAW_MODES, YawMode
 from companion.errors import CompanionError, InputError
 from companion.planner import (
@@ -143,8 +143,7 @@ def plan(
         if plot_out is not None:
             plot_plan(result, plot_out)
     except CompanionError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
+        raise fail(err) from None
     except OSError as err:
         typer.echo(f"error: cannot write output: {err}", err=True)
         raise typer.Exit(2) from None

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from companion.cli.options import parse_motor_limits
+from companion.cli.options import fail, parse_motor_limits
 from companion.envelope import YAW_MODES, Envelope, compute_envelope, steady_spin_rate_radps
 from companion.errors import CompanionError
 from companion.profile import Vehicle, load_profile
@@ -23,11 +23,6 @@ MotorLimitOption = Annotated[
         help="MOTOR:FRACTION of max rotor speed (PX4 numbering 1-4, or 'all'); repeatable.",
     ),
 ]
-
-
-def _fail(err: CompanionError) -> typer.Exit:
-    typer.echo(f"error: {err}", err=True)
-    return typer.Exit(2)
 
 
 def envelope_dict(vehicle: Vehicle, env: Envelope) -> dict[str, object]:
@@ -111,7 +106,7 @@ def show(
             return
         rows = [*_parameter_rows(vehicle), "", "envelope:", *_envelope_rows(vehicle, cases)]
     except CompanionError as err:
-        raise _fail(err) from None
+        raise fail(err) from None
     typer.echo("\n".join(rows))
 
 

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from companion.cli.options import fail
 from companion.errors import CompanionError
 from companion.report import plot_flight_log, read_flight_log
 
@@ -21,8 +22,7 @@ def report(
     try:
         log = read_flight_log(record)
     except CompanionError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+        raise fail(e) from None
     summary = log.summary()
     if plot is not None:
         plot_flight_log(log, plot)

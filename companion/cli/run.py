@@ -10,7 +10,8 @@ from typing import Annotated
 
 import typer
 
-from companion.errors import CompanionError, ConfigError, LinkError
+from companion.cli.options import fail
+from companion.errors import CompanionError, LinkError
 from companion.profile import load_profile
 from companion.service.config import ServiceConfig, load_config, with_overrides
 from companion.service.notify import SystemdNotifier
@@ -57,15 +58,10 @@ def run(
             },
         )
         result = asyncio.run(run_service(cfg))
-    except ConfigError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
-    except LinkError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(1) from None
+    except LinkError as e:  # the autopilot cannot be reached: a failure to restart from, not bad input
+        raise fail(e, 1) from None
     except CompanionError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+        raise fail(e) from None
     typer.echo(f"outcome: {result.outcome}" + (f" ({result.reason})" if result.reason else ""))
     if result.outcome in ("fallback", "aborted"):
         raise typer.Exit(1)

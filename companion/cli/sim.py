@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from companion.cli.options import parse_motor_limits, parse_vector3
+from companion.cli.options import fail, parse_motor_limits, parse_vector3
 from companion.errors import CompanionError, InputError
 from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle, load_profile
@@ -104,8 +104,7 @@ def sim(
         with contextlib.suppress(KeyboardInterrupt):
             asyncio.run(_serve(config, vehicle, duration))
     except CompanionError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+        raise fail(e) from None
     except OSError as e:  # e.g. the port is taken
         typer.echo(f"error: cannot open udp {host}:{port}: {e.strerror or e}", err=True)
         raise typer.Exit(2) from None
