@@ -109,10 +109,3 @@ def sim(
         typer.echo(f"error: cannot open udp {host}:{port}: {e.strerror or e}", err=True)
         raise typer.Exit(2) from None
 
-
-def main() -> None:  # pragma: no cover - ``python -m companion.cli.sim`` until the app registers it
-    typer.run(sim)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main()
