@@ -13,18 +13,21 @@ GOOD = AttitudeSetpoint(0.1, -0.1, 0.5, 0.5)
 
 
 async def test_fixed_rate_without_drift() -> None:
+    """Each send takes 8 ms: a sleep(period) loop would manage 1 / 28 ms = 36 per second, a fixed schedule 50.
+
+    The bound leaves room for a few event-loop stalls on a loaded machine (a stall skips slots, never bursts).
+    """
     sent: list[AttitudeSetpoint] = []
 
     async def send(sp: AttitudeSetpoint) -> None:
+        await asyncio.sleep(0.008)
         sent.append(sp)
 
     streamer = SetpointStreamer(send, rate_hz=50.0, max_age_s=0.25)
     stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    loop.call_later(1.0, stop.set)
+    asyncio.get_running_loop().call_later(1.0, stop.set)
     await streamer.run(lambda t: GOOD, stop)
-    # 50 Hz over one second: no drift, so the count is the schedule's, not period + overhead
-    assert 48 <= streamer.stats.sent <= 52
+    assert 42 <= streamer.stats.sent <= 51
     assert streamer.stats.percentile(50) == pytest.approx(0.02, abs=0.004)
 
 
