@@ -66,14 +66,14 @@ class SetpointStreamer:
             if self.last_sent is None:
                 raise LinkError(f"first setpoint invalid: {sp}")
             sp = self.last_sent
-        now = self._clock()
+        now = self._clock()  # intervals are start to start, the period the autopilot sees
         if self._last_send_t is not None:
             gap = now - self._last_send_t
             self.stats.intervals_s.append(gap)
             if gap > self._max_age:
                 raise SetpointStallError(f"setpoint gap {gap * 1000:.0f} ms > {self._max_age * 1000:.0f} ms")
         await self._send(sp)
-        self._last_send_t = self._clock()
+        self._last_send_t = now
         self.last_sent = sp
         self.stats.sent += 1
 
