@@ -18,12 +18,13 @@ from typing import Any
 import numpy as np
 
 from companion.model import S
+from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
 from companion.service.record import FlightRecord
 from companion.service.service import CompanionService, ServiceResult
 from companion.sim import FakeAutopilot, FakeConfig
-from companion.sim.config import ScheduledFault
+from companion.sim.config import faults_from_limits
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +35,7 @@ PAPER_START_ENU_M = (100.0, 100.0, 20.0)
 @dataclass(frozen=True)
 class DemoSpec:
     motor_limits: tuple[float, ...] = (1.0, 0.6, 1.0, 1.0)
-    law: str = "cap"
+    law: DegradationLaw = "cap"
     fault_at_s: float = 5.0
     cost: str = "min-time"
     seed: int = 1
@@ -74,10 +75,7 @@ async def _sample_truth(fa: FakeAutopilot, truth: Truth, stop: asyncio.Event) ->
 
 
 async def run_demo(vehicle: Vehicle, spec: DemoSpec) -> DemoOutcome:
-    faults = tuple(
-        ScheduledFault(spec.fault_at_s, i + 1, e, spec.law)  # type: ignore[arg-type]
-        for i, e in enumerate(spec.motor_limits) if e < 1.0
-    )
+    faults = faults_from_limits(spec.fault_at_s, spec.motor_limits, spec.law)
     fake_cfg = FakeConfig(
         spawn_enu_m=spec.start_enu_m, faults=faults, seed=spec.seed,
         params={"COM_OBL_RC_ACT": 4.0},  # a companion without RC: offboard loss -> Land

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 
 import typer
 
-from companion.cli.options import fail, parse_motor_limits
+from companion.cli.options import fail, parse_law, parse_motor_limits
 from companion.errors import CompanionError
 from companion.profile import bundled_profile_path, load_profile
 
@@ -64,11 +64,11 @@ def demo(
     try:
         vehicle = load_profile(profile or bundled_profile_path("s500"))
         limits = parse_motor_limits(motor_limit or ["2:0.6"])
-        if law not in ("cap", "scale"):
-            raise CompanionError(f"--law must be cap or scale, got {law!r}")
         if cost not in ("min-time", "min-distance"):
             raise CompanionError(f"--cost must be min-time or min-distance, got {cost!r}")
-        spec = DemoSpec(motor_limits=limits, law=law, fault_at_s=fault_at, cost=cost, seed=seed, record_path=record)
+        spec = DemoSpec(
+            motor_limits=limits, law=parse_law(law), fault_at_s=fault_at, cost=cost, seed=seed, record_path=record
+        )
         outcome = asyncio.run(run_demo(vehicle, spec))
     except CompanionError as e:
         raise fail(e) from None

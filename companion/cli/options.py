@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import typer
 
 from companion.errors import InputError
+from companion.model.motor import DegradationLaw
 
 N_MOTORS = 4
 
@@ -45,6 +46,16 @@ def parse_motor_limits(specs: Sequence[str] | None, n_motors: int = N_MOTORS) ->
             raise InputError(f"--motor-limit {spec!r}: motor must be 1..{n_motors} (PX4 numbering), got {idx}")
         limits[idx - 1] = e
     return tuple(limits)
+
+
+def parse_law(text: str) -> DegradationLaw:
+    """``--law cap|scale`` -> the motor degradation law."""
+    t = text.strip().lower()
+    if t == "cap":
+        return "cap"
+    if t == "scale":
+        return "scale"
+    raise InputError(f"--law {text!r}: expected 'cap' or 'scale'")
 
 
 def parse_vector3(text: str, name: str) -> tuple[float, float, float]:

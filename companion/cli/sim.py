@@ -11,22 +11,13 @@ from typing import Annotated
 
 import typer
 
-from companion.cli.options import fail, parse_motor_limits, parse_vector3
+from companion.cli.options import fail, parse_law, parse_motor_limits, parse_vector3
 from companion.errors import CompanionError, InputError
-from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle, load_profile
-from companion.sim import FakeAutopilot, FakeConfig, ScheduledFault
+from companion.sim import FakeAutopilot, FakeConfig
+from companion.sim.config import ScheduledFault, faults_from_limits
 
 log = logging.getLogger(__name__)
-
-
-def _law(text: str) -> DegradationLaw:
-    t = text.strip().lower()
-    if t == "cap":
-        return "cap"
-    if t == "scale":
-        return "scale"
-    raise InputError(f"--law {text!r}: expected 'cap' or 'scale'")
 
 
 async def _serve(fa_config: FakeConfig, vehicle: Vehicle, duration: float | None) -> None:
@@ -74,7 +65,7 @@ def sim(
     try:
         vehicle = load_profile(profile)
         limits = parse_motor_limits(motor_limit)
-        the_law = _law(law)
+        the_law = parse_law(law)
         spawn_enu = parse_vector3(spawn, "--spawn") if spawn is not None else None
         if fault_at is not None and not (math.isfinite(fault_at) and fault_at >= 0.0):
             raise InputError(f"--fault-at {fault_at}: must be >= 0 s")
@@ -87,7 +78,7 @@ def sim(
             motor_limits = limits
         else:
             motor_limits = (1.0,) * len(limits)
-            faults = tuple(ScheduledFault(fault_at, i + 1, e, the_law) for i, e in enumerate(limits) if e < 1.0)
+            faults = faults_from_limits(fault_at, limits, the_law)
         config = FakeConfig(
             host=host,
             port=port,

@@ -361,17 +361,20 @@ class CompanionService:
         Waits at most ``detection.settle_s`` (the vehicle may be sinking) for every weak motor's interval to be
         narrower than ``detection.max_interval``; the conservative end of the latest interval is planned with.
         """
-        c = self.cfg.detection
-        deadline = self._clock() + c.settle_s
+        deadline = self._clock() + self.cfg.detection.settle_s
         while True:
-            weak = [m for m in report.motors if m.kind != "healthy"]
-            if all(m.e_upper_bound - m.e_lower_bound <= c.max_interval for m in weak) or self._clock() >= deadline:
+            if self._sharp(report) or self._clock() >= deadline:
                 break
             await asyncio.sleep(TICK_S / 2)
             report = self._detector.report(self.now())
         self.result.report = report
         self._record.write("report", self.now(), report=report.to_dict())
         return report
+
+    def _sharp(self, report: DetectionReport) -> bool:
+        """Every weak motor's interval is narrower than ``detection.max_interval``."""
+        width = self.cfg.detection.max_interval
+        return all(m.e_upper_bound - m.e_lower_bound <= width for m in report.motors if m.kind != "healthy")
 
     def _yaw_decision(self, limits: tuple[float, ...]) -> YawDecision:
         if not self.cfg.yaw_relaxation.enabled:
@@ -432,7 +435,7 @@ class CompanionService:
         self, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...]
     ) -> Landing:
         """Plan to the best-ranked sites (at most three) in the worker process; keep the cheapest feasible."""
-        yaw_mode: YawMode = "held" if decision.level is YawLevel.NONE else "relaxed"
+        yaw_mode = decision.yaw_mode
         envelope = compute_envelope(self.vehicle, limits, yaw_mode)
         ceiling = max(envelope.max_thrust_n, compute_envelope(self.vehicle, estimate, yaw_mode).max_thrust_n)
         kin = self.hub.kinematics.value
@@ -588,8 +591,7 @@ class CompanionService:
         report = self._acting_report()
         if report is None:
             return None
-        if any(m.e_upper_bound - m.e_lower_bound > self.cfg.detection.max_interval
-               for m in report.motors if m.kind != "healthy"):
+        if not self._sharp(report):
             return None
         new = planning_limits(report)
         if worse(new, limits):
@@ -675,7 +677,7 @@ class _Flight:
 
     @property
     def yaw_mode(self) -> YawMode:
-        return "held" if self.decision.level is YawLevel.NONE else "relaxed"
+        return self.decision.yaw_mode
 
     def limit_envelope(self, envelope: Envelope) -> None:
         self._tracker.set_envelope(envelope)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from companion.envelope import compute_envelope
+from companion.envelope import YawMode, compute_envelope
 from companion.errors import InputError
 from companion.model import U, allocation_matrix, check_motor_limits, desaturate
 from companion.profile import Vehicle
@@ -118,6 +118,11 @@ class YawDecision:
     level: YawLevel
     max_thrust_n: float  # the collective thrust the chosen level leaves, for planning
     reason: str
+
+    @property
+    def yaw_mode(self) -> YawMode:
+        """The envelope to plan and track with: yaw held unless the level relaxes it."""
+        return "held" if self.level is YawLevel.NONE else "relaxed"
 
 
 def choose_level(vehicle: Vehicle, motor_limits: npt.ArrayLike, min_margin: float = 1.15) -> YawDecision:

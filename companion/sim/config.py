@@ -52,6 +52,11 @@ class ScheduledFault:
             raise InputError(f"fault law must be 'cap' or 'scale', got {self.law!r}")
 
 
+def faults_from_limits(at_s: float, motor_limits: tuple[float, ...], law: DegradationLaw) -> tuple[ScheduledFault, ...]:
+    """One scheduled fault per motor whose limit is below 1 (motor numbers 1-based, PX4 order)."""
+    return tuple(ScheduledFault(at_s, i + 1, e, law) for i, e in enumerate(motor_limits) if e < 1.0)
+
+
 # Default stream rates [Hz] on the onboard link (0 = off until requested, like PX4's ACTUATOR_OUTPUT_STATUS)
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = MappingProxyType(
     {
