@@ -65,6 +65,7 @@ class Outcome:
     e_error: float | None  # |reported - true| 1 s after detection
     measured: bool
     wrong_motor: bool
+    covered: bool  # the true e is inside the interval reported at detection
 
 
 def _outcome(flight: SimulatedFlight, vehicle: Vehicle, record: Record, fault: Fault) -> Outcome:
@@ -77,7 +78,7 @@ def _outcome(flight: SimulatedFlight, vehicle: Vehicle, record: Record, fault: F
         None,
     )
     if hit is None or hit.detected_s is None:
-        return Outcome(None, None, None, False, wrong)
+        return Outcome(None, None, None, False, wrong, False)
     detected = hit.detected_s
     later = next(
         (rep.motors[fault.motor - 1] for rep in result.timeline if rep.t_s >= detected + 1.0),
@@ -91,6 +92,7 @@ def _outcome(flight: SimulatedFlight, vehicle: Vehicle, record: Record, fault: F
         e_error=abs(reported - fault.e),
         measured=later.e_estimate is not None,
         wrong_motor=wrong,
+        covered=hit.e_lower_bound - 1e-9 <= fault.e <= hit.e_upper_bound + 1e-9,
     )
 
 
@@ -116,10 +118,11 @@ def latency_table(vehicle: Vehicle, n_flights: int, rng: np.random.Generator) ->
     flights = simulate_flights(vehicle, specs, rng)
     print(f"simulated {len(flights)} faulty flights of {FLIGHT_S:.0f} s in {time.perf_counter() - t0:.1f} s\n")
     print("Detection latency [s] (median / p90 / max), from onset and, for caps, from when the motor was first")
-    print("asked for more than its cap; effectiveness error 1 s after detection (median / max); misses; wrong motor")
+    print("asked for more than its cap; effectiveness error 1 s after detection (median / max); misses; wrong motor;")
+    print("'in interval': detections whose reported interval at the trip holds the true e (what a first plan uses)")
     header = (
         f"{'mode':<13}{'fault':<11}{'target':>7}  {'latency from onset':>20}  {'from observable':>20}  "
-        f"{'|e err|':>13}  {'measured':>8} {'missed':>6} {'wrong':>5}"
+        f"{'|e err|':>13}  {'measured':>8} {'missed':>6} {'wrong':>5} {'in interval':>11}"
     )
     print(header)
     print("-" * len(header))
@@ -141,7 +144,7 @@ def latency_table(vehicle: Vehicle, n_flights: int, rng: np.random.Generator) ->
                 f"{mode:<13}{law + ' ' + str(e):<11}{TARGET_S[mode]:>7.1f}  {_fmt(lat):>20}  "
                 f"{_fmt(obs) if law == 'cap' else '':>20}  {err_s:>13}  "
                 f"{sum(o.measured for o in outs):>4}/{len(outs):<3} {len(outs) - len(lat):>6} "
-                f"{sum(o.wrong_motor for o in outs):>5}"
+                f"{sum(o.wrong_motor for o in outs):>5} {sum(o.covered for o in outs):>7}/{len(lat):<3}"
             )
         print()
 

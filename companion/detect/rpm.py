@@ -34,10 +34,15 @@ never trips the detector and outliers do not move the estimate.
   for less than its cap), updated whenever it is measured again, and cleared only by data that reject it
   (the motor reaches well above the latched estimate) or by a measurement above ``degraded_below``.
 
-Limits: every hypothesis assumes the degradation has been there for a while, so the motor's own spin-down
-right after a sudden fault (a few lags) fits none of them; detection waits for it (~0.1 s at e = 0.4, ~0.2 s for
-a motor that stops). rpm is compared with the last command, so outputs should stream at least as fast as ESC.
-The curve must be right to a few %: a motor whose rpm is off the profile by more than ``1 - degraded_below``
+Sudden faults: the standing hypotheses assume the degradation has been there for a while, so the rotor's
+own spin-down right after a sudden fault (a few motor lags) would read as a milder fault. When a fault trips,
+the evidence since the onset is re-scored with every hypothesis' rotor starting from the healthy speed at the
+last sample before the onset (exact: the lag is linear in its state, so that start adds a decaying offset
+``(w_healthy - w_j) * exp(-dt / tau)`` to hypothesis j's standing prediction), and new samples keep that
+correction until it has died out. The interval reported at the trip then holds the true limit.
+
+Limits: rpm is compared with the last command, so outputs should stream at least as fast as ESC. The curve must
+be right to a few %: a motor whose rpm is off the profile by more than ``1 - degraded_below``
 reads as degraded.
 """
 
@@ -95,13 +100,36 @@ class _Snapshot:
     running: npt.NDArray[np.bool_]  # (n,)
 
 
+@dataclass(frozen=True)
+class _Evidence:
+    """One ESC sample of one motor: measured rpm, its sigma and every hypothesis' standing prediction."""
+
+    t_s: float
+    rpm: float
+    sigma: float
+    pred: FloatArray  # (2G,)
+
+
+@dataclass(frozen=True)
+class _Sudden:
+    """A fault that struck at ``t0_s``: each hypothesis' rotor started from the healthy speed there, so its
+    prediction is the standing one plus ``offset * exp(-(t - t0) / tau)`` (the lag is linear in its state)."""
+
+    t0_s: float
+    offset: FloatArray  # (2G,) rpm
+
+    def correction(self, t_s: float, tau_s: float) -> FloatArray:
+        return np.asarray(self.offset * math.exp(-max(t_s - self.t0_s, 0.0) / tau_s), dtype=np.float64)
+
+
 @dataclass
 class _Track:
     """Per-motor detection state."""
 
     flags: deque[bool]
-    history: deque[tuple[float, FloatArray]]  # (t, per-hypothesis score) to restart L at the onset
+    history: deque[_Evidence]  # to restart L at the onset
     state: RpmState = "none"
+    sudden: _Sudden | None = None  # the spin-down correction of the hypotheses after a trip
     latched: Estimate | None = None
     peak_glr: float = 0.0
     onset_s: float | None = None
@@ -164,8 +192,10 @@ class RpmEvidence:
         pred = np.concatenate([w, self.e_grid[None, :] * w_h[:, None]], axis=1)
         gap = np.abs(snap.target[:, -1] - w_h)
         sigma = np.sqrt((cfg.rpm_noise_frac * m) ** 2 + cfg.rpm_noise_abs_rpm**2 + (self._lag_gain * gap) ** 2)
-        r = (m[:, None] - pred) / sigma[:, None]
-        ell = 0.5 * np.minimum(r * r, cfg.residual_clip**2)
+        ell = self._truncated((m[:, None] - pred) / sigma[:, None])
+        for k, tr in enumerate(self.tracks):
+            if tr.sudden is not None:
+                ell[k] = self._score(t, float(m[k]), float(sigma[k]), pred[k], tr.sudden)
         lam = np.exp(-np.maximum(np.nan_to_num(t - self.t_last[use], nan=np.inf), 0.0) / cfg.memory_s)
         self.L[use] = lam[:, None] * self.L[use] + ell[use]
         self.n_eff[use] = lam * self.n_eff[use] + 1.0
@@ -178,7 +208,19 @@ class RpmEvidence:
         self.C_start[use] = start
         self.C[use] = np.maximum(c_new, 0.0)
         for i in np.flatnonzero(use):
+            self.tracks[i].history.append(_Evidence(t, float(m[i]), float(sigma[i]), pred[i].copy()))
             self._step(int(i), t, ell[i])
+
+    def _truncated(self, r: FloatArray) -> FloatArray:
+        return np.asarray(0.5 * np.minimum(r * r, self.config.residual_clip**2), dtype=np.float64)
+
+    def _score(self, t: float, rpm: float, sigma: float, pred: FloatArray, sudden: _Sudden | None) -> FloatArray:
+        """Every hypothesis' score for one sample of one motor; with a sudden fault, its rotor's spin-down from
+        the healthy speed at the onset (whose lag uncertainty widens sigma while it lasts)."""
+        if sudden is None:
+            return self._truncated((rpm - pred) / sigma)
+        corr = sudden.correction(t, self.vehicle.motor_time_constant_s)
+        return self._truncated((rpm - pred - corr) / np.sqrt(sigma**2 + (self._lag_gain * corr) ** 2))
 
     # ---- per-motor state machine ------------------------------------------------------------------------
 
@@ -187,9 +229,10 @@ class RpmEvidence:
         tr = self.tracks[i]
         deg = self.degraded_candidates
         tr.flags.append(bool(ell[self.healthy] - ell[deg].min() > cfg.sample_deficit))
-        tr.history.append((t, ell))
-        while tr.history and t - tr.history[0][0] > cfg.history_s:
+        while tr.history and t - tr.history[0].t_s > cfg.history_s:
             tr.history.popleft()
+        if tr.sudden is not None and t - tr.sudden.t0_s > 10.0 * self.vehicle.motor_time_constant_s:
+            tr.sudden = None  # the spin-down is over: the standing hypotheses hold again
         if tr.state != "degraded":
             tr.state = "healthy"
             cusum = np.where(deg, self.C[i], 0.0)
@@ -197,11 +240,13 @@ class RpmEvidence:
             if cusum[j] <= cfg.glr_on or sum(tr.flags) < cfg.debounce_k:
                 return
             onset = float(self.C_start[i, j])
-            row, n_eff = self._likelihood_since(i, t, onset)
+            sudden = self._sudden_at(i, onset)
+            row, n_eff = self._likelihood_since(i, t, onset, sudden)
             est = self._estimate(row)
             if est.hi < cfg.degraded_below:
                 self.L[i], self.n_eff[i] = row, n_eff
                 tr.state, tr.latched, tr.onset_s, tr.detected_s = "degraded", est, onset, t
+                tr.sudden = sudden
                 tr.peak_glr = float(cusum[j])
                 logger.info(
                     "motor %d: rpm evidence trips at %.3f s: e=%.3f (%s), onset %.3f s", i + 1, t, est.e, est.law, onset
@@ -217,16 +262,30 @@ class RpmEvidence:
         elif tr.latched is not None and row[tr.latched.index] - row[self.healthy] > cfg.glr_on:
             self._clear(i, t, "reached well above its latched limit")
 
-    def _likelihood_since(self, i: int, t: float, onset_s: float) -> tuple[FloatArray, float]:
+    def _sudden_at(self, i: int, onset_s: float) -> _Sudden | None:
+        """The fault struck after the last sample before the onset, where the rotor still ran at the healthy
+        speed: every hypothesis starts from there (scoring against hypotheses that had always been degraded
+        reads the rotor's spin-down, a few lags long, as a milder fault)."""
+        before = [ev for ev in self.tracks[i].history if ev.t_s < onset_s]
+        if not before:
+            return None
+        last = before[-1]
+        return _Sudden(last.t_s, last.pred[self.healthy] - last.pred)
+
+    def _likelihood_since(
+        self, i: int, t: float, onset_s: float, sudden: _Sudden | None
+    ) -> tuple[FloatArray, float]:
         """L and n_eff from the evidence since the onset only (pre-fault data fit "healthy", not the fault)."""
-        since = [(tk, ell) for tk, ell in self.tracks[i].history if tk >= onset_s]
-        w = np.exp(-(t - np.array([tk for tk, _ in since])) / self.config.memory_s)
-        return w @ np.array([ell for _, ell in since]), float(w.sum())
+        since = [ev for ev in self.tracks[i].history if ev.t_s >= onset_s]
+        w = np.exp(-(t - np.array([ev.t_s for ev in since])) / self.config.memory_s)
+        ell = np.array([self._score(ev.t_s, ev.rpm, ev.sigma, ev.pred, sudden) for ev in since])
+        return w @ ell, float(w.sum())
 
     def _clear(self, i: int, t: float, why: str) -> None:
         tr = self.tracks[i]
         logger.info("motor %d: rpm evidence clears at %.3f s (%s)", i + 1, t, why)
         tr.state, tr.latched, tr.peak_glr, tr.onset_s, tr.detected_s = "healthy", None, 0.0, None, None
+        tr.sudden = None
         self.C[i] = 0.0
 
     # ---- outputs --------------------------------------------------------------------------------------------

@@ -434,7 +434,8 @@ class CompanionService:
     async def _plan_with(
         self, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...]
     ) -> Landing:
-        """Plan to the best-ranked sites (at most three) in the worker process; keep the cheapest feasible."""
+        """Plan to the best-ranked sites (at most three) in the worker process; keep the cheapest feasible, or
+        land below when none is."""
         yaw_mode = decision.yaw_mode
         envelope = compute_envelope(self.vehicle, limits, yaw_mode)
         ceiling = max(envelope.max_thrust_n, compute_envelope(self.vehicle, estimate, yaw_mode).max_thrust_n)
@@ -447,16 +448,22 @@ class CompanionService:
             log.warning("thrust margin %.2f < %.2f: landing below instead of at a configured site",
                         envelope.thrust_margin, self.cfg.safety.min_transit_margin)
             configured = []
-        sites = rank_sites(configured, kin.position_ned_m, self.cfg.planner.cost, envelope, self.vehicle)
+        def ranked(candidates: list[Site]) -> list[Site]:
+            return rank_sites(candidates, kin.position_ned_m, self.cfg.planner.cost, envelope, self.vehicle)
+
+        # the spot below is the last resort: a vehicle that cannot reach any site (sinking, or weaker than first
+        # estimated) must still land under its own control, since PX4's LAND would not hold it up
+        below = ranked([])[0]
+        sites = [*(ranked(configured)[:3] if configured else []), below]
         best: Landing | None = None
         t_start = self._clock()
-        for site in sites[:3]:
+        for site in sites:
+            if best is not None and (site is below or self._clock() - t_start > self.cfg.planner.deadline_s):
+                break
             sampled_at = self.now()
             plan = await self._plan_to(site, limits, yaw_mode, envelope)
             if plan.feasible and (best is None or plan.cost < best.plan.cost):
                 best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2], ceiling)
-            if best is not None and self._clock() - t_start > self.cfg.planner.deadline_s:
-                break
         self.result.planning_time_s = self._clock() - t_start
         if best is None:
             raise FallbackError("planner: no feasible landing plan to any site")

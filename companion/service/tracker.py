@@ -207,7 +207,11 @@ class Tracker:
     def _clamp(self, a: FloatArray) -> FloatArray:
         """Vertical first: keep thrust within the envelope, then limit tilt and the horizontal share."""
         m, grav = self._v.mass_kg, self._v.gravity_mps2
-        t_max = self._g.thrust_margin * self._max_thrust_n
+        # The ceiling is physical: PX4's collective command is the fraction of full thrust. Converting newtons
+        # through the hover estimate instead would scale the ceiling by that estimate's error, and a marginal
+        # vehicle with an underestimated hover thrust would sink at the ceiling, unable to learn the scale.
+        ceiling_norm = min(self._max_thrust_norm, self._g.thrust_margin * self._max_thrust_n / self._v.max_thrust_n)
+        t_max = ceiling_norm * self._v.weight_n / self._hover
         az_max = t_max / m - grav
         az = float(np.clip(a[2], -self._g.max_descent_accel_mps2, az_max))
         lift = grav + az  # required vertical specific force

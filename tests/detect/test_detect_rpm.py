@@ -297,3 +297,21 @@ def test_more_than_four_escs_are_accepted(s500: Vehicle) -> None:
     det.update_esc_info(EscInfoSample(1.0, 4, 6, (False, False, None, None), (1, 1, 0, 0), (0,) * 4, (0.0,) * 4))
     det.update_esc_info(EscInfoSample(1.1, 4, 6, (False, False, None, None), (1, 1, 0, 0), (0,) * 4, (0.0,) * 4))
     assert det.report(1.1).degraded_motors == ()  # ESCs 5 and 6 drive no motor of a quad
+
+
+@pytest.mark.parametrize(("law", "e"), [("cap", 0.4), ("cap", 0.6), ("scale", 0.5)])
+def test_the_interval_holds_the_truth_from_the_trip_on(s500: Vehicle, law: DegradationLaw, e: float) -> None:
+    """A sudden fault at hover: the rotor spins down over a few motor lags, and the first plan is made with the
+    interval reported then, so it must already hold the true limit (not the speed the rotor had reached)."""
+    samples = stream(s500, lambda t: 0.55, lambda t: e if t >= 2.0 else 1.0, law, 3.0, np.random.default_rng(5))
+    det = MotorDetector(s500)
+    reports = []
+    for s in samples:
+        det.update(s)
+        if isinstance(s, EscSample) and s.t_s >= 2.0:
+            reports.append(det.report(s.t_s).motors[0])
+    tripped = [m for m in reports if m.kind == "degraded"]
+    assert tripped and tripped[0].detected_s is not None and tripped[0].detected_s - 2.0 < 0.15
+    # the conservative end (what the service plans with) never promises more than the motor has; the other end
+    # is within the grid's resolution (at one operating point a cap and a scale fit alike: the interval holds both)
+    assert all(m.e_lower_bound <= e <= m.e_upper_bound + 0.02 for m in tripped)

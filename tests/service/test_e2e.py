@@ -164,11 +164,11 @@ async def test_cap_0_4_needs_the_yaw_torque(s500: Vehicle, tmp_path: Path) -> No
 
 async def test_scale_0_8_weak_motor(s500: Vehicle, tmp_path: Path) -> None:
     f = await fly(s500, tmp_path, faults=(ScheduledFault(2.0, 3, 0.8, "scale"),))
-    # detected 0.1 s after onset, while the rotor is still slowing: the interval is wide, and the service plans
-    # with its conservative end (never with an optimistic estimate), so it may relax yaw more than needed
-    assert_landed_at_site(f, s500, ("none", "torque"))
+    # held yaw leaves T/W 1.23 at e = 0.8 but 1.14 at e = 0.77: where the conservative end of the interval falls
+    # decides between yaw held and zero yaw feedback (or torque, if planned while the interval is still wide)
+    assert_landed_at_site(f, s500, ("none", "zero_feedback", "torque"))
     assert f.result.plan is not None
-    assert f.result.plan.request.motor_limits[2] <= 0.8 + 0.03
+    assert 0.7 <= f.result.plan.request.motor_limits[2] <= 0.8 + 0.03
 
 
 async def test_min_distance_cost(s500: Vehicle, tmp_path: Path) -> None:

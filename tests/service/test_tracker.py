@@ -75,3 +75,15 @@ def test_final_descent_is_slow_and_over_the_target(s500: Vehicle) -> None:
     assert low, "never reached the ground"
     assert max(abs(x[S.VZ]) for x in low) <= 0.35
     assert all(abs(x[S.X]) < 0.3 and abs(x[S.Y]) < 0.3 for x in low)
+
+
+def test_marginal_vehicle_arrests_a_sink_despite_a_low_hover_estimate(s500: Vehicle) -> None:
+    """T/W 1.11 (motor 2 capped at 0.4, yaw relaxed), PX4's hover thrust 4 % low, sinking at 2 m/s: the ceiling
+    is the physical one, so the sink stops within seconds instead of persisting at a ceiling scaled by the error."""
+    env = compute_envelope(s500, (1, 0.4, 1, 1), "relaxed")
+    tracker = Tracker(s500, env, _hold_reference((0.0, 0.0, 15.0)), hover_thrust=0.50)
+    x = hover_state((0.0, 0.0, 15.0))
+    x[S.VZ] = -2.0
+    states = _fly(s500, tracker, x, 4.0)
+    assert max(s[S.VZ] for s in states) > 0.0  # 1.06 x weight: arrested in ~3.5 s (at 0.55 m/s^2)
+    assert min(s[S.Z] for s in states) > 11.0
