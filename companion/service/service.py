@@ -34,7 +34,7 @@ from companion.service.link import MavsdkLink, TelemetryHub
 from companion.service.machine import State, StateMachine, Transition
 from companion.service.notify import SystemdNotifier
 from companion.service.record import FlightRecord
-from companion.service.sites import Site, rank_sites, resolve_sites
+from companion.service.sites import Site, landing_candidates, resolve_sites
 from companion.service.streamer import SetpointStreamer
 from companion.service.telemetry import ActuatorOutputs, FlightStatus, HomePosition, Kinematics, RawMessage
 from companion.service.tracker import AttitudeSetpoint, Reference, Tracker, TrackerGains, TrackingStatus
@@ -448,17 +448,11 @@ class CompanionService:
             log.warning("thrust margin %.2f < %.2f: landing below instead of at a configured site",
                         envelope.thrust_margin, self.cfg.safety.min_transit_margin)
             configured = []
-        def ranked(candidates: list[Site]) -> list[Site]:
-            return rank_sites(candidates, kin.position_ned_m, self.cfg.planner.cost, envelope, self.vehicle)
-
-        # the spot below is the last resort: a vehicle that cannot reach any site (sinking, or weaker than first
-        # estimated) must still land under its own control, since PX4's LAND would not hold it up
-        below = ranked([])[0]
-        sites = [*(ranked(configured)[:3] if configured else []), below]
+        sites = landing_candidates(configured, kin.position_ned_m, self.cfg.planner.cost, envelope, self.vehicle)
         best: Landing | None = None
         t_start = self._clock()
         for site in sites:
-            if best is not None and (site is below or self._clock() - t_start > self.cfg.planner.deadline_s):
+            if best is not None and (site is sites[-1] or self._clock() - t_start > self.cfg.planner.deadline_s):
                 break
             sampled_at = self.now()
             plan = await self._plan_to(site, limits, yaw_mode, envelope)

@@ -78,3 +78,16 @@ def rank_sites(
         return [Site("below", (float(position_ned_m[0]), float(position_ned_m[1]), ground_down_m))]
     bounds = [(cost_bound(s, position_ned_m, cost, envelope, vehicle), i) for i, s in enumerate(sites)]
     return [sites[i] for b, i in sorted(bounds) if math.isfinite(b)]
+
+
+def landing_candidates(
+    sites: Sequence[Site], position_ned_m: Sequence[float], cost: str, envelope: Envelope, vehicle: Vehicle,
+    max_sites: int = 3,
+) -> list[Site]:
+    """The best-ranked configured sites (at most ``max_sites``), then the spot below the vehicle.
+
+    The spot below is the last resort: a vehicle that cannot reach any site (sinking, or weaker than first
+    estimated) must still land under its own control, since PX4's LAND would not hold it up.
+    """
+    ranked = rank_sites(sites, position_ned_m, cost, envelope, vehicle)[:max_sites] if sites else []
+    return [*ranked, *rank_sites([], position_ned_m, cost, envelope, vehicle)]

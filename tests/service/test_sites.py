@@ -10,7 +10,7 @@ from companion.envelope import compute_envelope
 from companion.errors import ConfigError
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, parse_config
-from companion.service.sites import Site, cost_bound, rank_sites, resolve_sites
+from companion.service.sites import Site, cost_bound, landing_candidates, rank_sites, resolve_sites
 
 
 def test_resolve_local_and_geodetic_sites() -> None:
@@ -42,6 +42,15 @@ def test_rank_by_cost(s500: Vehicle) -> None:
 def test_no_site_lands_below(s500: Vehicle) -> None:
     env = compute_envelope(s500, (1, 1, 1, 1))
     assert rank_sites([], (3.0, 4.0, -20.0), "min-time", env, s500) == [Site("below", (3.0, 4.0, 0.0))]
+
+
+def test_candidates_end_with_the_spot_below(s500: Vehicle) -> None:
+    env = compute_envelope(s500, (1, 0.6, 1, 1), "relaxed")
+    here = (100.0, 100.0, -20.0)
+    sites = [Site(f"s{k}", (10.0 * k, 0.0, 0.0)) for k in range(5)]
+    names = [s.name for s in landing_candidates(sites, here, "min-distance", env, s500)]
+    assert names == ["s4", "s3", "s2", "below"]  # the three nearest, then the last resort
+    assert landing_candidates([], here, "min-time", env, s500) == [Site("below", (100.0, 100.0, 0.0))]
 
 
 def test_config_errors_name_the_field() -> None:
