@@ -66,6 +66,7 @@ class Outcome:
     measured: bool
     wrong_motor: bool
     covered: bool  # the true e is inside the interval reported at detection
+    safe: bool  # its conservative end (what a first plan uses) is at or below the true e
 
 
 def _outcome(flight: SimulatedFlight, vehicle: Vehicle, record: Record, fault: Fault) -> Outcome:
@@ -78,7 +79,7 @@ def _outcome(flight: SimulatedFlight, vehicle: Vehicle, record: Record, fault: F
         None,
     )
     if hit is None or hit.detected_s is None:
-        return Outcome(None, None, None, False, wrong, False)
+        return Outcome(None, None, None, False, wrong, False, False)
     detected = hit.detected_s
     later = next(
         (rep.motors[fault.motor - 1] for rep in result.timeline if rep.t_s >= detected + 1.0),
@@ -93,6 +94,7 @@ def _outcome(flight: SimulatedFlight, vehicle: Vehicle, record: Record, fault: F
         measured=later.e_estimate is not None,
         wrong_motor=wrong,
         covered=hit.e_lower_bound - 1e-9 <= fault.e <= hit.e_upper_bound + 1e-9,
+        safe=hit.e_lower_bound <= fault.e + 1e-9,
     )
 
 
@@ -119,10 +121,11 @@ def latency_table(vehicle: Vehicle, n_flights: int, rng: np.random.Generator) ->
     print(f"simulated {len(flights)} faulty flights of {FLIGHT_S:.0f} s in {time.perf_counter() - t0:.1f} s\n")
     print("Detection latency [s] (median / p90 / max), from onset and, for caps, from when the motor was first")
     print("asked for more than its cap; effectiveness error 1 s after detection (median / max); misses; wrong motor;")
-    print("'in interval': detections whose reported interval at the trip holds the true e (what a first plan uses)")
+    print("at the trip: 'in interval' = the reported interval holds the true e, 'safe' = its conservative end (what")
+    print("a first plan uses) is at or below the true e")
     header = (
         f"{'mode':<13}{'fault':<11}{'target':>7}  {'latency from onset':>20}  {'from observable':>20}  "
-        f"{'|e err|':>13}  {'measured':>8} {'missed':>6} {'wrong':>5} {'in interval':>11}"
+        f"{'|e err|':>13}  {'measured':>8} {'missed':>6} {'wrong':>5} {'in interval':>11} {'safe':>7}"
     )
     print(header)
     print("-" * len(header))
@@ -145,6 +148,7 @@ def latency_table(vehicle: Vehicle, n_flights: int, rng: np.random.Generator) ->
                 f"{_fmt(obs) if law == 'cap' else '':>20}  {err_s:>13}  "
                 f"{sum(o.measured for o in outs):>4}/{len(outs):<3} {len(outs) - len(lat):>6} "
                 f"{sum(o.wrong_motor for o in outs):>5} {sum(o.covered for o in outs):>7}/{len(lat):<3}"
+                f" {sum(o.safe for o in outs):>3}/{len(lat):<3}"
             )
         print()
 
