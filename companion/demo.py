@@ -42,6 +42,7 @@ class DemoSpec:
     start_enu_m: tuple[float, float, float] = PAPER_START_ENU_M
     timeout_s: float = 90.0
     record_path: Path | None = None
+    esc_telemetry: bool = True  # False: like PX4 SIH, actuator outputs only
 
 
 @dataclass
@@ -77,7 +78,7 @@ async def _sample_truth(fa: FakeAutopilot, truth: Truth, stop: asyncio.Event) ->
 async def run_demo(vehicle: Vehicle, spec: DemoSpec) -> DemoOutcome:
     faults = faults_from_limits(spec.fault_at_s, spec.motor_limits, spec.law)
     fake_cfg = FakeConfig(
-        spawn_enu_m=spec.start_enu_m, faults=faults, seed=spec.seed,
+        spawn_enu_m=spec.start_enu_m, faults=faults, seed=spec.seed, esc_telemetry=spec.esc_telemetry,
         params={"COM_OBL_RC_ACT": 4.0},  # a companion without RC: offboard loss -> Land
     )
     truth = Truth()

@@ -57,6 +57,7 @@ def demo(
     plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG of the flight.")] = None,
     json_out: Annotated[str | None, typer.Option("--json", help="Write the summary JSON here ('-' = stdout).")] = None,
     record: Annotated[Path | None, typer.Option("--record", help="Write the service's flight record (JSONL).")] = None,
+    no_esc: Annotated[bool, typer.Option("--no-esc", help="no ESC telemetry (like PX4 SIH: outputs only)")] = False,
 ) -> None:
     """Fly the paper's scenario: airborne at (100, 100, 20), a motor degrades, the service lands it at home."""
     from companion.demo import DemoSpec, landed_safely, plot_demo, run_demo
@@ -67,7 +68,8 @@ def demo(
         if cost not in ("min-time", "min-distance"):
             raise CompanionError(f"--cost must be min-time or min-distance, got {cost!r}")
         spec = DemoSpec(
-            motor_limits=limits, law=parse_law(law), fault_at_s=fault_at, cost=cost, seed=seed, record_path=record
+            motor_limits=limits, law=parse_law(law), fault_at_s=fault_at, cost=cost, seed=seed, record_path=record,
+            esc_telemetry=not no_esc,
         )
         outcome = asyncio.run(run_demo(vehicle, spec))
     except CompanionError as e:

@@ -295,8 +295,10 @@ def _from_outputs(i: int, ov: OutputsView, cfg: DetectorConfig) -> MotorReport:
         )
     measured = est.e is not None
     sigma = cfg.outputs_sigma
-    lo = max(0.0, est.lo - 2.0 * sigma) if measured else est.lo
-    hi = min(1.0, est.hi + 2.0 * sigma) if measured else est.hi
+    # the thrust balance holds only on average (trim error; PX4's rate loop still pulling the partner down
+    # after the onset): the balance bounds carry the same uncertainty as a measured value
+    lo = max(0.0, est.lo - 2.0 * sigma)
+    hi = min(1.0, est.hi + 2.0 * sigma)
     kind: MotorKind = "failed" if hi < cfg.failed_below else "degraded"
     return MotorReport(
         motor=i + 1,

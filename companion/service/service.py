@@ -372,9 +372,14 @@ class CompanionService:
         return report
 
     def _sharp(self, report: DetectionReport) -> bool:
-        """Every weak motor's interval is narrower than ``detection.max_interval``."""
+        """Every weak motor's interval is narrower than ``detection.max_interval``, or will not narrow: without
+        rpm evidence it keeps the outputs' own uncertainty, and waiting only lets the vehicle sink."""
         width = self.cfg.detection.max_interval
-        return all(m.e_upper_bound - m.e_lower_bound <= width for m in report.motors if m.kind != "healthy")
+        return all(
+            m.e_upper_bound - m.e_lower_bound <= width or "rpm" not in m.evidence
+            for m in report.motors
+            if m.kind != "healthy"
+        )
 
     def _yaw_decision(self, limits: tuple[float, ...]) -> YawDecision:
         if not self.cfg.yaw_relaxation.enabled:

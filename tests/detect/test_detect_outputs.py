@@ -102,15 +102,17 @@ def test_thrust_balance_gives_e_from_the_partner_command(s500: Vehicle) -> None:
     assert m.kind == "degraded" and m.bound_kind == "measured"
     assert m.e_estimate == pytest.approx(e, abs=0.005)
     assert m.detected_s is not None and m.detected_s - 5.0 < 0.4  # threshold B + G ~ 0.2 / difference 0.77
-    # not saturated: the cap reading is the lower end, the scale reading the upper end
+    # not saturated: the cap reading is the lower end, the scale reading the upper end, each widened by the
+    # balance's own uncertainty (2 sigma), as a measured value is
     det = MotorDetector(s500)
     steady(det, (0.5, 0.5, 0.5, 0.5), 0.0, 5.0)
     steady(det, (0.8, c_p, 0.5, 0.5), 5.0, 9.0)
     m = det.report(9.0).motors[0]
     assert m.bound_kind == "lower_bound" and m.e_estimate is None
-    assert m.e_lower_bound == pytest.approx(e, abs=0.005)
+    widen = 2.0 * DetectorConfig().outputs_sigma
+    assert m.e_lower_bound == pytest.approx(e - widen, abs=0.005)
     upper = e * s500.max_rpm / float(rpm_from_command(0.8, s500))
-    assert m.e_upper_bound == pytest.approx(upper, abs=0.005)
+    assert m.e_upper_bound == pytest.approx(upper + widen, abs=0.005)
 
 
 def test_a_learned_trim_is_taken_out_of_the_balance(s500: Vehicle) -> None:
