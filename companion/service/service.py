@@ -97,6 +97,16 @@ def planning_limits(report: DetectionReport) -> tuple[float, ...]:
     return tuple(1.0 if m.kind == "healthy" else min(m.limit_estimate, m.e_lower_bound) for m in report.motors)
 
 
+def sharp(report: DetectionReport, max_interval: float) -> bool:
+    """Every weak motor's interval is narrower than ``max_interval``, or will not narrow: without rpm evidence
+    it keeps the outputs' own uncertainty, and waiting only lets the vehicle sink."""
+    return all(
+        m.e_upper_bound - m.e_lower_bound <= max_interval or "rpm" not in m.evidence
+        for m in report.motors
+        if m.kind != "healthy"
+    )
+
+
 def estimated_limits(report: DetectionReport) -> tuple[float, ...]:
     """The detector's point estimates (the fallback when the conservative limits admit no landing)."""
     return tuple(m.limit_estimate for m in report.motors)
@@ -363,23 +373,13 @@ class CompanionService:
         """
         deadline = self._clock() + self.cfg.detection.settle_s
         while True:
-            if self._sharp(report) or self._clock() >= deadline:
+            if sharp(report, self.cfg.detection.max_interval) or self._clock() >= deadline:
                 break
             await asyncio.sleep(TICK_S / 2)
             report = self._detector.report(self.now())
         self.result.report = report
         self._record.write("report", self.now(), report=report.to_dict())
         return report
-
-    def _sharp(self, report: DetectionReport) -> bool:
-        """Every weak motor's interval is narrower than ``detection.max_interval``, or will not narrow: without
-        rpm evidence it keeps the outputs' own uncertainty, and waiting only lets the vehicle sink."""
-        width = self.cfg.detection.max_interval
-        return all(
-            m.e_upper_bound - m.e_lower_bound <= width or "rpm" not in m.evidence
-            for m in report.motors
-            if m.kind != "healthy"
-        )
 
     def _yaw_decision(self, limits: tuple[float, ...]) -> YawDecision:
         if not self.cfg.yaw_relaxation.enabled:
@@ -597,7 +597,7 @@ class CompanionService:
         report = self._acting_report()
         if report is None:
             return None
-        if not self._sharp(report):
+        if not sharp(report, self.cfg.detection.max_interval):
             return None
         new = planning_limits(report)
         if worse(new, limits):
