@@ -266,10 +266,9 @@ class RpmEvidence:
         """The fault struck after the last sample before the onset, where the rotor still ran at the healthy
         speed: every hypothesis starts from there (scoring against hypotheses that had always been degraded
         reads the rotor's spin-down, a few lags long, as a milder fault)."""
-        before = [ev for ev in self.tracks[i].history if ev.t_s < onset_s]
-        if not before:
+        last = next((ev for ev in reversed(self.tracks[i].history) if ev.t_s < onset_s), None)
+        if last is None:
             return None
-        last = before[-1]
         return _Sudden(last.t_s, last.pred[self.healthy] - last.pred)
 
     def _likelihood_since(

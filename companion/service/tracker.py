@@ -191,7 +191,7 @@ class Tracker:
         # raising it while the demand is clipped (a vehicle that cannot climb says nothing about the scale), and
         # it stays within 30 % of the initial value (PX4's MPC_THR_HOVER).
         correction = g.hover_gain * (e_v[2] + 0.3 * e_p[2]) * dt
-        saturated = a_clamped[2] < a_cmd[2] - 1e-9 or raw > self._max_thrust_norm
+        saturated = a_clamped[2] < a_cmd[2] - 1e-9  # the ceiling is applied in _clamp, in normalized units
         if not (saturated and correction > 0):
             self._hover = float(np.clip(self._hover + correction, *self._hover_bounds))
         sp = AttitudeSetpoint(float(roll), float(pitch), float(frames.wrap_angle(yaw_ned_rad)), thrust)
