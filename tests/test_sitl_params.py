@@ -1,12 +1,18 @@
 from __future__ import annotations
 
-import pytest
+import json
+from pathlib import Path
 
+import pytest
+from typer.testing import CliRunner
+
+from companion.cli import app
 from companion.errors import ConfigError
 from companion.profile import Vehicle, bundled_profile_path, load_profile, vehicle_from_model
 from companion.sim.vehicle import hover_command
 from companion.sitl.params import format_value, is_int_param, px4_params, session_params, sitl_params
 
+S500 = str(bundled_profile_path("s500"))
 S500_EXPECTED = {
     "SIH_MASS": 1.7,
     "SIH_IXX": 0.0213,
@@ -127,3 +133,53 @@ def test_x500_is_flyable() -> None:
     params = px4_params(load_profile(bundled_profile_path("x500")))
     assert params["SIH_L_ROLL"] == pytest.approx(0.174)
     assert 0.0 < params["MPC_THR_HOVER"] < 1.0
+
+
+def _cli(*args: str) -> tuple[int, str, str]:
+    res = CliRunner().invoke(app, ["profile", "px4-params", *args])
+    return res.exit_code, res.stdout, res.stderr
+
+
+def test_cli_prints_pxh_param_set_lines() -> None:
+    code, out, _ = _cli(S500)
+    assert code == 0
+    lines = out.splitlines()
+    assert lines[0] == "param set SIH_MASS 1.7"
+    assert "param set SIH_T_MAX 8" in lines
+    assert "param set MPC_THR_HOVER 0.5211563" in lines
+    assert len(lines) == len(S500_EXPECTED)
+    code, out, _ = _cli(S500, "--session")
+    assert code == 0
+    assert out.splitlines()[-3:] == [
+        "param set COM_OBL_RC_ACT 4",
+        "param set SYS_FAILURE_EN 1",
+        "param set MIS_TAKEOFF_ALT 20",
+    ]
+
+
+def test_cli_mavlink_file_carries_param_types() -> None:
+    code, out, _ = _cli(S500, "--format", "mavlink", "--session")
+    assert code == 0
+    rows = [ln.split("\t") for ln in out.splitlines() if not ln.startswith("#")]
+    by_name = {r[2]: r for r in rows}
+    assert len(rows) == len(S500_EXPECTED) + 3
+    assert by_name["SIH_ESC_MAXRPM"] == ["1", "1", "SIH_ESC_MAXRPM", "4417.261", "9"]
+    assert by_name["COM_OBL_RC_ACT"][3:] == ["4", "6"]
+    assert by_name["MIS_TAKEOFF_ALT"][3:] == ["20", "9"]
+
+
+def test_cli_json_round_trips_the_values() -> None:
+    code, out, _ = _cli(S500, "--format", "json")
+    assert code == 0
+    doc = json.loads(out)
+    assert doc["schema"] == "companion.px4-params/1" and doc["profile"] == "S500"
+    assert doc["params"] == px4_params(_s500())
+
+
+def test_cli_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
+    code, out, err = _cli(S500, "--format", "xml")
+    assert (code, out) == (2, "")
+    assert err.strip() == "error: --format: 'xml' is not one of shell, mavlink, json"
+    code, out, err = _cli(str(tmp_path / "missing.toml"))
+    assert (code, out) == (2, "")
+    assert err.startswith("error: ") and "missing.toml" in err and len(err.strip().splitlines()) == 1

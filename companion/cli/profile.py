@@ -1,4 +1,5 @@
-"""``companion profile show|validate``: print a profile and its degraded-rotor envelope, or check files."""
+"""``companion profile show|validate|px4-params``: print a profile and its degraded-rotor envelope, check files,
+or print the PX4 SIH parameters that fly it in SITL."""
 
 from __future__ import annotations
 
@@ -9,10 +10,11 @@ from typing import Annotated
 
 import typer
 
-from companion.cli.options import fail, parse_motor_limits
+from companion.cli.options import fail, flag, parse_motor_limits
 from companion.envelope import YAW_MODES, Envelope, compute_envelope, steady_spin_rate_radps
 from companion.errors import CompanionError
 from companion.profile import Vehicle, load_profile
+from companion.sitl.params import PARAM_FORMATS, parse_format, render_params, sitl_params
 
 app = typer.Typer(help="Inspect and validate vehicle profiles.", no_args_is_help=True)
 
@@ -82,9 +84,9 @@ def _parameter_rows(v: Vehicle) -> list[str]:
 
 @app.command("show")
 def show(
-    path: Annotated[Path, typer.Argument(help="Profile TOML file.")],
+    path: Annotated[Path, typer.Argument(help="Profile: a bundled name (s500, x500) or a TOML file.")],
     motor_limit: MotorLimitOption = None,
-    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
+    json_out: Annotated[bool, flag("--json", help="Print JSON instead of tables.")] = False,
 ) -> None:
     """Print a profile's parameters and its envelope, healthy and with the given motor limits."""
     try:
@@ -110,8 +112,28 @@ def show(
     typer.echo("\n".join(rows))
 
 
+@app.command("px4-params")
+def px4_params_command(
+    profile: Annotated[str, typer.Argument(metavar="PROFILE", help="Profile: a TOML file or a bundled name.")],
+    fmt: Annotated[
+        str, typer.Option("--format", help=f"{' | '.join(PARAM_FORMATS)}: pxh 'param set' lines, QGC file, JSON.")
+    ] = "shell",
+    session: Annotated[
+        bool, typer.Option("--session", help="Add the SITL session settings (COM_OBL_RC_ACT, ...).")
+    ] = False,
+) -> None:
+    """Print the PX4 SIH and MPC parameters that make PX4's SIH simulator fly this profile."""
+    try:
+        form = parse_format(fmt)
+        vehicle = load_profile(profile)
+        text = render_params(sitl_params(vehicle, session=session), form, vehicle.name)
+    except CompanionError as err:
+        raise fail(err) from None
+    typer.echo(text)
+
+
 @app.command("validate")
-def validate(paths: Annotated[list[Path], typer.Argument(help="Profile TOML files.")]) -> None:
+def validate(paths: Annotated[list[Path], typer.Argument(help="Profile TOML files (or bundled names).")]) -> None:
     """Check profile files; exit 2 if any is invalid."""
     bad = 0
     for p in paths:

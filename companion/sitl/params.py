@@ -13,14 +13,25 @@ reports ``rpm = SIH_ESC_MAXRPM * sqrt(thrust fraction)`` in ``esc_status``.
 
 from __future__ import annotations
 
+import json
 import logging
+from typing import Literal
 
-from companion.errors import ConfigError
+from companion.errors import ConfigError, InputError
 from companion.profile import Vehicle
 
 log = logging.getLogger(__name__)
 
 ParamValue = int | float
+ParamFormat = Literal["shell", "mavlink", "json"]
+PARAM_FORMATS: tuple[ParamFormat, ...] = ("shell", "mavlink", "json")
+JSON_SCHEMA = "companion.px4-params/1"
+# QGroundControl parameter files: one "vehicle-id component-id name value type" line per parameter, the type
+# being MAVLink's MAV_PARAM_TYPE (INT32 6, REAL32 9); PX4's autopilot is component 1 of vehicle 1.
+QGC_VEHICLE_ID = 1
+QGC_COMPONENT_ID = 1
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
 
 # SIH's quad-X layout, PX4 motor order: sign of (x forward, y right) of each rotor and its spin seen from
 # above. SIH hard-codes this mixing (sih.cpp, generate_force_and_torques); a profile that differs cannot be
@@ -95,10 +106,11 @@ def session_params() -> dict[str, ParamValue]:
     }
 
 
-def sitl_params(vehicle: Vehicle) -> dict[str, ParamValue]:
-    """Everything a SITL session sets: the vehicle's SIH/MPC parameters, then the session settings."""
+def sitl_params(vehicle: Vehicle, *, session: bool = True) -> dict[str, ParamValue]:
+    """Everything a SITL session sets: the vehicle's SIH/MPC parameters, then (``session``) the session settings."""
     params: dict[str, ParamValue] = dict(px4_params(vehicle))
-    params.update(session_params())
+    if session:
+        params.update(session_params())
     log.debug("SITL parameters for %s: %s", vehicle.name, params)
     return params
 
@@ -113,3 +125,24 @@ def format_value(value: ParamValue) -> str:
     if is_int_param(value):
         return str(value)
     return f"{value:.7g}"
+
+
+def parse_format(text: str) -> ParamFormat:
+    """``--format`` value; an unknown one is an :class:`InputError` naming the option."""
+    for fmt in PARAM_FORMATS:
+        if text == fmt:
+            return fmt
+    raise InputError(f"--format: {text!r} is not one of {', '.join(PARAM_FORMATS)}")
+
+
+def render_params(params: dict[str, ParamValue], fmt: ParamFormat, profile: str) -> str:
+    """Parameters as text: ``param set`` lines for the pxh shell, a QGroundControl parameter file, or JSON."""
+    if fmt == "json":
+        return json.dumps({"schema": JSON_SCHEMA, "profile": profile, "params": params}, indent=2)
+    if fmt == "shell":
+        return "\n".join(f"param set {name} {format_value(value)}" for name, value in params.items())
+    rows = [f"# PX4 parameters for profile {profile}", "# Vehicle-Id Component-Id Name Value Type"]
+    for name, value in params.items():
+        kind = MAV_PARAM_TYPE_INT32 if is_int_param(value) else MAV_PARAM_TYPE_REAL32
+        rows.append(f"{QGC_VEHICLE_ID}\t{QGC_COMPONENT_ID}\t{name}\t{format_value(value)}\t{kind}")
+    return "\n".join(rows)
