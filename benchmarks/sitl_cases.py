@@ -1,0 +1,101 @@
+"""The service on real PX4 SITL (SIH with per-motor degradation), judged on SIH's ground truth.
+
+Each case starts its own PX4 instance, sets SIH to the profile, takes off to 20 m, flies to (100 N, 100 E)
+(141 m from home), holds 10 s, starts ``companion run`` (landing site at home), weakens a motor through SIH's
+parameters and follows the truth until PX4 disarms. Times are seconds after the fault. Needs a PX4 SITL build
+with the SIH degradation parameters: ``COMPANION_PX4_BIN=/path/to/build/px4_sitl_default/bin/px4``.
+
+Usage: ``python benchmarks/sitl_cases.py [--case NAME ...] [--instance 1] [--json] [--keep DIR]``.
+About 1.5 min of real time per case.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from companion.errors import CompanionError
+from companion.profile import load_profile
+from companion.sitl.cases import Case, CaseResult, run_case
+from companion.sitl.process import Px4Build
+from companion.sitl.session import Fault, FaultLaw
+
+WEAK_MOTOR = 2
+HEALTHY_HOVER_S = 60.0
+OTHER_INSTANCE = 3
+CASES: tuple[Case, ...] = (
+    Case("healthy", None, hover_s=HEALTHY_HOVER_S),
+    Case("cap 0.6", Fault(WEAK_MOTOR, 0.6)),
+    Case("cap 0.5", Fault(WEAK_MOTOR, 0.5)),
+    Case("cap 0.4", Fault(WEAK_MOTOR, 0.4), site_required=False),
+    Case("scale 0.8", Fault(WEAK_MOTOR, 0.8, FaultLaw.SCALE)),
+    Case("outputs-only cap 0.6", Fault(WEAK_MOTOR, 0.6, esc_telemetry=False)),
+    Case("instance 3 cap 0.6", Fault(WEAK_MOTOR, 0.6), instance=OTHER_INSTANCE),
+    Case("dry-run cap 0.6", Fault(WEAK_MOTOR, 0.6), dry_run=True),
+    Case("PX4 alone cap 0.6", Fault(WEAK_MOTOR, 0.6), service=False),
+    Case("PX4 alone cap 0.4", Fault(WEAK_MOTOR, 0.4), service=False),
+)
+COLUMNS = ("case", "inst/sys", "detect s", "engaged s", "contact s", "svc touchdown s", "h at svc td m", "PX4 alt err m", "v m/s", "h m/s",
+           "site m", "max tilt deg", "max spin deg/s", "disarm s", "outcome", "yaw restored")
+
+
+def _f(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def row(r: CaseResult) -> list[str]:
+    if r.skipped or r.error:
+        first_line = (r.skipped or r.error or "").splitlines()[0]
+        return [r.name, f"{r.instance}/{r.system_id or '-'}", *(["-"] * (len(COLUMNS) - 3)), first_line]
+    outcome = r.service_outcome or ("no service" if r.service_exit is None else f"exit {r.service_exit}")
+    if r.false_alarm:
+        outcome += " FALSE ALARM"
+    restored = "-" if not r.yaw_params_changed else str(r.yaw_params_restored)
+    return [r.name, f"{r.instance}/{r.system_id}", _f(r.detected_s), _f(r.engaged_s), _f(r.contact_s),
+            _f(r.service_touchdown_s), _f(r.truth_height_at_service_touchdown_m),
+            _f(r.px4_altitude_error_at_contact_m), _f(r.vertical_mps), _f(r.horizontal_mps), _f(r.site_distance_m, 1),
+            _f(r.max_tilt_deg, 0), _f(r.max_spin_dps, 0), _f(r.disarmed_s, 1), outcome, restored]
+
+
+def table(results: list[CaseResult]) -> str:
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(row(r)) + " |" for r in results]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--case", action="append", choices=[c.name for c in CASES], help="run only this case")
+    parser.add_argument("--instance", type=int, default=1, help="PX4 instance for the cases (default 1)")
+    parser.add_argument("--profile", type=Path, default=Path(__file__).resolve().parent.parent / "profiles/s500.toml")
+    parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
+    parser.add_argument("--keep", type=Path, help="keep each case's run folder (PX4 log, service log, record) here")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        build = Px4Build.from_env()
+        vehicle = load_profile(args.profile)
+    except CompanionError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if build is None:
+        print("error: set COMPANION_PX4_BIN to a PX4 SITL build's bin/px4", file=sys.stderr)
+        return 2
+    chosen = [c for c in CASES if not args.case or c.name in args.case]
+    results: list[CaseResult] = []
+    for case in chosen:
+        print(f"{case.name} ...", file=sys.stderr, flush=True)
+        results.append(run_case(case, build, vehicle, args.profile.resolve(), args.instance, args.keep))
+        print(table(results[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps([r.to_dict() for r in results], indent=1))
+    else:
+        print(table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
