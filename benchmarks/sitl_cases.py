@@ -39,7 +39,8 @@ CASES: tuple[Case, ...] = (
     Case("PX4 alone cap 0.4", Fault(WEAK_MOTOR, 0.4), service=False),
 )
 COLUMNS = ("case", "inst/sys", "detect s", "engaged s", "contact s", "svc touchdown s", "h at svc td m",
-           "PX4 alt err m", "v m/s", "h m/s", "site m", "max tilt deg", "max spin deg/s", "disarm s", "outcome", "yaw restored")
+           "PX4 alt err m", "v m/s", "h m/s", "site m", "max tilt deg", "max spin deg/s", "disarm s", "outcome",
+           "yaw restored")
 
 
 def _f(value: float | None, digits: int = 2) -> str:
