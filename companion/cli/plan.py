@@ -1,11 +1,11 @@
 """``companion plan``: a dry-run landing plan from the command line (JSON, CSV, plot, summary table).
 
-Exit status: 0 feasible, 1 infeasible (the outputs are still written, with the violations), 2 bad input.
+Exit status: 0 feasible, 1 infeasible (the outputs are still written, with the violations), 2 bad input. Every
+input and output path is checked before planning starts, so bad input writes nothing.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import math
 import sys
@@ -16,7 +16,7 @@ from typing import Annotated, cast
 
 import typer
 
-from companion.cli.options import fail, parse_motor_limits, parse_vector3
+from companion.cli.options import check_output, check_plot, check_seed, fail, parse_motor_limits, parse_vector3
 from companion.envelope import YAW_MODES, YawMode
 from companion.errors import CompanionError, InputError
 from companion.planner import (
@@ -33,6 +33,8 @@ from companion.planner import (
     plot_plan,
     write_csv,
 )
+from companion.planner.request import MAX_COORDINATE_M, MAX_SPEED_MPS, check_vector
+from companion.planner.zones import DEFAULT_MARGIN_M, CylinderZone, KeepOutZone, zones_from_geojson
 from companion.profile import load_profile
 
 log = logging.getLogger(__name__)
@@ -60,6 +62,55 @@ def _progress_bar(enabled: bool) -> Iterator[Callable[[float], None] | None]:
         yield lambda fraction: bar.update(task, completed=fraction)
 
 
+def _number_list(text: str, name: str, count: int, example: str) -> list[float]:
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"{name} {text!r}: not numbers (expected {example})") from None
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise InputError(f"{name} {text!r}: expected {count} finite comma-separated numbers, e.g. {example}")
+    return values
+
+
+def parse_cylinder(text: str, index: int, ground_z_m: float, margin_m: float) -> CylinderZone:
+    """``--keep-out-cylinder X,Y,RADIUS,TOP``: metres in the plan's frame, TOP above the target's ground."""
+    x, y, radius, top = _number_list(text, "--keep-out-cylinder", 4, "40,60,8,30")
+    if radius <= 0.0 or top <= 0.0:
+        raise InputError(f"--keep-out-cylinder {text!r}: RADIUS and TOP must be positive metres")
+    zone = CylinderZone(f"cylinder {index}", (x, y), radius, ground_z_m, ground_z_m + top, margin_m)
+    try:
+        zone.validate()
+    except InputError as e:
+        raise InputError(f"--keep-out-cylinder {text!r}: {e}") from None
+    return zone
+
+
+def keep_out_zones(
+    geojson: Path | None, home: str | None, cylinders: list[str] | None, ground_z_m: float, margin_m: float
+) -> tuple[KeepOutZone, ...]:
+    """The zones of ``--keep-out FILE`` (about ``--home LAT,LON``) and of every ``--keep-out-cylinder``."""
+    if not (math.isfinite(margin_m) and 0.0 <= margin_m <= 1000.0):
+        raise InputError(f"--keep-out-margin {margin_m}: must be a finite number of metres in [0, 1000]")
+    zones: tuple[KeepOutZone, ...] = ()
+    if geojson is not None:
+        if home is None:
+            raise InputError("--keep-out needs --home LAT,LON: GeoJSON zones are latitude/longitude")
+        lat, lon = _number_list(home, "--home", 2, "47.3977,8.5456")
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise InputError(f"--home {home!r}: not a latitude, longitude in degrees")
+        zones = zones_from_geojson(geojson, (lat, lon), margin_m)
+    elif home is not None:
+        raise InputError("--home is only used with --keep-out FILE")
+    return zones + tuple(parse_cylinder(c, i, ground_z_m, margin_m) for i, c in enumerate(cylinders or (), start=1))
+
+
+def _parent_made(path: Path) -> Path:
+    """The output path, its missing folders created (the up-front check found the nearest one writable)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 def _fmt(value: float | None, unit: str, digits: int = 2) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f} {unit}"
 
@@ -78,6 +129,8 @@ def summary_rows(plan: Plan) -> list[str]:
     r = plan.request
     head = f"{plan.profile} {r.strategy}/{r.algorithm} {r.cost}, yaw {r.yaw_mode}, motor limits {list(r.motor_limits)}"
     out = [head, *(f"  {k:<16} {v}" for k, v in rows)]
+    for zone, clearance in zip(r.keep_out, plan.keep_out_clearance_m, strict=True):
+        out.append(f"  keep-out {zone.name:<7} {clearance:.2f} m closest (margin {zone.margin_m:g} m)")
     out += [f"  violation: {v}" for v in plan.report.violations]
     if plan.report.active:
         out.append(f"  active: {', '.join(plan.report.active)}")
@@ -112,16 +165,42 @@ def plan(
     ] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Write the trajectory as CSV.")] = None,
     plot_out: Annotated[Path | None, typer.Option("--plot", help="Write the paper's figures (PNG, SVG, PDF).")] = None,
+    keep_out: Annotated[
+        Path | None, typer.Option("--keep-out", help="GeoJSON keep-out zones (Polygon, or Point with radius_m).")
+    ] = None,
+    home: Annotated[
+        str | None, typer.Option("--home", help="LAT,LON [deg] of the plan's origin (for --keep-out).")
+    ] = None,
+    keep_out_cylinder: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--keep-out-cylinder",
+            help="X,Y,RADIUS,TOP [m]: a zone in the plan's frame, TOP above the target's ground; repeatable.",
+        ),
+    ] = None,
+    keep_out_margin: Annotated[
+        float, typer.Option("--keep-out-margin", help="Clearance [m] from every zone (vehicle + tracking error).")
+    ] = DEFAULT_MARGIN_M,
 ) -> None:
     """Plan an emergency landing (dry run): exit 0 feasible, 1 infeasible, 2 bad input."""
     try:
-        if plot_out is not None and importlib.util.find_spec("matplotlib") is None:
-            raise InputError("--plot needs matplotlib: pip install 'companion[plot]' (or pip install matplotlib)")
+        # every check before any work: bad input plans nothing and writes nothing
+        check_seed(seed)
+        check_output(json_out, "--json")
+        check_output(csv_out, "--csv")
+        check_plot(plot_out)
+        start_m = parse_vector3(start, "--start")
+        target_m = parse_vector3(target, "--target")
+        velocity_mps = parse_vector3(start_velocity, "--start-velocity")
+        check_vector("--start", start_m, MAX_COORDINATE_M, "m")
+        check_vector("--target", target_m, MAX_COORDINATE_M, "m")
+        check_vector("--start-velocity", velocity_mps, MAX_SPEED_MPS, "m/s")
+        zones = keep_out_zones(keep_out, home, keep_out_cylinder, target_m[2], keep_out_margin)
         vehicle = load_profile(profile)
         request = PlanRequest(
-            start_m=parse_vector3(start, "--start"),
-            target_m=parse_vector3(target, "--target"),
-            start_velocity_mps=parse_vector3(start_velocity, "--start-velocity"),
+            start_m=start_m,
+            target_m=target_m,
+            start_velocity_mps=velocity_mps,
             cost=cast(CostKind, _choice("--cost", cost, COSTS)),
             algorithm=cast(Algorithm, _choice("--algorithm", algorithm, ALGORITHMS)),
             strategy=cast(Strategy, _choice("--strategy", strategy, STRATEGIES)),
@@ -129,6 +208,7 @@ def plan(
             yaw_mode=cast(YawMode, _choice("--yaw-mode", yaw_mode, YAW_MODES)),
             seed=seed,
             deadline_s=deadline,
+            keep_out=zones,
         )
         request.validate()
         with _progress_bar(sys.stderr.isatty()) as progress:
@@ -136,12 +216,12 @@ def plan(
         if json_out == "-":
             sys.stdout.write(plan_to_json(result) + "\n")
         elif json_out is not None:
-            Path(json_out).write_text(plan_to_json(result, indent=1) + "\n", encoding="utf-8")
+            _parent_made(Path(json_out)).write_text(plan_to_json(result, indent=1) + "\n", encoding="utf-8")
         if csv_out is not None:
-            with csv_out.open("w", encoding="utf-8", newline="") as f:
+            with _parent_made(csv_out).open("w", encoding="utf-8", newline="") as f:
                 write_csv(result, f)
         if plot_out is not None:
-            plot_plan(result, plot_out)
+            plot_plan(result, _parent_made(plot_out))
     except CompanionError as err:
         raise fail(err) from None
     except OSError as err:

@@ -17,6 +17,7 @@ import numpy.typing as npt
 from companion.envelope import Envelope
 from companion.planner.plan import Feasibility, Trajectory
 from companion.planner.request import PlannerTuning, PlanRequest
+from companion.planner.zones import KeepOutZone, clearance_m
 from companion.profile import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
@@ -40,6 +41,8 @@ class PlanBounds:
     touchdown_speed_max_mps: float
     touchdown_tilt_max_rad: float
     rotor_cap_rpm: tuple[float, float, float, float]
+    keep_out: tuple[KeepOutZone, ...] = ()
+    keep_out_clearance_m: tuple[float, ...] = ()  # the clearance each zone needs (its margin, or less: see below)
 
     @classmethod
     def for_problem(
@@ -50,12 +53,19 @@ class PlanBounds:
         tuning: PlannerTuning,
         margin: float = 1.0,
         rate_margin: float = 1.0,
+        keep_out_extra_m: float = 0.0,
     ) -> PlanBounds:
-        """The plan's bounds; ``margin`` < 1 tightens them for a search that must leave room for resampling."""
+        """The plan's bounds; ``margin`` < 1 tightens them for a search that must leave room for resampling, and
+        ``keep_out_extra_m`` adds to every zone's clearance (a coarse search grid's spacing)."""
         lim = vehicle.limits
         vx, vy, vz = request.start_velocity_mps
         # A start faster than a limit (a replan after a gust) cannot be undone instantly: the plan may not
-        # exceed the start speed, but it is not infeasible for having started there.
+        # exceed the start speed, but it is not infeasible for having started there. Likewise a start closer
+        # to a zone than its margin (drift, a gust): the plan may not go closer than it starts.
+        start = np.asarray(request.start_m, dtype=np.float64)
+        need = tuple(
+            min(z.margin_m + keep_out_extra_m, float(clearance_m(z, start))) for z in request.keep_out
+        )
         return cls(
             thrust_min_n=envelope.min_thrust_n / margin,
             thrust_max_n=envelope.max_thrust_n * tuning.thrust_margin * margin,
@@ -76,6 +86,8 @@ class PlanBounds:
                 request.motor_limits[2] * vehicle.max_rpm,
                 request.motor_limits[3] * vehicle.max_rpm,
             ),
+            keep_out=request.keep_out,
+            keep_out_clearance_m=need,
         )
 
 
@@ -86,6 +98,7 @@ class Check:
     bound: float
     scale: float  # normalizes the excess for the penalty
     per_sample: bool = True  # False: one terminal value
+    lower: bool = False  # a lower bound, measured negated: reported as ``value < bound``
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,13 +117,15 @@ def measure(
     position_m: FloatArray,
     velocity_mps: FloatArray,
     terminal: bool = True,
+    keep_out_slack_m: FloatArray | None = None,
 ) -> list[Measure]:
     """Every constraint's values over a batch of trajectories.
 
     Inputs per interval (..., N): thrust, tilt; per interval or finer: the body-rate magnitude ``max(|p|, |q|)``
     (or a bound on it) and |r|. States per sample (..., N + 1, 3). The last sample is the touchdown: it is
     checked by the terminal constraints (unless ``terminal`` is False: one step of the stepwise search), not by
-    the ground constraint (the stepwise plan ends on the first sample at or below the ground).
+    the ground constraint (the stepwise plan ends on the first sample at or below the ground). Every sample,
+    the last included, keeps each zone's clearance, plus ``keep_out_slack_m`` (...,) when given.
     """
     b = bounds
     vh = np.hypot(velocity_mps[..., 0], velocity_mps[..., 1])
@@ -118,7 +133,7 @@ def measure(
     target = np.asarray(b.target_m)
     out = [
         Measure(Check("thrust_max", "N", b.thrust_max_n, b.thrust_max_n), thrust_n),
-        Measure(Check("thrust_min", "N", -b.thrust_min_n, b.thrust_max_n), -thrust_n),
+        Measure(Check("thrust_min", "N", -b.thrust_min_n, b.thrust_max_n, lower=True), -thrust_n),
         Measure(Check("tilt", "rad", b.tilt_max_rad, b.tilt_max_rad), tilt_rad),
         Measure(Check("body_rate", "rad/s", b.body_rate_max_radps, b.body_rate_max_radps), body_rate_radps),
         Measure(Check("horizontal_speed", "m/s", b.horizontal_speed_max_mps, b.horizontal_speed_max_mps), vh),
@@ -126,6 +141,12 @@ def measure(
         Measure(Check("descent_speed", "m/s", b.descent_speed_max_mps, b.descent_speed_max_mps), -vz),
         Measure(Check("ground", "m below", 0.0, 1.0), b.floor_z_m - position_m[..., :-1, 2]),
     ]
+    for zone, need in zip(b.keep_out, b.keep_out_clearance_m, strict=True):
+        check = Check(f"keep_out({zone.name})", "m clearance", -need, max(zone.margin_m, 1.0), lower=True)
+        clear = clearance_m(zone, position_m)
+        if keep_out_slack_m is not None:
+            clear = clear - keep_out_slack_m[..., None]
+        out.append(Measure(check, -clear))
     if terminal:
         out += [
             Measure(
@@ -170,8 +191,8 @@ def feasibility(measures: list[Measure], t_s: FloatArray, active_fraction: float
         c = m.check
         t = float(t_s[k]) if c.per_sample else float(t_s[-1])
         if worst > c.bound + 1e-9 * max(1.0, abs(c.bound)):
-            shown, bound = (-worst, -c.bound) if c.name == "thrust_min" else (worst, c.bound)
-            relation = "<" if c.name == "thrust_min" else ">"
+            shown, bound = (-worst, -c.bound) if c.lower else (worst, c.bound)
+            relation = "<" if c.lower else ">"
             violations.append(f"{c.name}: {shown:.4g} {c.unit} {relation} {bound:.4g} at t={t:.2f} s")
         elif c.per_sample and c.bound > 0.0 and worst >= active_fraction * c.bound:
             active.append(c.name)

@@ -14,6 +14,7 @@ from companion.planner.constraints import PlanBounds, check_trajectory
 from companion.planner.plan import Feasibility, Plan, PlanStats, Trajectory
 from companion.planner.problem import Clock, Deadline, Problem, Progress
 from companion.planner.request import PlannerTuning, PlanRequest
+from companion.planner.zones import clearance_m
 from companion.profile import Vehicle
 
 log = logging.getLogger(__name__)
@@ -44,6 +45,31 @@ def _start_only(request: PlanRequest) -> Trajectory:
     )
 
 
+def _unreachable_target(request: PlanRequest) -> str | None:
+    """Why no plan can end at the target: it lies inside a zone or within its margin (None: it does not)."""
+    target = np.asarray(request.target_m, dtype=np.float64)
+    for zone in request.keep_out:
+        clear = float(clearance_m(zone, target))
+        if clear < zone.margin_m:
+            return (
+                f"keep_out({zone.name}): the target {list(request.target_m)} is {clear:.3g} m from the zone, "
+                f"it needs {zone.margin_m:g} m; choose another landing site"
+            )
+    return None
+
+
+def _no_plan(request: PlanRequest, vehicle: Vehicle, why: str, deadline: Deadline) -> Plan:
+    log.info("no plan: %s", why)
+    return Plan(
+        request=request,
+        profile=vehicle.name,
+        trajectory=_start_only(request),
+        cost=math.nan,
+        report=Feasibility(violations=(why,), active=()),
+        stats=PlanStats(evaluations=0, generations=0, planning_time_s=deadline.elapsed_s(), stopped_by_deadline=False),
+    )
+
+
 def plan_landing(
     vehicle: Vehicle,
     request: PlanRequest,
@@ -54,8 +80,9 @@ def plan_landing(
 ) -> Plan:
     """Plan an emergency landing; never raises for physics, only for bad input (:class:`InputError`).
 
-    The result is feasible, or says why not in ``plan.report.violations``: the motors cannot hover, or no plan
-    met every constraint before the deadline (then the best attempt is returned, clearly marked).
+    The result is feasible, or says why not in ``plan.report.violations``: the motors cannot hover, the target is
+    inside a keep-out zone, or no plan met every constraint before the deadline (then the best attempt is
+    returned, clearly marked).
     ``clock`` times the deadline and ``planning_time_s``; ``progress`` receives fractions in [0, 1].
     """
     request.validate()
@@ -68,17 +95,10 @@ def plan_landing(
             f"{envelope.max_thrust_n:.4g} N) <= weight {envelope.weight_n:.4g} N with motor limits "
             f"{list(request.motor_limits)} and yaw {request.yaw_mode}"
         )
-        log.info("no plan: %s", why)
-        return Plan(
-            request=request,
-            profile=vehicle.name,
-            trajectory=_start_only(request),
-            cost=math.nan,
-            report=Feasibility(violations=(why,), active=()),
-            stats=PlanStats(
-                evaluations=0, generations=0, planning_time_s=deadline.elapsed_s(), stopped_by_deadline=False
-            ),
-        )
+        return _no_plan(request, vehicle, why, deadline)
+    blocked = _unreachable_target(request)
+    if blocked is not None:
+        return _no_plan(request, vehicle, blocked, deadline)
     problem = Problem(vehicle=vehicle, request=request, tuning=tuning, envelope=envelope, bounds=bounds)
     rng = np.random.default_rng(request.seed)
     strategy = horizon.search if request.strategy == "horizon" else stepwise.search

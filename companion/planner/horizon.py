@@ -41,18 +41,25 @@ from companion.planner.plan import Trajectory
 from companion.planner.problem import Deadline, Problem, Progress, SearchResult
 from companion.planner.trajectory import build_from_thrust_vectors
 from companion.planner.zoh import decay_rates, terminal_map
+from companion.planner.zones import footprint_polygon
 
 FloatArray = npt.NDArray[np.float64]
 
 log = logging.getLogger(__name__)
 
-# genes: accel, brake, cruise, across, descent, down, up, delay, early, stretch
-_LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0])
-_HI = np.array([1.25, 1.25, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5])
+# genes: accel, brake, cruise, across, descent, down, up, delay, early, stretch, climb; with zones in the way
+# also the lateral detour's offset, centre and span
+_LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0])
+_HI = np.array([1.5, 1.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0])
+_DETOUR_LO = np.array([-1.0, 0.05, 0.2])
+_DETOUR_HI = np.array([1.0, 0.95, 1.0])
+_STRETCH, _CLIMB, _OFFSET, _CENTRE, _SPAN = 9, 10, 11, 12, 13
+_N_SOLVED = 6  # pulses whose levels the terminal conditions fix
+_DETOUR = np.array([1.0, -1.0, -1.0, 1.0])  # the detour's four pulses: out, stop, back, stop (no net motion)
 _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle)
-# Initial members besides the random ones: every knot at its limit (bang-coast-bang at full authority), the
-# descent starting early, midway or late, the horizontal leg ending before or with the flare.
-SEEDS = np.array([[*([1.0] * 7), delay, early, 0.0] for delay in (0.5, 0.0, 1.0) for early in (0.0, 1.0)])
+_BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin) gets the detour genes
+_DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
+_ZONE_GRID_S = 0.2  # with zones, the search grid is at least this fine
 _DESIGN_MARGIN = 0.997  # knots at 1 design a hair inside the bounds: the sampled pulses overshoot the design slightly
 _PENALTY_WEIGHT = 1.0  # in units of the cost scale; soft enough for the GA to walk along the bounds
 _RIDGE = 1e-10  # keeps the level solve defined when two pulses coincide (the result is then penalized)
@@ -74,15 +81,16 @@ class Encoding:
     accel_up_mps2: float
     speed_h_mps: float
     speed_down_mps: float
+    climb_ratio: float  # climb speed per along-track speed gained at the climb gene's 1
     ramp_s: float
+    lo: FloatArray
+    hi: FloatArray
+    detour_max_m: float  # lateral offset at the offset gene's +-1; 0: no detour genes
+    seeds: FloatArray  # initial members besides the random ones
 
     @property
-    def lo(self) -> FloatArray:
-        return _LO
-
-    @property
-    def hi(self) -> FloatArray:
-        return _HI
+    def detour(self) -> bool:
+        return self.detour_max_m > 0.0
 
 
 def _path_frame(problem: Problem) -> FloatArray:
@@ -102,6 +110,26 @@ def search_bounds(problem: Problem) -> PlanBounds:
     )
 
 
+def _detour_room(problem: Problem, frame: FloatArray) -> tuple[float, list[tuple[float, float]]]:
+    """The detour's lateral range, and (offset, centre) seeds that clear each zone near the straight line."""
+    a, b = problem.p0[:2], problem.target[:2]
+    length = float(np.hypot(*(b - a)))
+    widest, seeds = 0.0, []
+    for zone in problem.request.keep_out:
+        poly = footprint_polygon(zone, zone.margin_m + _BLOCKING_M)
+        rel = poly - a
+        along, across = rel @ frame[0, :2], rel @ frame[1, :2]
+        if not (np.max(across) > 0.0 > np.min(across) and np.max(along) > 0.0 and np.min(along) < length):
+            continue  # the grown footprint does not reach the straight line between start and target
+        centre = float(np.clip(np.mean(along) / max(length, 1e-6), 0.1, 0.9))
+        inner = footprint_polygon(zone, zone.margin_m + 1.0)
+        off = (inner - a) @ frame[1, :2]
+        left, right = float(np.max(off)), float(np.min(off))
+        widest = max(widest, abs(left), abs(right))
+        seeds += [(left, centre), (right, centre)]
+    return _DETOUR_ROOM * widest, seeds
+
+
 def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     frame = _path_frame(problem)
     d = problem.target - problem.p0
@@ -110,6 +138,17 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     weight = m * g
     tilt = min(bounds.tilt_max_rad, math.acos(min(1.0, weight / bounds.thrust_max_n)))
     drag_h = float(decay_rates(problem.vehicle)[0]) * bounds.horizontal_speed_max_mps  # held at full speed
+    room, detours = _detour_room(problem, frame)
+    corners = [
+        [*([1.0] * 7), delay, early, 0.0, climb]
+        for climb in (1.0, 0.0)
+        for delay in (0.5, 0.0, 1.0)
+        for early in (0.0, 1.0)
+    ]
+    lo, hi = _LO, _HI
+    if room > 0.0:
+        lo, hi = np.concatenate([_LO, _DETOUR_LO]), np.concatenate([_HI, _DETOUR_HI])
+        corners = [[*c, off / room, centre, 1.0] for off, centre in detours for c in corners[:4]]
     return Encoding(
         directions=np.repeat(frame, 2, axis=0),
         along_m=float(frame[0] @ d),
@@ -123,7 +162,12 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         accel_up_mps2=max((bounds.thrust_max_n - weight) / m, 0.2),
         speed_h_mps=_DESIGN_MARGIN * bounds.horizontal_speed_max_mps,
         speed_down_mps=_DESIGN_MARGIN * bounds.descent_speed_max_mps,
+        climb_ratio=bounds.climb_speed_max_mps / max(bounds.horizontal_speed_max_mps, 1e-6),
         ramp_s=problem.tuning.horizon.ramp_s,
+        lo=lo,
+        hi=hi,
+        detour_max_m=room,
+        seeds=np.asarray(corners, dtype=np.float64),
     )
 
 
@@ -180,21 +224,21 @@ class Pulses:
 
 
 def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pulses:
-    """The six pulses of each individual (P, G); ``t_final`` overrides the final time (the fine resample)."""
+    """The pulses of each individual (P, G): six with solved levels, then the detour's four if any.
+
+    ``t_final`` overrides the final time (the fine resample).
+    """
     g = genes.T
     ramp = enc.ramp_s
+    cruise = g[2] * enc.speed_h_mps
     w1, w2, t_h = _leg(
-        np.asarray(enc.along_m),
-        enc.along_v0_mps,
-        g[2] * enc.speed_h_mps,
-        0.0,
-        g[0] * enc.accel_h_mps2,
-        g[1] * enc.accel_h_mps2,
-        ramp,
+        np.asarray(enc.along_m), enc.along_v0_mps, cruise, 0.0, g[0] * enc.accel_h_mps2, g[1] * enc.accel_h_mps2, ramp
     )
+    # climbing while speeding up (the tilt bound then allows more thrust): the descent starts that much higher
+    climb = g[_CLIMB] * enc.climb_ratio * np.maximum(cruise - enc.along_v0_mps, 0.0)
     w1z, w2z, t_v = _leg(
-        np.asarray(enc.descent_m),
-        enc.descent_v0_mps,
+        enc.descent_m + 0.5 * climb * w1,
+        enc.descent_v0_mps - climb,
         g[4] * enc.speed_down_mps,
         enc.touchdown_mps,
         g[5] * enc.accel_down_mps2,
@@ -203,38 +247,72 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
     )
     # the horizontal leg may end early, inside the flare, so that braking and flaring do not share the thrust
     early = g[8] * w2z
-    t_f = np.maximum(t_h + early, t_v) * (1.0 + g[9]) if t_final is None else np.full(genes.shape[0], t_final)
+    t_f = np.maximum(t_h + early, t_v) * (1.0 + g[_STRETCH]) if t_final is None else np.full(genes.shape[0], t_final)
     w_c = np.abs(enc.across_v0_mps) / (g[3] * enc.accel_h_mps2) + 2.0 * ramp
     delay = g[7] * np.maximum(t_f - t_v, 0.0)
     zero = np.zeros_like(t_f)
-    starts = np.stack([zero, t_f - early - w2, zero, t_f - w_c, delay, t_f - w2z], axis=-1)
-    ends = np.stack([w1, t_f - early, w_c, t_f, delay + w1z, t_f], axis=-1)
-    starts = np.clip(starts, 0.0, t_f[:, None])[..., None]
-    ends = np.clip(ends, 0.0, t_f[:, None])[..., None]
-    width = np.maximum(ends - starts, 2e-6)
+    starts = [zero, t_f - early - w2, zero, t_f - w_c, delay, t_f - w2z]
+    ends = [w1, t_f - early, w_c, t_f, delay + w1z, t_f]
+    if enc.detour:
+        centre = g[_CENTRE] * t_f
+        quarter = 0.5 * g[_SPAN] * np.minimum(centre, t_f - centre)
+        for k in range(_DETOUR.shape[0]):
+            starts.append(centre + (k - 2) * quarter)
+            ends.append(centre + (k - 1) * quarter)
+    start = np.clip(np.stack(starts, axis=-1), 0.0, t_f[:, None])[..., None]
+    end = np.clip(np.stack(ends, axis=-1), 0.0, t_f[:, None])[..., None]
+    width = np.maximum(end - start, 2e-6)
     r = np.minimum(ramp, 0.5 * width)
-    return Pulses(t_f=t_f, start=starts, fall=starts + width - r, ramp=r)
+    return Pulses(t_f=t_f, start=start, fall=start + width - r, ramp=r)
 
 
-def _solve(m: FloatArray, rhs: FloatArray) -> FloatArray:
-    scale = np.max(np.abs(m), axis=(1, 2), keepdims=True)
-    return np.linalg.solve(m + _RIDGE * scale * np.eye(6), rhs[..., None])[..., 0]
+def directions(enc: Encoding, genes: FloatArray) -> FloatArray:
+    """(P, K, 3) world direction of each pulse; the speed-up pulse climbs by the climb gene."""
+    dirs = np.repeat(enc.directions[None], genes.shape[0], axis=0)
+    dirs[:, 0, 2] = genes[:, _CLIMB] * enc.climb_ratio
+    if enc.detour:
+        dirs = np.concatenate([dirs, np.broadcast_to(enc.directions[2], (genes.shape[0], _DETOUR.shape[0], 3))], axis=1)
+    return dirs
+
+
+def fixed_levels(enc: Encoding, genes: FloatArray, p: Pulses) -> FloatArray:
+    """(P, B) levels of the pulses that are not solved: the detour, scaled so that it peaks at its offset."""
+    if not enc.detour:
+        return np.zeros((genes.shape[0], 0))
+    detour = slice(_N_SOLVED, None)
+    centre = p.start[:, _N_SOLVED + 2]  # (P, 1): where the detour turns back
+    peak = np.sum(_DETOUR * p.double_integral(centre[:, None, :])[:, detour, 0], axis=-1)  # per unit level
+    level = genes[:, _OFFSET] * enc.detour_max_m / np.maximum(peak, 1e-6)
+    levels: FloatArray = level[:, None] * _DETOUR
+    return levels
+
+
+def _solve_levels(m: FloatArray, rhs: FloatArray, fixed: FloatArray) -> FloatArray:
+    """All levels (P, K): the solved six from ``m`` (P, 6, K) and ``rhs`` (P, 6), then the fixed ones."""
+    rhs = rhs - np.einsum("pik,pk->pi", m[:, :, _N_SOLVED:], fixed)
+    sq = m[:, :, :_N_SOLVED]
+    scale = np.max(np.abs(sq), axis=(1, 2), keepdims=True)
+    solved = np.linalg.solve(sq + _RIDGE * scale * np.eye(_N_SOLVED), rhs[..., None])[..., 0]
+    return np.concatenate([solved, fixed], axis=1)
+
+
+def _combine(weights: FloatArray, dirs: FloatArray) -> FloatArray:
+    """Sum over pulses of weights (P, K, E) times directions (P, K, 3): (P, E, 3)."""
+    out: FloatArray = np.swapaxes(weights, 1, 2) @ dirs
+    return out
 
 
 def _specific_force(
-    problem: Problem, enc: Encoding, levels: FloatArray, value: FloatArray, integral: FloatArray
+    problem: Problem, dirs: FloatArray, levels: FloatArray, value: FloatArray, integral: FloatArray
 ) -> FloatArray:
     """``u = a + c v_nd`` (P, E, 3): the pulses plus the drag feed-forward.
 
     With the drag ``c v`` compensated on the drag-free velocity ``v_nd = v0 + integral(a)``, the vehicle flies
     the drag-free profile exactly, and ``u`` stays linear in the levels.
     """
-    decay = decay_rates(problem.vehicle)
     lev = levels[..., None]
-    dirs = enc.directions
-    accel = np.swapaxes(lev * value, 1, 2) @ dirs
-    v_nd = problem.v0 + np.swapaxes(lev * integral, 1, 2) @ dirs
-    return accel + decay * v_nd
+    v_nd = problem.v0 + _combine(lev * integral, dirs)
+    return _combine(lev * value, dirs) + decay_rates(problem.vehicle) * v_nd
 
 
 def _to_force(problem: Problem, u: FloatArray) -> FloatArray:
@@ -257,11 +335,11 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flig
     """Every individual's flight, levels solved in closed form from the terminal conditions (drag-free kinematics)."""
     pop = genes.shape[0]
     p = pulses(enc, genes)
+    dirs = directions(enc, genes)
     t_f = p.t_f[:, None, None]
-    dirs = enc.directions
-    area = p.integral(t_f)[..., 0]  # (P, 6)
-    moment = p.double_integral(t_f)[..., 0]
-    m = np.concatenate([np.swapaxes(moment[..., None] * dirs, 1, 2), np.swapaxes(area[..., None] * dirs, 1, 2)], axis=1)
+    area = p.integral(t_f)  # (P, K, 1)
+    moment = p.double_integral(t_f)
+    m = np.concatenate([np.swapaxes(moment * dirs, 1, 2), np.swapaxes(area * dirs, 1, 2)], axis=1)
     rhs = np.concatenate(
         [
             np.broadcast_to(problem.target - problem.p0, (pop, 3)) - problem.v0 * p.t_f[:, None],
@@ -269,7 +347,7 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flig
         ],
         axis=1,
     )
-    levels = _solve(m, rhs)
+    levels = _solve_levels(m, rhs, fixed_levels(enc, genes, p))
     lev = levels[..., None]
 
     # One evaluation at every time that matters: the grid (states), every corner (the force is piecewise
@@ -279,26 +357,31 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flig
     mids = p.ramp_middles()[:, None, :]
     t_all = np.concatenate([grid, mids, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
     value, integral = p.value(t_all), p.integral(t_all)
-    force = _to_force(problem, _specific_force(problem, enc, levels, value, integral))
+    force = _to_force(problem, _specific_force(problem, dirs, levels, value, integral))
     k = n_grid + 1 + mids.shape[-1]  # grid and mid-ramp points: where the turn rate is taken
     slope = p.slope(t_all[..., :k])
     df = problem.vehicle.mass_kg * (
-        np.swapaxes(lev * slope, 1, 2) @ dirs
-        + decay_rates(problem.vehicle) * (np.swapaxes(lev * value[..., :k], 1, 2) @ dirs)
+        _combine(lev * slope, dirs) + decay_rates(problem.vehicle) * _combine(lev * value[..., :k], dirs)
     )
     f_turn = force[:, :k]
     thrust = np.linalg.norm(f_turn, axis=-1, keepdims=True)
     n = f_turn / thrust
     turn = np.linalg.norm(df - np.sum(df * n, axis=-1, keepdims=True) * n, axis=-1) / thrust[..., 0]
 
-    vel = problem.v0 + np.swapaxes(lev * integral[..., : n_grid + 1], 1, 2) @ dirs
-    pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + np.swapaxes(lev * p.double_integral(grid), 1, 2) @ dirs
+    vel = problem.v0 + _combine(lev * integral[..., : n_grid + 1], dirs)
+    pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + _combine(lev * p.double_integral(grid), dirs)
     return Flight(t_f=p.t_f, force_n=force, turn_rate_radps=turn, position_m=pos, velocity_mps=vel)
 
 
 def score(problem: Problem, flight: Flight, bounds: PlanBounds) -> tuple[FloatArray, FloatArray]:
     """Cost (min-time: landing time; min-distance: eq. 23) and constraint penalty (P,) of a population."""
     f = flight.force_n
+    n = flight.position_m.shape[1] - 1
+    slack = None
+    if bounds.keep_out:
+        # between grid points the vehicle is within half a step of one of them: zones need that much more room
+        speed = np.max(np.linalg.norm(flight.velocity_mps, axis=-1), axis=-1)
+        slack = 0.5 * speed * flight.t_f / n
     measures = measure(
         bounds,
         thrust_n=np.linalg.norm(f, axis=-1),
@@ -307,18 +390,18 @@ def score(problem: Problem, flight: Flight, bounds: PlanBounds) -> tuple[FloatAr
         yaw_rate_radps=None,
         position_m=flight.position_m,
         velocity_mps=flight.velocity_mps,
+        keep_out_slack_m=slack,
     )
     if problem.request.cost == "min-time":
         cost = flight.t_f
     else:
-        n = flight.position_m.shape[1] - 1
         cost = costs.distance_integral(flight.position_m, problem.target, flight.t_f / n)
     return cost, penalty(measures)
 
 
 def cost_scale(problem: Problem, enc: Encoding) -> float:
     """The cost of the all-out knots (every fraction 1): what the penalty weight is measured in."""
-    t_ref = float(pulses(enc, _HI[None]).t_f[0])
+    t_ref = float(pulses(enc, np.minimum(enc.hi, 1.0)[None]).t_f[0])
     if problem.request.cost == "min-time":
         return t_ref
     return 0.5 * t_ref * float(np.sum(np.abs(problem.target - problem.p0))) + 1.0
@@ -332,12 +415,13 @@ class Evaluator:
     enc: Encoding
     bounds: PlanBounds
     weight: float
+    n_grid: int
     evaluations: int = 0
     best_x: FloatArray | None = None
     best_cost: float = math.inf
 
     def __call__(self, genes: FloatArray) -> FloatArray:
-        flight = fly(self.problem, self.enc, genes, self.problem.tuning.horizon.search_steps)
+        flight = fly(self.problem, self.enc, genes, self.n_grid)
         cost, pen = score(self.problem, flight, self.bounds)
         self.evaluations += genes.shape[0]
         ok = np.flatnonzero(pen == 0.0)
@@ -352,7 +436,12 @@ def prepare(problem: Problem) -> tuple[Encoding, Evaluator]:
     """The encoding of a problem and a fresh evaluator of its populations."""
     bounds = search_bounds(problem)
     enc = encoding(problem, bounds)
-    return enc, Evaluator(problem, enc, bounds, _PENALTY_WEIGHT * cost_scale(problem, enc))
+    scale = cost_scale(problem, enc)
+    n_grid = problem.tuning.horizon.search_steps
+    if problem.request.keep_out:  # a finer grid keeps the zones' extra room (half a grid step) small
+        t_ref = float(pulses(enc, np.minimum(enc.hi, 1.0)[None]).t_f[0])
+        n_grid = max(n_grid, math.ceil(t_ref * (1.0 + _HI[_STRETCH]) / _ZONE_GRID_S))
+    return enc, Evaluator(problem, enc, bounds, _PENALTY_WEIGHT * scale, n_grid)
 
 
 def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, rounds: int) -> None:
@@ -374,15 +463,18 @@ def finalize(problem: Problem, enc: Encoding, genes: FloatArray) -> Trajectory:
     """Resample one individual at the plan's sample period: final time rounded up to a whole sample, forces held
     over each sample (taken at its midpoint) and levels re-solved on that grid, so the plan ends exactly."""
     dt = problem.tuning.sample_period_s
-    n = max(2, math.ceil(float(pulses(enc, genes[None]).t_f[0]) / dt - 1e-9))
-    p = pulses(enc, genes[None], t_final=n * dt)
+    x = genes[None]
+    n = max(2, math.ceil(float(pulses(enc, x).t_f[0]) / dt - 1e-9))
+    p = pulses(enc, x, t_final=n * dt)
+    dirs = directions(enc, x)
     t_mid = ((np.arange(n, dtype=np.float64) + 0.5) * dt)[None, None, :]
     value, integral = p.value(t_mid), p.integral(t_mid)
     decay = decay_rates(problem.vehicle)
     pf, vf, wp, wv = terminal_map(problem.p0[None], problem.v0[None], np.array([dt]), n, decay)
-    dirs = enc.directions
-    # held force per unit level, and the terminal state it causes (the held forces' map is exact)
-    unit = np.swapaxes(value, 1, 2)[..., None] * dirs + decay * (np.swapaxes(integral, 1, 2)[..., None] * dirs)
+    # held force per unit level (P, N, K, 3), and the terminal state it causes (the held forces' map is exact)
+    unit = np.swapaxes(value, 1, 2)[..., None] * dirs[:, None] + decay * (
+        np.swapaxes(integral, 1, 2)[..., None] * dirs[:, None]
+    )
     m_pos = np.einsum("pkmj,pkj->pjm", unit, wp)
     m_vel = np.einsum("pkmj,pkj->pjm", unit, wv)
     hold = decay * problem.v0
@@ -393,8 +485,8 @@ def finalize(problem: Problem, enc: Encoding, genes: FloatArray) -> Trajectory:
         ],
         axis=1,
     )
-    levels = _solve(np.concatenate([m_pos, m_vel], axis=1), rhs)
-    force = _to_force(problem, _specific_force(problem, enc, levels, value, integral))
+    levels = _solve_levels(np.concatenate([m_pos, m_vel], axis=1), rhs, fixed_levels(enc, x, p))
+    force = _to_force(problem, _specific_force(problem, dirs, levels, value, integral))
     return build_from_thrust_vectors(problem.vehicle, problem.request, force[0], dt)
 
 
@@ -403,7 +495,7 @@ def candidates(best: FloatArray, ranked: FloatArray) -> list[FloatArray]:
     out = [best]
     for stretch in (0.01, 0.03):
         slower = best.copy()
-        slower[-1] = min(slower[-1] + stretch, _HI[-1])
+        slower[_STRETCH] = min(slower[_STRETCH] + stretch, _HI[_STRETCH])
         out.append(slower)
     out.extend(ranked[1:3])
     return out
@@ -424,7 +516,7 @@ def _first_feasible(problem: Problem, enc: Encoding, genes: list[FloatArray]) ->
 def search(problem: Problem, deadline: Deadline, rng: np.random.Generator, progress: Progress | None) -> SearchResult:
     cfg = problem.tuning.horizon
     enc, evaluate = prepare(problem)
-    opt = make_optimizer(problem.request.algorithm, enc.lo, enc.hi, cfg.population, cfg.ga, cfg.pso, rng, SEEDS)
+    opt = make_optimizer(problem.request.algorithm, enc.lo, enc.hi, cfg.population, cfg.ga, cfg.pso, rng, enc.seeds)
     best, stall, stopped = math.inf, 0, False
     for gen in range(cfg.max_generations + 1):
         opt.tell(evaluate(opt.ask()))

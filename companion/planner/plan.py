@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.planner.request import PlanRequest
+from companion.planner.zones import clearance_m
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -106,3 +107,9 @@ class Plan:
     @property
     def max_tilt_rad(self) -> float:
         return float(np.max(self.trajectory.tilt_rad))
+
+    @property
+    def keep_out_clearance_m(self) -> tuple[float, ...]:
+        """Closest approach of the trajectory's samples to each zone of the request (negative: inside)."""
+        pos = self.trajectory.position_m
+        return tuple(float(np.min(clearance_m(z, pos))) for z in self.request.keep_out)

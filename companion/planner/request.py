@@ -13,6 +13,7 @@ from typing import Literal, get_args
 
 from companion.envelope import YAW_MODES, YawMode
 from companion.errors import InputError
+from companion.planner.zones import KeepOutZone, validate_zones
 
 log = logging.getLogger(__name__)
 
@@ -21,6 +22,9 @@ MotorLimits = tuple[float, float, float, float]
 CostKind = Literal["min-time", "min-distance"]
 Algorithm = Literal["mga", "mpso"]
 Strategy = Literal["horizon", "stepwise"]
+
+MAX_COORDINATE_M = 1e5  # 100 km from the plan's origin: anything farther is a units mistake, not a landing
+MAX_SPEED_MPS = 100.0  # no multirotor this planner serves flies faster
 
 COSTS: tuple[CostKind, ...] = get_args(CostKind)
 ALGORITHMS: tuple[Algorithm, ...] = get_args(Algorithm)
@@ -43,12 +47,13 @@ class PlanRequest:
     yaw_mode: YawMode = "relaxed"
     seed: int = 0
     deadline_s: float | None = None
+    keep_out: tuple[KeepOutZone, ...] = ()  # zones every sample stays clear of, by each zone's margin
 
     def validate(self) -> None:
         """Raise :class:`InputError` naming the first bad field."""
         for name, vec in (("start_m", self.start_m), ("target_m", self.target_m)):
-            _check_vec(name, vec)
-        _check_vec("start_velocity_mps", self.start_velocity_mps)
+            check_vector(name, vec, MAX_COORDINATE_M, "m")
+        check_vector("start_velocity_mps", self.start_velocity_mps, MAX_SPEED_MPS, "m/s")
         for name, value in (("start_yaw_rad", self.start_yaw_rad), ("start_yaw_rate_radps", self.start_yaw_rate_radps)):
             if not math.isfinite(value):
                 raise InputError(f"{name} must be finite, got {value}")
@@ -67,11 +72,17 @@ class PlanRequest:
             raise InputError(f"motor_limits must be four fractions in [0, 1], got {self.motor_limits}")
         if self.deadline_s is not None and not (math.isfinite(self.deadline_s) and self.deadline_s > 0.0):
             raise InputError(f"deadline_s must be a positive number of seconds, got {self.deadline_s}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise InputError(f"seed must be a non-negative integer, got {self.seed!r}")
+        validate_zones(self.keep_out)
 
 
-def _check_vec(name: str, vec: tuple[float, ...]) -> None:
+def check_vector(name: str, vec: tuple[float, ...], limit: float, unit: str) -> None:
+    """Three finite numbers, each within +-``limit``; the message names ``name`` (a field or a CLI option)."""
     if len(vec) != 3 or not all(math.isfinite(v) for v in vec):
         raise InputError(f"{name} must be three finite numbers, got {vec}")
+    if not all(abs(v) <= limit for v in vec):
+        raise InputError(f"{name} {vec}: each value must be within +-{limit:g} {unit}")
 
 
 @dataclass(frozen=True)

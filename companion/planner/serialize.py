@@ -13,6 +13,7 @@ import math
 from typing import IO, Any
 
 from companion.planner.plan import Plan
+from companion.planner.zones import zone_to_dict
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +76,8 @@ def plan_to_dict(plan: Plan) -> dict[str, Any]:
         "planning_time_s": plan.stats.planning_time_s,
         "evaluations": plan.stats.evaluations,
         "violations": list(plan.report.violations),
+        "keep_out": [zone_to_dict(z) for z in r.keep_out],
+        "keep_out_clearance_m": [_finite(c) for c in plan.keep_out_clearance_m],
         "trajectory": trajectory,
     }
 

@@ -32,6 +32,8 @@ TOP_LEVEL = {
     "planning_time_s",
     "evaluations",
     "violations",
+    "keep_out",
+    "keep_out_clearance_m",
     "trajectory",
 }
 TRAJECTORY = {
@@ -135,4 +137,4 @@ def test_bad_input_exits_2_with_a_clear_message(args: tuple[str, ...], message: 
 
 def test_missing_profile_exits_2(tmp_path: Path) -> None:
     result = runner.invoke(app, ["--profile", str(tmp_path / "none.toml"), "--start", "1,2,3"])
-    assert result.exit_code == 2 and "cannot read" in result.stderr
+    assert result.exit_code == 2 and "none.toml" in result.stderr and "Traceback" not in result.output
