@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from companion.errors import ConfigError
 from companion.fileformats import parse_toml_model, read_text, validation_problems
+from companion.planner.zones import KeepOutSpec
 
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+MIN_TRUE_APPROACH_HEIGHT_M = 2.0  # the straight-down descent starts at least this high, whatever the estimate
 Fraction = Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
 
 
@@ -18,10 +21,32 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+# MAVSDK connection URLs: network ones with a host and a port, serial ones with a device path and a baud rate.
+_NETWORK_URL = re.compile(r"(udpin|udpout|tcpin|tcpout)://(?P<host>[A-Za-z0-9.\-]+|\[[0-9A-Fa-f:.]+\]):(?P<port>\d{1,5})")
+_SERIAL_URL = re.compile(r"(serial|serial_flowcontrol)://(?P<device>/[^:\s]+):(?P<baud>\d{3,8})")
+URL_FORMS = "udpin://HOST:PORT, udpout://HOST:PORT, tcpin://HOST:PORT, tcpout://HOST:PORT or serial:///dev/DEVICE:BAUD"
+MAX_PORT = 65535
+
+
+def check_url(url: str) -> str:
+    """A MAVSDK connection URL in one of :data:`URL_FORMS`; anything else is a ValueError saying which."""
+    network = _NETWORK_URL.fullmatch(url)
+    if network is not None:
+        if not 1 <= int(network["port"]) <= MAX_PORT:
+            raise ValueError(f"{url!r}: port must be 1..{MAX_PORT}")
+        return url
+    if _SERIAL_URL.fullmatch(url) is not None:
+        return url
+    raise ValueError(f"{url!r} is not a MAVSDK URL; expected {URL_FORMS}")
+
+
 class ConnectionConfig(_Strict):
     url: str = "udpin://0.0.0.0:14540"  # MAVSDK connection URL
     autopilot_timeout_s: Positive = 10.0
-    link_lost_s: Positive = 1.5  # no telemetry for this long while flying = link lost -> fallback
+    link_lost_s: Positive = 1.5  # no telemetry for this long while flying = link lost
+    ride_out_s: Positive = 10.0  # a lost link is ridden out this long (streaming on) before the fallback
+
+    _url = field_validator("url")(check_url)
 
 
 class PlannerConfig(_Strict):
@@ -39,16 +64,48 @@ class DetectionConfig(_Strict):
     max_interval: Fraction = 0.08  # an estimate interval narrower than this is sharp enough to plan with
 
 
+# The stall watchdog must allow a few setpoint periods, or one late tick would trigger the fallback.
+MIN_WATCHDOG_PERIODS = 3
+
+
 class SetpointConfig(_Strict):
     rate_hz: Annotated[float, Field(ge=10.0, le=200.0, allow_inf_nan=False)] = 50.0
     max_age_s: Positive = 0.5  # own watchdog: a gap this long means the loop stalled (PX4's COM_OF_LOSS_T is 1 s)
+
+    @model_validator(mode="after")
+    def _watchdog_after_periods(self) -> SetpointConfig:
+        if self.max_age_s < MIN_WATCHDOG_PERIODS / self.rate_hz:
+            raise ValueError(
+                f"max_age_s ({self.max_age_s}) must be at least {MIN_WATCHDOG_PERIODS} setpoint periods "
+                f"({MIN_WATCHDOG_PERIODS / self.rate_hz:g} s at rate_hz = {self.rate_hz:g})"
+            )
+        return self
 
 
 class TrackingConfig(_Strict):
     replan_error_m: Positive = 4.0
     abort_error_m: Positive = 12.0
-    final_descent_height_m: Positive = 1.0
-    final_descent_speed_mps: Annotated[float, Field(gt=0.0, le=0.5, allow_inf_nan=False)] = 0.3
+    final_descent_height_m: Positive = 3.0  # plans end this high above the site, then straight down ...
+    final_descent_speed_mps: Annotated[float, Field(gt=0.0, le=0.5, allow_inf_nan=False)] = 0.3  # ... this fast
+    final_horizontal_speed_mps: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.3
+    altitude_error_m: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 1.0  # PX4's estimate near ground
+
+    @model_validator(mode="after")
+    def _approach_clears_the_error(self) -> TrackingConfig:
+        if self.final_descent_height_m < self.altitude_error_m + MIN_TRUE_APPROACH_HEIGHT_M:
+            raise ValueError(
+                f"final_descent_height_m must be at least altitude_error_m + {MIN_TRUE_APPROACH_HEIGHT_M} m"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _replan_before_abort(self) -> TrackingConfig:
+        if self.replan_error_m >= self.abort_error_m:
+            raise ValueError(
+                f"replan_error_m ({self.replan_error_m}) must be below abort_error_m ({self.abort_error_m}): "
+                "a replan is the first answer to a tracking error, the abort the last"
+            )
+        return self
 
 
 class YawRelaxationConfig(_Strict):
@@ -61,6 +118,9 @@ class SafetyConfig(_Strict):
     min_altitude_to_act_m: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 1.5
     # below this thrust/weight (degraded envelope) the vehicle lands below instead of flying to a site
     min_transit_margin: Annotated[float, Field(ge=1.0, le=2.0, allow_inf_nan=False)] = 1.15
+    # SIGTERM while flying: finish the landing when it fits in this budget and PX4's LAND could not hold the
+    # vehicle; the whole stop (landing or LAND, disarm, parameters) stays within it. Below TimeoutStopSec.
+    stop_timeout_s: Annotated[float, Field(ge=10.0, le=600.0, allow_inf_nan=False)] = 100.0
 
 
 class LandingSite(_Strict):
@@ -85,7 +145,7 @@ class RecordConfig(_Strict):
 
 
 class ServiceConfig(_Strict):
-    profile: str = "profiles/s500.toml"
+    profile: str = "s500"  # a bundled profile's name (s500, x500) or a TOML file
     connection: ConnectionConfig = ConnectionConfig()
     planner: PlannerConfig = PlannerConfig()
     detection: DetectionConfig = DetectionConfig()
@@ -94,6 +154,7 @@ class ServiceConfig(_Strict):
     yaw_relaxation: YawRelaxationConfig = YawRelaxationConfig()
     safety: SafetyConfig = SafetyConfig()
     landing_sites: list[LandingSite] = []
+    keep_out: list[KeepOutSpec] = []  # [[keep_out]] zones the landing path and site must stay clear of
     record: RecordConfig = RecordConfig()
     dry_run: bool = False
 

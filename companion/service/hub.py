@@ -1,38 +1,66 @@
-"""Latest-value fan-out of telemetry: one producer per stream, any number of readers.
+"""Latest-value fan-out of telemetry: one producer per stream, any number of readers, a gate in front.
 
 MAVSDK gives each subscriber an unbounded queue with no conflation, so a slow consumer would read stale
-samples. The link subscribes once per stream and publishes here; readers see only the newest value (older
+samples. A link subscribes once per stream and publishes here; readers see only the newest value (older
 values are dropped, never queued) and wait on conditions with timeouts instead of sleeping.
+
+Every topic may have a plausibility gate (:mod:`companion.service.plausibility`): a sample it refuses is
+dropped and counted, never published, so nothing downstream can act on it; a stream of refused samples
+simply ages the topic, which the service treats like a lost link.
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
+from companion.service import plausibility as p
+from companion.service.telemetry import (
+    ActuatorOutputs,
+    AttitudeState,
+    FlightStatus,
+    HomePosition,
+    Kinematics,
+    RawMessage,
+)
+
+log = logging.getLogger(__name__)
+
 T = TypeVar("T")
+REJECT_LOG_EVERY_S = 5.0  # at most one warning per topic in this interval, with the count since the last
 
 
 @dataclass(frozen=True)
 class Stamped(Generic[T]):
     value: T
-    t_s: float  # monotonic receive time
+    t_s: float  # receive time on the hub's clock
     seq: int
+
+
+# A gate sees the candidate, the last accepted sample (or None) and the receive time; it returns None to
+# accept, or the reason it refuses.
+Gate = Callable[[T, "Stamped[T] | None", float], "str | None"]
 
 
 class Topic(Generic[T]):
     """One stream's latest value plus a sequence number, so readers can tell a new sample from an old one."""
 
-    def __init__(self, name: str, clock: Callable[[], float]) -> None:
+    def __init__(self, name: str, clock: Callable[[], float], gate: Gate[T] | None = None) -> None:
         self.name = name
         self._clock = clock
+        self._gate = gate
         self._latest: Stamped[T] | None = None
         self._seq = 0
         # Set and replaced on every publish: waking readers costs no task and never blocks the publisher.
         self._event = asyncio.Event()
+        self.rejected = 0
+        self.last_rejection = ""
+        self._rejected_since_log = 0
+        self._last_reject_log_t = -math.inf
 
     @property
     def latest(self) -> Stamped[T] | None:
@@ -45,11 +73,29 @@ class Topic(Generic[T]):
     def age_s(self) -> float:
         return math.inf if self._latest is None else self._clock() - self._latest.t_s
 
-    def publish(self, value: T) -> None:
+    def publish(self, value: T) -> bool:
+        """Publish ``value`` unless the gate refuses it; returns whether it was accepted."""
+        now = self._clock()
+        if self._gate is not None:
+            reason = self._gate(value, self._latest, now)
+            if reason is not None:
+                self._reject(reason, now)
+                return False
         self._seq += 1
-        self._latest = Stamped(value, self._clock(), self._seq)
+        self._latest = Stamped(value, now, self._seq)
         event, self._event = self._event, asyncio.Event()
         event.set()
+        return True
+
+    def _reject(self, reason: str, now: float) -> None:
+        self.rejected += 1
+        self._rejected_since_log += 1
+        self.last_rejection = reason
+        if now - self._last_reject_log_t >= REJECT_LOG_EVERY_S:
+            log.warning("%s: dropped %d implausible sample(s), latest: %s", self.name, self._rejected_since_log,
+                        reason)
+            self._rejected_since_log = 0
+            self._last_reject_log_t = now
 
     async def _wait(self, ready: Callable[[], bool], timeout_s: float) -> bool:
         try:
@@ -72,3 +118,37 @@ class Topic(Generic[T]):
             assert self._latest is not None
             return self._latest.value
         return None
+
+
+@dataclass
+class TelemetryHub:
+    """The latest value of every stream the stages use; links publish here, the service reads here."""
+
+    kinematics: Topic[Kinematics]
+    attitude: Topic[AttitudeState]
+    status: Topic[FlightStatus]
+    actuators: Topic[ActuatorOutputs]
+    esc_status: Topic[RawMessage]
+    esc_info: Topic[RawMessage]
+    home: Topic[HomePosition]
+
+    @staticmethod
+    def create(clock: Callable[[], float], gated: bool = True) -> TelemetryHub:
+        """A hub on ``clock``; ``gated`` puts the plausibility gates in front of the physical streams."""
+        return TelemetryHub(
+            Topic("kinematics", clock, p.KinematicsGate() if gated else None),
+            Topic("attitude", clock, p.attitude_gate if gated else None),
+            Topic("status", clock),
+            Topic("actuators", clock, p.actuator_gate if gated else None),
+            Topic("esc_status", clock),
+            Topic("esc_info", clock),
+            Topic("home", clock, p.home_gate if gated else None),
+        )
+
+    def topics(self) -> tuple[Topic[object], ...]:
+        return (self.kinematics, self.attitude, self.status, self.actuators, self.esc_status,  # type: ignore[return-value]
+                self.esc_info, self.home)
+
+    def rejections(self) -> dict[str, int]:
+        """Implausible samples dropped so far, per topic (for the record and the result)."""
+        return {t.name: t.rejected for t in self.topics() if t.rejected}

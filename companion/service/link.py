@@ -1,294 +1,64 @@
-"""The MAVLink link to PX4 through MAVSDK 4.x: the only module of the project that imports ``mavsdk``.
+"""The seam between the service and an autopilot: a small protocol, so any link can drive the service.
 
-Decisions (see ``../shared/notes/mavsdk-4.1.md``):
-- One plugin object per system, kept for the link's lifetime; one subscription per stream, published to a
-  latest-value :class:`~companion.service.hub.Topic` (stale samples are dropped, never queued).
-- Setpoints go out as raw SET_ATTITUDE_TARGET through MavlinkDirect, and OFFBOARD is entered with a raw
-  DO_SET_MODE, instead of ``Offboard.set_attitude``/``start``: the plugin ignores body rates (the yaw-torque
-  lever needs ``body_yaw_rate``) and re-sends its last setpoint at 20 Hz forever, even when this process is
-  stuck -- with raw setpoints a stall stops the stream and PX4's own offboard-loss failsafe takes over.
-- Blocking MAVSDK calls run in the loop's default executor; commands are limited to two in flight so a
-  silent vehicle can never take every worker thread away from the setpoint stream.
-- Every MAVSDK error is turned into :class:`~companion.errors.LinkError` here.
+Implementations: :class:`companion.service.mavsdk_link.MavsdkLink` (PX4 through MAVSDK, the only module that
+imports ``mavsdk``), :class:`companion.service.scripted_link.ScriptedLink` (tests script every reply) and
+:class:`companion.sim.inprocess.InProcessLink` (the fake autopilot in the same process, for simulated time).
+
+A link publishes telemetry into a :class:`~companion.service.hub.TelemetryHub` (through its plausibility
+gates) and turns every failure of the transport into :class:`~companion.errors.LinkError`: the service never
+sees a transport's own exception types.
 """
 
 from __future__ import annotations
 
-import asyncio
-import json
-import logging
-import math
-import time
-from collections.abc import AsyncIterator, Callable, Coroutine
+from collections.abc import Callable, Coroutine
+from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
-from mavsdk import MavsdkError
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
-from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
-from mavsdk.asyncio.plugins.param import ParamAsync
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-from mavsdk.logging import LogLevel, log_subscribe
-from mavsdk.plugins.mavlink_direct import MavlinkMessage
-
-from companion import frames
-from companion.errors import LinkError
-from companion.service.hub import Topic
-from companion.service.telemetry import (
-    ActuatorOutputs,
-    AttitudeState,
-    FlightStatus,
-    HomePosition,
-    Kinematics,
-    RawMessage,
-)
-from companion.service.tracker import AttitudeSetpoint
-
-log = logging.getLogger(__name__)
+from companion.control.setpoint import AttitudeSetpoint
+from companion.service.hub import TelemetryHub
 
 # PX4 parameters stored as INT32; everything else the service touches is FLOAT.
 INT_PARAMS = frozenset({"COM_OBL_RC_ACT", "SYS_FAILURE_EN", "COM_ACT_FAIL_ACT", "MAV_1_CONFIG"})
-PX4_OFFBOARD_MAIN_MODE = 6
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-ESC_INFO_ID = 290
-ESC_STATUS_ID = 291
-# SET_ATTITUDE_TARGET type_mask: ignore body roll/pitch rates (bits 0, 1); bit 2 ignores the yaw rate.
-TYPE_MASK_ATTITUDE = 0b0000_0111
-TYPE_MASK_ATTITUDE_YAW_TORQUE = 0b0000_0011
 
 
-@dataclass
-class TelemetryHub:
-    """The latest value of every stream the stages use."""
+@dataclass(frozen=True)
+class AutopilotIdentity:
+    """Who the link talks to, from discovery: every raw message and command targets these ids."""
 
-    kinematics: Topic[Kinematics]
-    attitude: Topic[AttitudeState]
-    status: Topic[FlightStatus]
-    actuators: Topic[ActuatorOutputs]
-    esc_status: Topic[RawMessage]
-    esc_info: Topic[RawMessage]
-    home: Topic[HomePosition]
-
-    @staticmethod
-    def create(clock: Callable[[], float]) -> TelemetryHub:
-        return TelemetryHub(
-            Topic("kinematics", clock), Topic("attitude", clock), Topic("status", clock),
-            Topic("actuators", clock), Topic("esc_status", clock), Topic("esc_info", clock), Topic("home", clock),
-        )
+    system_id: int
+    component_id: int
 
 
-_MAVSDK_LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
-_mavsdk_log = logging.getLogger("mavsdk")
+class Link(Protocol):
+    """What the service needs from an autopilot link."""
 
+    hub: TelemetryHub
+    identity: AutopilotIdentity
 
-def _forward_mavsdk_log(level: LogLevel, message: str, file: str | None, line: int) -> bool:
-    _mavsdk_log.log(_MAVSDK_LEVELS.get(level, logging.ERROR), "%s", message)
-    return True  # suppress MAVSDK's own coloured stdout output
-
-
-def route_mavsdk_logs() -> None:
-    """Send MAVSDK's C++ log lines to Python logging (logger ``mavsdk``) instead of stdout."""
-    log_subscribe(_forward_mavsdk_log)
-
-
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
-class MavsdkLink:
-    """Connection, telemetry subscriptions, parameters, commands and setpoints for one autopilot."""
-
-    def __init__(
-        self, url: str, hub: TelemetryHub, timeout_s: float = 10.0, clock: Callable[[], float] = time.monotonic
-    ) -> None:
-        self.url = url
-        self.hub = hub
-        self._timeout_s = timeout_s
-        self._clock = clock
-        self._mavsdk: Mavsdk | None = None
-        self._commands = asyncio.Semaphore(2)
-        self._status = FlightStatus(armed=False, in_air=False, landed_state="UNKNOWN", flight_mode="UNKNOWN")
-        self._boot = clock()
-
-    async def __aenter__(self) -> MavsdkLink:
-        route_mavsdk_logs()
-        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
-        self._mavsdk = Mavsdk(cfg)
-        await self._mavsdk.__aenter__()
-        try:
-            await self._mavsdk.add_any_connection(self.url)
-        except MavsdkConnectionError as e:
-            await self.close()
-            raise LinkError(f"cannot open {self.url}: {e}") from None
-        system = await self._mavsdk.first_autopilot(timeout_s=self._timeout_s)
-        if system is None:
-            await self.close()
-            raise LinkError(f"no autopilot heard on {self.url} within {self._timeout_s:.0f} s")
-        self._telemetry = TelemetryAsync(system)
-        self._action = ActionAsync(system)
-        self._param = ParamAsync(system)
-        self._direct = MavlinkDirectAsync(system)
-        log.info("connected to autopilot on %s", self.url)
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.close()
-
-    async def close(self) -> None:
-        if self._mavsdk is not None:
-            m, self._mavsdk = self._mavsdk, None
-            await m.__aexit__(None, None, None)
-
-    # ----------------------------------------------------------------------------------------- streams
     def stream_coroutines(self) -> list[Coroutine[Any, Any, None]]:
-        """One consumer per MAVSDK stream; the service runs them in its TaskGroup."""
-        return [
-            self._consume(self._telemetry.subscribe_position_velocity_ned(), self._on_kinematics),
-            self._consume(self._telemetry.subscribe_attitude_euler(), self._on_attitude),
-            self._consume(self._telemetry.subscribe_armed(), self._on_armed),
-            self._consume(self._telemetry.subscribe_in_air(), self._on_in_air),
-            self._consume(self._telemetry.subscribe_landed_state(), self._on_landed),
-            self._consume(self._telemetry.subscribe_flight_mode(), self._on_mode),
-            self._consume(self._telemetry.subscribe_actuator_output_status(), self._on_actuators),
-            self._consume(self._direct.subscribe_message("ESC_STATUS"), self._on_esc_status),
-            self._consume(self._direct.subscribe_message("ESC_INFO"), self._on_esc_info),
-            self._consume(self._telemetry.subscribe_home(), self._on_home),
-        ]
+        """Telemetry consumers (they publish into :attr:`hub`); the service runs them in its TaskGroup."""
+        ...
 
-    async def _consume(self, stream: AsyncIterator[Any], handler: Callable[[Any], None]) -> None:
-        try:
-            async for item in stream:
-                try:
-                    handler(item)
-                except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
-                    log.debug("dropped malformed telemetry sample: %s", e)
-        except MavsdkError as e:  # a broken stream shows up as stale telemetry, which the service acts on
-            log.error("telemetry stream ended: %s", e)
+    async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None: ...
 
-    def _on_kinematics(self, pv: Any) -> None:
-        p, v = pv.position, pv.velocity
-        values = (p.north_m, p.east_m, p.down_m, v.north_m_s, v.east_m_s, v.down_m_s)
-        if _finite(*values):
-            self.hub.kinematics.publish(Kinematics(values[:3], values[3:]))
+    async def get_param(self, name: str) -> float: ...
 
-    def _on_attitude(self, e: Any) -> None:
-        euler = (math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg))
-        if _finite(*euler):
-            self.hub.attitude.publish(AttitudeState(euler))
+    async def set_param(self, name: str, value: float) -> None: ...
 
-    def _publish_status(self, **change: Any) -> None:
-        self._status = FlightStatus(**{**self._status.__dict__, **change})
-        self.hub.status.publish(self._status)
+    async def land(self) -> None: ...
 
-    def _on_armed(self, armed: bool) -> None:
-        self._publish_status(armed=bool(armed))
-
-    def _on_in_air(self, in_air: bool) -> None:
-        self._publish_status(in_air=bool(in_air))
-
-    def _on_landed(self, state: Any) -> None:
-        self._publish_status(landed_state=str(getattr(state, "name", state)))
-
-    def _on_mode(self, mode: Any) -> None:
-        self._publish_status(flight_mode=str(getattr(mode, "name", mode)))
-
-    def _on_actuators(self, status: Any) -> None:
-        self.hub.actuators.publish(ActuatorOutputs(int(status.active), tuple(float(a) for a in status.actuator)))
-
-    def _on_home(self, home: Any) -> None:
-        values = (float(home.latitude_deg), float(home.longitude_deg), float(home.absolute_altitude_m))
-        if _finite(*values):
-            self.hub.home.publish(HomePosition(*values))
-
-    def _on_esc_status(self, msg: Any) -> None:
-        self.hub.esc_status.publish(RawMessage(str(msg.fields_json)))
-
-    def _on_esc_info(self, msg: Any) -> None:
-        self.hub.esc_info.publish(RawMessage(str(msg.fields_json)))
-
-    # ----------------------------------------------------------------------------------------- commands
-    async def _guard(self, what: str, call: Coroutine[Any, Any, Any]) -> Any:
-        async with self._commands:
-            try:
-                return await call
-            except MavsdkError as e:
-                raise LinkError(f"{what} failed: {getattr(e, 'result', e)!s}") from None
-
-    async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None:
-        """Ask for the streams the stages need (SET_MESSAGE_INTERVAL)."""
-        await self._guard("set_rate_position_velocity_ned", self._telemetry.set_rate_position_velocity_ned(rate_hz))
-        await self._guard("set_rate_attitude_euler", self._telemetry.set_rate_attitude_euler(rate_hz))
-        await self._guard("set_rate_actuator_output_status", self._telemetry.set_rate_actuator_output_status(rate_hz))
-        interval_us = 1e6 / esc_rate_hz
-        for msg_id in (ESC_STATUS_ID, ESC_INFO_ID):
-            await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
-
-    async def command_long(self, command: int, *params: float) -> int:
-        """Send a COMMAND_LONG and return the MAV_RESULT of its final ACK."""
-        fields: dict[str, float] = {"target_system": 1, "target_component": 1, "command": command, "confirmation": 0}
-        for i in range(7):
-            fields[f"param{i + 1}"] = float(params[i]) if i < len(params) else 0.0
-        msg = MavlinkMessage(
-            message_name="COMMAND_LONG", system_id=1, component_id=195, target_system_id=1,
-            target_component_id=1, fields_json=json.dumps(fields),
-        )
-        ack = await self._guard(f"command {command}", self._direct.send_command(msg))
-        try:
-            return int(json.loads(ack.fields_json)["result"])
-        except (KeyError, ValueError, TypeError):
-            raise LinkError(f"command {command}: no final COMMAND_ACK") from None
-
-    async def get_param(self, name: str) -> float:
-        if name in INT_PARAMS:
-            return float(await self._guard(f"get {name}", self._param.get_param_int(name)))
-        return float(await self._guard(f"get {name}", self._param.get_param_float(name)))
-
-    async def set_param(self, name: str, value: float) -> None:
-        if not math.isfinite(value):
-            raise LinkError(f"refusing to set {name} to {value}")
-        if name in INT_PARAMS:
-            await self._guard(f"set {name}", self._param.set_param_int(name, int(value)))
-        else:
-            await self._guard(f"set {name}", self._param.set_param_float(name, float(value)))
-
-    async def land(self) -> None:
-        await self._guard("land", self._action.land())
-
-    async def hold(self) -> None:
-        await self._guard("hold", self._action.hold())
+    async def hold(self) -> None: ...
 
     async def start_offboard(self) -> None:
-        """DO_SET_MODE OFFBOARD (as ``Offboard.start`` sends it); setpoints must already be streaming."""
-        base_mode = 1 | (128 if self._status.armed else 0)
-        result = await self.command_long(MAV_CMD_DO_SET_MODE, base_mode, PX4_OFFBOARD_MAIN_MODE)
-        if result != 0:
-            raise LinkError(f"offboard rejected (MAV_RESULT {result})")
+        """Request OFFBOARD (setpoints must already be streaming); raises LinkError when refused."""
+        ...
 
     async def send_setpoint(self, sp: AttitudeSetpoint) -> None:
-        """One SET_ATTITUDE_TARGET; refuses anything non-finite or out of range."""
-        if not sp.is_finite() or not 0.0 <= sp.thrust <= 1.0:
-            raise LinkError(f"refusing to send invalid setpoint {sp}")
-        q = frames.quat_from_euler((sp.roll_rad, sp.pitch_rad, sp.yaw_rad))
-        torque = sp.yaw_torque
-        fields = {
-            "time_boot_ms": int((self._clock() - self._boot) * 1000) & 0xFFFFFFFF,
-            "target_system": 1,
-            "target_component": 1,
-            "type_mask": TYPE_MASK_ATTITUDE if torque is None else TYPE_MASK_ATTITUDE_YAW_TORQUE,
-            "q": [float(c) for c in q],
-            "body_roll_rate": 0.0,
-            "body_pitch_rate": 0.0,
-            "body_yaw_rate": 0.0 if torque is None else float(torque),
-            "thrust": float(sp.thrust),
-            "thrust_body": [0.0, 0.0, 0.0],
-        }
-        msg = MavlinkMessage(
-            message_name="SET_ATTITUDE_TARGET", system_id=1, component_id=195, target_system_id=1,
-            target_component_id=1, fields_json=json.dumps(fields),
-        )
-        try:
-            await self._direct.send_message(msg)
-        except MavsdkError as e:
-            raise LinkError(f"setpoint not sent: {getattr(e, 'result', e)!s}") from None
+        """One attitude setpoint; raises LinkError when it could not be sent."""
+        ...
+
+
+# Opens a link for a hub: ``async with connect(hub) as link: ...``; raises LinkError when nothing answers.
+Connector = Callable[[TelemetryHub], AbstractAsyncContextManager[Link]]

@@ -1,8 +1,9 @@
 """The decision state machine: named states, legal transitions, every transition logged and recorded.
 
-MONITOR -> DEGRADED -> PLAN -> ENGAGE -> TRACK -> TOUCHDOWN -> DONE, with FALLBACK reachable from every state
-(and ending in DONE). A dry run goes PLAN -> MONITOR after logging the plan it would have flown. Replanning in
-flight is an event inside TRACK: the setpoint stream never pauses for it.
+MONITOR -> DEGRADED -> ENGAGE -> PLAN -> TRACK -> TOUCHDOWN -> DONE, with FALLBACK reachable from every state
+(and ending in DONE): the vehicle is held offboard (ENGAGE) before the landing is planned, so the sink is
+arrested while the planner works. A dry run goes DEGRADED -> PLAN -> MONITOR after logging the plan it would
+have flown. Replanning in flight is an event inside TRACK: the setpoint stream never pauses for it.
 """
 
 from __future__ import annotations
@@ -30,9 +31,9 @@ class State(enum.Enum):
 
 _ALLOWED: dict[State, frozenset[State]] = {
     State.MONITOR: frozenset({State.DEGRADED, State.DONE}),
-    State.DEGRADED: frozenset({State.PLAN, State.MONITOR}),
-    State.PLAN: frozenset({State.ENGAGE, State.MONITOR}),
-    State.ENGAGE: frozenset({State.TRACK}),
+    State.DEGRADED: frozenset({State.ENGAGE, State.PLAN, State.MONITOR}),
+    State.PLAN: frozenset({State.TRACK, State.MONITOR}),
+    State.ENGAGE: frozenset({State.PLAN}),
     State.TRACK: frozenset({State.TOUCHDOWN}),
     State.TOUCHDOWN: frozenset({State.DONE}),
     State.FALLBACK: frozenset({State.DONE}),
@@ -76,7 +77,8 @@ class StateMachine:
         tr = Transition(self._clock(), old, new, reason)
         self._state = new
         self.history.append(tr)
-        log.warning("state %s -> %s: %s", old.value, new.value, reason)
+        level = logging.WARNING if new in (State.DEGRADED, State.FALLBACK) else logging.INFO
+        log.log(level, "state %s -> %s: %s", old.value, new.value, reason)
         if self._on_transition is not None:
             self._on_transition(tr)
         return tr

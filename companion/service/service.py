@@ -1,71 +1,93 @@
-"""The companion service: watch, detect, plan, fly the landing offboard, hand back safely.
+"""The companion service: watch, detect, arrest the sink, plan, fly the landing offboard, hand back safely.
 
-One ``TaskGroup`` wires it: one consumer per MAVSDK stream (in the link), three detector feeders, the watchdog
-pinger and the decision sequence. Stages exchange frozen values; the planner runs in a separate process with a
-deadline, so it never blocks the event loop. Every way out of an active landing goes through :meth:`_fallback`
-(PX4's own LAND or the configured action, with the reason logged and recorded), except a pilot's mode change,
-which stands down at once without commanding anything.
+One ``TaskGroup`` wires it: the link's stream consumers, the detector feeders, the watchdog pinger and the
+decision sequence. The link comes through a :class:`~companion.service.link.Connector` (MAVSDK by default), so a
+scripted or in-process link drives the same code in tests and campaigns.
+
+The sequence, in one place (:meth:`CompanionService._act`)::
+
+    MONITOR --fault--> DEGRADED: yaw relaxation + a hold setpoint at the envelope's limits, streaming at once
+            --------> ENGAGE: OFFBOARD requested within a few setpoints of the detection
+            --------> PLAN: the estimate settles and the landing is planned from the measured state, while flying
+            --------> TRACK: the plan is flown (replans in flight), contact detected from the vehicle's motion
+            --------> TOUCHDOWN: idle thrust, LAND (disarms on the ground), parameters restored -> DONE
+
+Every way out after MONITOR -- a fallback decision, a link error, a dead planner worker, a bug -- ends in
+:meth:`CompanionService._fallback` (PX4's LAND or the configured action, reason recorded, parameters restored),
+except a pilot's mode change, which stands down at once without commanding anything.
 """
 
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import dataclasses
 import logging
 import math
-import multiprocessing
 import time
 from collections.abc import Callable
+from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import TypeVar
 
 import numpy as np
 
-from companion import frames
+from companion.control.touchdown import ContactConfig
+from companion.control.tracker import TrackerGains
+from companion.control.yaw import YawDecision, YawLevel, choose_level, param_changes
 from companion.detect import DetectionReport, DetectorConfig, MotorDetector, TelemetryAdapter
-from companion.envelope import Envelope, YawMode, compute_envelope
-from companion.errors import CompanionError, LinkError
-from companion.planner import Plan, PlannerTuning, PlanRequest, plan_landing, plan_to_dict
+from companion.envelope import compute_envelope
+from companion.errors import LinkError
+from companion.planner import Plan, plan_to_dict
 from companion.profile import Vehicle
 from companion.service.config import ServiceConfig
-from companion.service.hub import Topic
-from companion.service.link import MavsdkLink, TelemetryHub
+from companion.service.flight import ActiveFlight, FlightSpec, WatchInputs, verdict
+from companion.service.hub import TelemetryHub, Topic
+from companion.service.landing import (
+    FallbackError,
+    Landing,
+    LandingPlanner,
+    StartState,
+    estimated_limits,
+    planning_limits,
+    process_pool,
+    sharp,
+)
+from companion.service.link import Connector, Link
 from companion.service.machine import State, StateMachine, Transition
 from companion.service.notify import SystemdNotifier
+from companion.service.params import ParamGuard
 from companion.service.record import FlightRecord
-from companion.service.sites import Site, landing_candidates, resolve_sites
+from companion.service.sites import resolve_sites
 from companion.service.streamer import SetpointStreamer
-from companion.service.telemetry import ActuatorOutputs, FlightStatus, HomePosition, Kinematics, RawMessage
-from companion.service.tracker import AttitudeSetpoint, Reference, Tracker, TrackerGains, TrackingStatus
-from companion.service.yaw import YawDecision, YawLevel, YawTorqueSizer, choose_level, param_changes
+from companion.service.telemetry import ActuatorOutputs, HomePosition, Kinematics, RawMessage
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
-TICK_S = 0.05
+__all__ = ["CompanionService", "FallbackError", "ServiceResult", "estimated_limits", "planning_limits", "sharp"]
+
+TICK_S = 0.05  # the decision loop's period
+SETTLE_POLL_S = 0.025
 # Offboard-loss actions that leave a companion without RC in trouble (0 Position, 1 Altitude, 2 Manual ...).
 SAFE_OFFBOARD_LOSS_ACTIONS = {4: "Land", 5: "Hold", 3: "Return"}
+HOVER_THRUST_BOUNDS = (0.1, 0.8)  # PX4's own range for MPC_THR_HOVER
+DEFAULT_HOVER_THRUST = 0.5
+PARAM_REFRESH_S = 30.0  # re-read the PX4 parameters the service relies on this often while monitoring
+ENGAGE_MIN_SETPOINTS = 2  # PX4 wants setpoints streaming before OFFBOARD
+ENGAGE_STREAM_TIMEOUT_S = 0.5
+OFFBOARD_CONFIRM_S = 2.0  # PX4 must report OFFBOARD within this after accepting the mode change
+CONTACT_IDLE_S = 0.3  # idle setpoints after contact before LAND (PX4's land detector sees low thrust)
+DISARM_AFTER_TOUCHDOWN_S = 15.0
+FALLBACK_DISARM_WAIT_S = 120.0
+REENGAGE_WINDOW_S = 3.0  # a mode change seen this soon after the link came back was PX4's offboard-loss failsafe
+FEED_ERROR_LOG_S = 5.0
+WORSE_BY = 0.05  # a motor estimate must drop this much below the handled one to count as a new fault
+PX4_HOLD_MARGIN = 1.05  # PX4's own LAND needs this x weight with yaw held to hold a weak vehicle
+STOP_MARGIN_S = 15.0  # of the stop budget kept for LAND, disarm and restoring parameters
 
 
-class FallbackError(CompanionError):
-    """Leave the landing: hand the vehicle to PX4 (``stand_down`` = the pilot has it, command nothing)."""
-
-    def __init__(self, reason: str, stand_down: bool = False) -> None:
-        super().__init__(reason)
-        self.reason = reason
-        self.stand_down = stand_down
-
-
-@dataclass(frozen=True)
-class Landing:
-    """A plan, the envelope it was made for, and when its start state was sampled (service clock)."""
-
-    plan: Plan
-    envelope: Envelope
-    sampled_at_s: float
-    ground_z_m: float  # ENU altitude of the landing surface; the plan ends final_descent_height_m above it
-    thrust_ceiling_n: float  # what the tracker may ask for: the point estimate's envelope, if above the plan's
+def worse(new: tuple[float, ...], old: tuple[float, ...]) -> bool:
+    return any(n < o - WORSE_BY for n, o in zip(new, old, strict=True))
 
 
 @dataclass
@@ -90,42 +112,24 @@ class ServiceResult:
     replans_failed: int = 0
     params_restored: bool = True
     max_setpoint_tilt_rad: float = 0.0
+    contact_cue: str | None = None  # how the contact was recognised: stall, impact, upset
+    contact_vertical_speed_mps: float | None = None  # the service's estimate at contact
+    contact_horizontal_speed_mps: float | None = None
+    crash: bool = False
+    reengaged: int = 0  # times offboard was taken back after PX4's offboard-loss failsafe
+    rejected_samples: dict[str, int] = field(default_factory=dict)
+    error: str | None = None  # an unexpected exception that ended the run (it still ended in the fallback)
 
 
-def planning_limits(report: DetectionReport) -> tuple[float, ...]:
-    """Per-motor limits to plan with: the conservative end of each weak motor's interval, 1.0 when healthy."""
-    return tuple(1.0 if m.kind == "healthy" else min(m.limit_estimate, m.e_lower_bound) for m in report.motors)
+def mavsdk_connector(cfg: ServiceConfig, clock: Callable[[], float]) -> Connector:
+    """The production link: PX4 through MAVSDK at ``cfg.connection.url``."""
 
+    def connect(hub: TelemetryHub) -> AbstractAsyncContextManager[Link]:
+        from companion.service.mavsdk_link import MavsdkLink
 
-def sharp(report: DetectionReport, max_interval: float) -> bool:
-    """Every weak motor's interval is narrower than ``max_interval``, or will not narrow: without rpm evidence
-    it keeps the outputs' own uncertainty, and waiting only lets the vehicle sink."""
-    return all(
-        m.e_upper_bound - m.e_lower_bound <= max_interval or "rpm" not in m.evidence
-        for m in report.motors
-        if m.kind != "healthy"
-    )
+        return MavsdkLink(cfg.connection.url, hub, cfg.connection.autopilot_timeout_s, clock)
 
-
-def estimated_limits(report: DetectionReport) -> tuple[float, ...]:
-    """The detector's point estimates (the fallback when the conservative limits admit no landing)."""
-    return tuple(m.limit_estimate for m in report.motors)
-
-
-WORSE_BY = 0.05  # a motor estimate must drop this much below the handled one to count as a new fault
-
-
-def worse(new: tuple[float, ...], old: tuple[float, ...]) -> bool:
-    return any(n < o - WORSE_BY for n, o in zip(new, old, strict=True))
-
-
-def _plan_in_worker(vehicle: Vehicle, request: PlanRequest, tuning: PlannerTuning) -> Plan:
-    return plan_landing(vehicle, request, tuning)
-
-
-def _warm_up_worker(vehicle: Vehicle) -> None:
-    """Import and exercise the planner once, so the first real plan does not pay for it."""
-    plan_landing(vehicle, PlanRequest(start_m=(0.0, 0.0, 5.0), target_m=(2.0, 0.0, 0.0), deadline_s=0.2))
+    return connect
 
 
 class CompanionService:
@@ -140,6 +144,7 @@ class CompanionService:
         detector_config: DetectorConfig | None = None,
         tracker_gains: TrackerGains | None = None,
         planner_pool: concurrent.futures.Executor | None = None,
+        connect: Connector | None = None,
     ) -> None:
         self.cfg = cfg
         self.vehicle = vehicle
@@ -149,21 +154,25 @@ class CompanionService:
         self._record = record or FlightRecord(None)
         self._detector = MotorDetector(vehicle, detector_config or DetectorConfig())
         self._adapter = TelemetryAdapter(vehicle)
+        t = cfg.tracking
         self._gains = tracker_gains or TrackerGains(
-            final_descent_height_m=cfg.tracking.final_descent_height_m,
-            final_descent_speed_mps=cfg.tracking.final_descent_speed_mps,
+            final_descent_height_m=t.final_descent_height_m, final_descent_speed_mps=t.final_descent_speed_mps,
+            final_horizontal_speed_mps=t.final_horizontal_speed_mps, altitude_error_m=t.altitude_error_m,
         )
         self._pool = planner_pool
-        self._own_pool = planner_pool is None
+        self._connect = connect or mavsdk_connector(cfg, clock)
 
         self.result = ServiceResult()
         self.machine = StateMachine(self.now, self._on_transition)
-        self._changed_params: dict[str, float] = {}  # name -> value before we changed it
-        self._hover_thrust = 0.5
-        self._offboard_loss_action: int | None = None
-        self._link: MavsdkLink | None = None
+        self._hover_thrust = DEFAULT_HOVER_THRUST
+        self._link: Link | None = None
         self._hub: TelemetryHub | None = None
+        self._params: ParamGuard | None = None
+        self._planner: LandingPlanner | None = None
         self._home_lat_lon: tuple[float, float] | None = None
+        self._stop_requested_at: float | None = None
+        self._feed_errors = 0
+        self._last_feed_error_log = -math.inf
 
     # ----------------------------------------------------------------------------------------- plumbing
     def now(self) -> float:
@@ -176,7 +185,7 @@ class CompanionService:
         self._notifier.status(f"{tr.new.value}: {tr.reason}")
 
     @property
-    def link(self) -> MavsdkLink:
+    def link(self) -> Link:
         assert self._link is not None, "service not running"
         return self._link
 
@@ -185,41 +194,69 @@ class CompanionService:
         assert self._hub is not None, "service not running"
         return self._hub
 
+    @property
+    def params(self) -> ParamGuard:
+        assert self._params is not None, "service not running"
+        return self._params
+
+    @property
+    def planner(self) -> LandingPlanner:
+        assert self._planner is not None, "service not running"
+        return self._planner
+
     async def run(self, stop: asyncio.Event) -> ServiceResult:
         """Connect, then monitor and act until ``stop`` is set or a landing has finished."""
         hub = TelemetryHub.create(self._clock)
         self._hub = hub
-        if self._own_pool:
-            # a process, not a thread: planning is CPU-bound and must not hold the GIL against the setpoint loop;
-            # "spawn" because forking a process that runs MAVSDK's threads is unsafe
-            self._pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
-        assert self._pool is not None
-        warm_up = asyncio.get_running_loop().run_in_executor(self._pool, _warm_up_worker, self.vehicle)
+        own_pool = self._pool is None
+        pool = self._pool or process_pool()
+        self._planner = LandingPlanner(self.cfg, self.vehicle, self.now, self._clock, pool)
+        warm_up = self._planner.warm_up()
         try:
-            async with MavsdkLink(self.cfg.connection.url, hub, self.cfg.connection.autopilot_timeout_s,
-                                  self._clock) as link:
+            async with self._connect(hub) as link:
                 self._link = link
-                async with asyncio.TaskGroup() as tg:
-                    helpers = [tg.create_task(c) for c in link.stream_coroutines()]
-                    helpers += [
-                        tg.create_task(self._feed(hub.actuators, self._on_actuators)),
-                        tg.create_task(self._feed(hub.esc_status, self._on_esc_status)),
-                        tg.create_task(self._feed(hub.esc_info, self._on_esc_info)),
-                        tg.create_task(self._feed(hub.kinematics, self._on_kinematics)),
-                        tg.create_task(self._feed(hub.home, self._on_home)),
-                        tg.create_task(self._watchdog_pings()),
-                    ]
-                    try:
-                        await self._main(stop)
-                    finally:
-                        for t in helpers:
-                            t.cancel()
+                self._params = ParamGuard(link, self._record, self.now)
+                try:
+                    await self._supervised(link, hub, stop)
+                except Exception as e:  # a helper task or the sequence itself failed: still end in a defined state
+                    await self._emergency_exit(e)
         finally:
             warm_up.cancel()
-            if self._own_pool and self._pool is not None:
-                self._pool.shutdown(wait=False, cancel_futures=True)
+            if own_pool:
+                pool.shutdown(wait=False, cancel_futures=True)
+            self.result.rejected_samples = hub.rejections()
             self._notifier.stopping()
         return self.result
+
+    async def _supervised(self, link: Link, hub: TelemetryHub, stop: asyncio.Event) -> None:
+        async with asyncio.TaskGroup() as tg:
+            helpers = [tg.create_task(c) for c in link.stream_coroutines()]
+            helpers += [
+                tg.create_task(self._feed(hub.actuators, self._on_actuators)),
+                tg.create_task(self._feed(hub.esc_status, self._on_esc_status)),
+                tg.create_task(self._feed(hub.esc_info, self._on_esc_info)),
+                tg.create_task(self._feed(hub.kinematics, self._on_kinematics)),
+                tg.create_task(self._feed(hub.home, self._on_home)),
+                tg.create_task(self._watchdog_pings()),
+            ]
+            try:
+                await self._main(stop)
+            finally:
+                for t in helpers:
+                    t.cancel()
+
+    async def _emergency_exit(self, error: BaseException) -> None:
+        """An exception escaped: log it, fall back if a landing was in progress, restore the parameters."""
+        log.error("service failed: %r", error, exc_info=error)
+        self.result.error = repr(error)
+        state = self.machine.state
+        if state not in (State.MONITOR, State.DONE, State.FALLBACK):
+            await self._fallback(FallbackError(f"internal error: {error!r}"))
+        elif self.params.changed:
+            self.result.params_restored = await self.params.restore()
+        if self.result.outcome == "idle":
+            self.result.outcome = "aborted"
+            self.result.reason = f"internal error: {error!r}"
 
     async def _watchdog_pings(self) -> None:
         interval = self._notifier.watchdog_interval_s
@@ -236,7 +273,13 @@ class CompanionService:
             if stamped is None:
                 continue
             seq = stamped.seq
-            handle(stamped.value, stamped.t_s - self._t0)
+            try:
+                handle(stamped.value, stamped.t_s - self._t0)
+            except Exception:  # one bad sample (or a detector bug) must not take the service down
+                self._feed_errors += 1
+                if self._clock() - self._last_feed_error_log >= FEED_ERROR_LOG_S:
+                    self._last_feed_error_log = self._clock()
+                    log.exception("%s: handling a sample failed (%d so far)", topic.name, self._feed_errors)
 
     def _on_actuators(self, value: ActuatorOutputs, t_s: float) -> None:
         sample = self._adapter.actuator_outputs(value, t_s)
@@ -272,8 +315,10 @@ class CompanionService:
     async def _main(self, stop: asyncio.Event) -> None:
         # lets a reader line this record up with other clocks (the service's own clock is monotonic)
         self._record.write("event", self.now(), what="start", wall_time_s=time.time() - self.now())
-        await self._preflight()
+        await self._read_px4_params(first=True)
+        await self.link.request_rates(self.cfg.setpoints.rate_hz, self.cfg.setpoints.rate_hz)
         self._notifier.ready("monitoring")
+        log.info("monitoring %s (autopilot system %d)", self.vehicle.name, self.link.identity.system_id)
         handled: tuple[float, ...] = (1.0,) * len(self.vehicle.yaw_sign)
         while not stop.is_set():
             report = await self._monitor(stop, handled)
@@ -285,32 +330,40 @@ class CompanionService:
             except FallbackError as fb:
                 await self._fallback(fb)
                 return
+            except LinkError as e:
+                await self._fallback(FallbackError(f"link error: {e}"))
+                return
+            except Exception as e:
+                log.exception("unexpected error while acting")
+                self.result.error = repr(e)
+                await self._fallback(FallbackError(f"internal error: {e!r}"))
+                return
             if finished:
                 return
 
-    async def _preflight(self) -> None:
-        """Read the parameters the service relies on and warn where PX4 would fight it."""
+    async def _read_px4_params(self, first: bool = False) -> None:
+        """Read the parameters the service relies on; warn where PX4 would fight it (again every 30 s)."""
         link = self.link
         try:
-            self._hover_thrust = float(np.clip(await link.get_param("MPC_THR_HOVER"), 0.1, 0.8))
+            hover = float(np.clip(await link.get_param("MPC_THR_HOVER"), *HOVER_THRUST_BOUNDS))
             loss_t = await link.get_param("COM_OF_LOSS_T")
             action = int(await link.get_param("COM_OBL_RC_ACT"))
             act_fail = int(await link.get_param("COM_ACT_FAIL_ACT"))
         except LinkError as e:
-            log.warning("could not read PX4 parameters (%s); using defaults", e)
+            log.warning("could not read PX4 parameters (%s); using %s", e, "defaults" if first else "the last values")
             return
-        self._offboard_loss_action = action
-        if action not in SAFE_OFFBOARD_LOSS_ACTIONS:
-            log.warning(
-                "COM_OBL_RC_ACT=%d: on offboard loss PX4 would switch to a manual-pilot mode; a companion without "
-                "RC needs 4 (Land)", action,
-            )
-        if act_fail != 0:
-            log.warning("COM_ACT_FAIL_ACT=%d: PX4 will take over on its own motor-failure flag", act_fail)
-        log.info("PX4: MPC_THR_HOVER=%.2f COM_OF_LOSS_T=%.1f s COM_OBL_RC_ACT=%d", self._hover_thrust, loss_t, action)
-        self._record.write("event", self.now(), what="preflight", hover_thrust=self._hover_thrust,
-                           offboard_loss_s=loss_t, offboard_loss_action=action, actuator_failure_action=act_fail)
-        await link.request_rates(self.cfg.setpoints.rate_hz, self.cfg.setpoints.rate_hz)
+        changed = first or hover != self._hover_thrust
+        self._hover_thrust = hover
+        if first or changed:
+            if action not in SAFE_OFFBOARD_LOSS_ACTIONS:
+                log.warning("COM_OBL_RC_ACT=%d: on offboard loss PX4 would switch to a manual-pilot mode; a companion "
+                            "without RC needs 4 (Land)", action)
+            if act_fail != 0:
+                log.warning("COM_ACT_FAIL_ACT=%d: PX4 will take over on its own motor-failure flag", act_fail)
+            log.info("PX4: MPC_THR_HOVER=%.2f COM_OF_LOSS_T=%.1f s COM_OBL_RC_ACT=%d", hover, loss_t, action)
+            self._record.write("event", self.now(), what="preflight" if first else "params_refreshed",
+                               hover_thrust=hover, offboard_loss_s=loss_t, offboard_loss_action=action,
+                               actuator_failure_action=act_fail)
 
     def _airborne(self) -> bool:
         st, kin = self.hub.status.value, self.hub.kinematics.value
@@ -327,59 +380,30 @@ class CompanionService:
 
     async def _monitor(self, stop: asyncio.Event, handled: tuple[float, ...]) -> DetectionReport | None:
         """Wait for an airborne vehicle with a fault worth acting on (worse than one already handled)."""
-        while not stop.is_set():
-            report = self._acting_report() if self._airborne() else None
-            if report is not None and worse(planning_limits(report), handled):
-                self.result.report = report
-                self.result.detected_s = self.now()
-                self._record.write("report", self.now(), report=report.to_dict())
-                return report
-            try:
-                async with asyncio.timeout(TICK_S):
-                    await stop.wait()
-            except TimeoutError:
-                pass
-        return None
-
-    async def _act(self, report: DetectionReport, stop: asyncio.Event) -> bool:
-        """DEGRADED -> PLAN -> (dry run: MONITOR) or ENGAGE -> TRACK -> TOUCHDOWN -> DONE."""
-        limits = planning_limits(report)
-        self.machine.go(State.DEGRADED, f"motors {list(report.degraded_motors)} limits {[round(e, 2) for e in limits]}")
-        decision = self._yaw_decision(limits)
-        if not self.cfg.dry_run:
-            await self._relax_yaw(decision)
-        report = await self._settled_report(report)
-        limits = planning_limits(report)
-        decision = self._yaw_decision(limits)
-        if not self.cfg.dry_run:
-            await self._relax_yaw(decision)
-        self.result.yaw_level = decision.level.value
-        self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
-        landing = await self._plan(limits, decision)
-        plan = landing.plan
-        if self.cfg.dry_run:
-            self.machine.go(State.MONITOR, f"dry run: would fly a {plan.landing_time_s:.1f} s landing")
-            self.result.outcome = "dry_run"
-            return False
-        self.machine.go(State.ENGAGE, f"plan to {plan.request.target_m} in {plan.landing_time_s:.1f} s")
-        await self._fly(landing, decision, stop)
-        return True
-
-    async def _settled_report(self, report: DetectionReport) -> DetectionReport:
-        """Give the estimate a moment to narrow: at the trip a slowing rotor fits several hypotheses.
-
-        Waits at most ``detection.settle_s`` (the vehicle may be sinking) for every weak motor's interval to be
-        narrower than ``detection.max_interval``; the conservative end of the latest interval is planned with.
-        """
-        deadline = self._clock() + self.cfg.detection.settle_s
-        while True:
-            if sharp(report, self.cfg.detection.max_interval) or self._clock() >= deadline:
-                break
-            await asyncio.sleep(TICK_S / 2)
-            report = self._detector.report(self.now())
-        self.result.report = report
-        self._record.write("report", self.now(), report=report.to_dict())
-        return report
+        refresh_at = self._clock() + PARAM_REFRESH_S
+        refresh: asyncio.Task[None] | None = None
+        try:
+            while not stop.is_set():
+                report = self._acting_report() if self._airborne() else None
+                if report is not None and worse(planning_limits(report), handled):
+                    self.result.report = report
+                    self.result.detected_s = self.now()
+                    self._record.write("report", self.now(), report=report.to_dict())
+                    log.warning("fault: motors %s below their speed (estimates %s)", list(report.degraded_motors),
+                                [round(e, 2) for e in estimated_limits(report)])
+                    return report
+                if self._clock() >= refresh_at and (refresh is None or refresh.done()):
+                    refresh_at = self._clock() + PARAM_REFRESH_S
+                    refresh = asyncio.create_task(self._read_px4_params())
+                try:
+                    async with asyncio.timeout(TICK_S):
+                        await stop.wait()
+                except TimeoutError:
+                    pass
+            return None
+        finally:
+            if refresh is not None and not refresh.done():
+                refresh.cancel()
 
     def _yaw_decision(self, limits: tuple[float, ...]) -> YawDecision:
         if not self.cfg.yaw_relaxation.enabled:
@@ -389,234 +413,274 @@ class CompanionService:
 
     async def _relax_yaw(self, decision: YawDecision) -> None:
         changes = param_changes(decision.level)
-        for name, value in changes.items():
-            if name in self._changed_params:
-                continue
-            old = await self.link.get_param(name)
-            await self.link.set_param(name, value)
-            self._changed_params[name] = old
-            log.warning("set %s: %g -> %g", name, old, value)
-            self._record.write("param", self.now(), name=name, old=old, new=value)
         if changes:
             # No waiting for PX4's rate controller to pick the change up (~1 s on PX4): every second in PX4's own
-            # mode costs 2-4 m of sink with a weak motor; the tracker's feedback covers the transition.
+            # mode costs metres of sink with a weak motor; the tracker's feedback covers the transition.
             self.result.params_restored = False
+            await self.params.apply(changes)
 
-    async def _restore_params(self) -> None:
-        for name, old in list(self._changed_params.items()):
-            try:
-                await self.link.set_param(name, old)
-            except LinkError as e:
-                log.error("could not restore %s to %g: %s", name, old, e)
-                continue
-            log.warning("restored %s to %g", name, old)
-            self._record.write("param", self.now(), name=name, old=None, new=old, restored=True)
-            del self._changed_params[name]
-        self.result.params_restored = not self._changed_params
+    def _px4_can_hold(self, limits: tuple[float, ...]) -> bool:
+        """Whether PX4's own LAND (yaw held) could hold this vehicle up: then handing over is a sane end."""
+        return compute_envelope(self.vehicle, limits, "held").thrust_margin >= PX4_HOLD_MARGIN
 
-    # ----------------------------------------------------------------------------------------- planning
-    def _state_enu(self) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    async def _settled_report(self, report: DetectionReport) -> DetectionReport:
+        """Give the estimate a moment to narrow: at the trip a slowing rotor fits several hypotheses.
+
+        Waits at most ``detection.settle_s`` for every weak motor's interval to be narrower than
+        ``detection.max_interval``; the conservative end of the latest interval is planned with. The vehicle is
+        already held by then (except in a dry run), so the wait costs no height.
+        """
+        deadline = self._clock() + self.cfg.detection.settle_s
+        while not sharp(report, self.cfg.detection.max_interval) and self._clock() < deadline:
+            await asyncio.sleep(SETTLE_POLL_S)
+            report = self._detector.report(self.now())
+        self.result.report = report
+        self._record.write("report", self.now(), report=report.to_dict())
+        return report
+
+    def _start_state(self) -> StartState:
         kin, att = self.hub.kinematics.value, self.hub.attitude.value
         if kin is None or att is None:
             raise FallbackError("no position or attitude estimate to plan from")
-        p = frames.ned_to_enu(kin.position_ned_m)
-        v = frames.ned_to_enu(kin.velocity_ned_mps)
-        yaw_enu = float(frames.euler_ned_to_enu(att.euler_ned_rad)[2])
-        return (float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])), yaw_enu
+        return StartState.from_ned(kin.position_ned_m, kin.velocity_ned_mps, att.euler_ned_rad)
 
     async def _plan(self, limits: tuple[float, ...], decision: YawDecision) -> Landing:
-        """Plan with the conservative limits, else with the point estimates if those differ and can land."""
         estimate = estimated_limits(self.result.report) if self.result.report is not None else limits
-        estimate = tuple(min(max(a, b), 1.0) for a, b in zip(estimate, limits, strict=True))
-        try:
-            return await self._plan_with(limits, decision, estimate)
-        except FallbackError:
-            if estimate == limits:
-                raise
-            log.warning("no landing with the conservative limits %s; planning with the estimates %s", limits, estimate)
-            return await self._plan_with(estimate, decision, estimate)
-
-    async def _plan_with(
-        self, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...]
-    ) -> Landing:
-        """Plan to the best-ranked sites (at most three) in the worker process; keep the cheapest feasible, or
-        land below when none is."""
-        yaw_mode = decision.yaw_mode
-        envelope = compute_envelope(self.vehicle, limits, yaw_mode)
-        ceiling = max(envelope.max_thrust_n, compute_envelope(self.vehicle, estimate, yaw_mode).max_thrust_n)
-        kin = self.hub.kinematics.value
-        if kin is None:
-            raise FallbackError("no position estimate to plan from")
-        configured = resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
-        if envelope.thrust_margin < self.cfg.safety.min_transit_margin:
-            # Too little thrust beyond hover to tilt, brake and keep attitude authority on a transit: land below.
-            log.warning("thrust margin %.2f < %.2f: landing below instead of at a configured site",
-                        envelope.thrust_margin, self.cfg.safety.min_transit_margin)
-            configured = []
-        sites = landing_candidates(configured, kin.position_ned_m, self.cfg.planner.cost, envelope, self.vehicle)
-        best: Landing | None = None
+        sites = resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
         t_start = self._clock()
-        for site in sites:
-            if best is not None and (site is sites[-1] or self._clock() - t_start > self.cfg.planner.deadline_s):
-                break
-            sampled_at = self.now()
-            plan = await self._plan_to(site, limits, yaw_mode, envelope)
-            if plan.feasible and (best is None or plan.cost < best.plan.cost):
-                best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2], ceiling)
+        landing = await self.planner.plan(limits, estimate, decision, self._start_state, sites)
         self.result.planning_time_s = self._clock() - t_start
-        if best is None:
-            raise FallbackError("planner: no feasible landing plan to any site")
-        self.result.plan = best.plan
-        self.result.plan_start_s = best.sampled_at_s
-        self._record.write("plan", self.now(), plan=plan_to_dict(best.plan))
-        return best
+        self.result.plan = landing.plan
+        self.result.plan_start_s = landing.sampled_at_s
+        self._record.write("plan", self.now(), plan=plan_to_dict(landing.plan))
+        return landing
 
-    def _tuning(self, envelope: Envelope) -> PlannerTuning:
-        """The tracker needs thrust beyond the plan's to correct drift (and, with yaw torque, to keep the healthy
-        pair out of saturation): plans use ``planner.thrust_fraction`` of the envelope's thrust, or as much more
-        (up to the planner's own 95 %) as it takes to keep 5 % above hover on a marginal vehicle."""
-        need = 1.05 * self.vehicle.weight_n / max(envelope.max_thrust_n, 1e-9)
-        return PlannerTuning(thrust_margin=min(0.95, max(self.cfg.planner.thrust_fraction, need)))
-
-    async def _plan_to(self, site: Site, limits: tuple[float, ...], yaw_mode: YawMode, envelope: Envelope) -> Plan:
-        start, velocity, yaw = self._state_enu()
-        target = frames.ned_to_enu(site.position_ned_m)
-        # the plan ends above the site; the tracker flies the last metres slowly (PX4's EKF is noisy there)
-        hover_z = float(target[2]) + self.cfg.tracking.final_descent_height_m
-        request = PlanRequest(
-            start_m=(start[0], start[1], max(start[2], hover_z)),
-            target_m=(float(target[0]), float(target[1]), hover_z),
-            start_velocity_mps=velocity, start_yaw_rad=yaw, cost=self.cfg.planner.cost,
-            algorithm=self.cfg.planner.algorithm, strategy="horizon",
-            motor_limits=(limits[0], limits[1], limits[2], limits[3]),
-            yaw_mode=yaw_mode,
-            seed=self.cfg.planner.seed, deadline_s=self.cfg.planner.deadline_s,
-        )
-        tuning = self._tuning(envelope)
-        loop = asyncio.get_running_loop()
-        try:
-            async with asyncio.timeout(self.cfg.planner.deadline_s + 2.0):
-                plan = await loop.run_in_executor(self._pool, _plan_in_worker, self.vehicle, request, tuning)
-        except TimeoutError:
-            raise FallbackError(f"planner missed its deadline ({self.cfg.planner.deadline_s} s)") from None
-        log.info("plan to %s: feasible=%s cost=%.2f (%d evaluations)", site.name, plan.feasible, plan.cost,
-                 plan.stats.evaluations)
-        return plan
+    async def _act(self, report: DetectionReport, stop: asyncio.Event) -> bool:
+        """The sequence after a detection; True when it ended the run (landed or fell back)."""
+        limits = planning_limits(report)
+        decision = self._yaw_decision(limits)
+        self.machine.go(State.DEGRADED, f"motors {list(report.degraded_motors)} limits {[round(e, 2) for e in limits]}")
+        if self.cfg.dry_run:
+            report = await self._settled_report(report)
+            limits = planning_limits(report)
+            decision = self._yaw_decision(limits)
+            self.result.yaw_level = decision.level.value
+            self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
+            landing = await self._plan(limits, decision)
+            self.machine.go(State.MONITOR, f"dry run: would fly a {landing.plan.landing_time_s:.1f} s landing")
+            self.result.outcome = "dry_run"
+            return False
+        await self._fly(limits, decision, report, stop)
+        return True
 
     # ----------------------------------------------------------------------------------------- flying
-    async def _fly(self, landing: Landing, decision: YawDecision, stop: asyncio.Event) -> None:
-        flight = _Flight(self, landing, decision)
+    def _contact_config(self) -> ContactConfig:
+        t = self.cfg.tracking
+        return ContactConfig(
+            window_height_m=t.final_descent_height_m + t.altitude_error_m,
+            touchdown_limit_mps=self.vehicle.limits.touchdown_speed_mps,
+            gravity_mps2=self.vehicle.gravity_mps2,
+        )
+
+    async def _fly(
+        self, limits: tuple[float, ...], decision: YawDecision, report: DetectionReport, stop: asyncio.Event
+    ) -> None:
+        """Arrest the sink at once (hold setpoints + yaw relaxation + OFFBOARD), then plan, track and land."""
+        kin = self.hub.kinematics.value
+        if kin is None:
+            raise FallbackError("no position estimate to hold")
+        envelope = compute_envelope(self.vehicle, limits, decision.yaw_mode)
+        ceiling = max(envelope.max_thrust_n,
+                      compute_envelope(self.vehicle, estimated_limits(report), decision.yaw_mode).max_thrust_n)
+        # until the first plan names a site, the ground is taken at home's level (the EKF origin)
+        flight = ActiveFlight(
+            FlightSpec(self.vehicle, self._gains, self._contact_config()), self.hub, self._record, self.now,
+            envelope, decision, limits, self._hover_thrust, 0.0, ceiling,
+        )
         streamer = SetpointStreamer(self.link.send_setpoint, self.cfg.setpoints.rate_hz,
                                     self.cfg.setpoints.max_age_s, self._clock)
         stream_stop = asyncio.Event()
         stream = asyncio.create_task(streamer.run(flight.setpoint, stream_stop))
+        replan: asyncio.Task[Landing] | None = None
         try:
-            await self._engage(stream)
+            self.result.yaw_level = decision.level.value
+            await asyncio.gather(self._relax_yaw(decision), self._engage(stream, streamer))
             self.result.engaged_s = self.now()
-            self.machine.go(State.TRACK, "offboard engaged")
-            await self._track(flight, stream, stop)
-            self.machine.go(State.TOUCHDOWN, "ground contact")
-            self.result.touchdown_s = self.now()
-            flight.touching_down = True
-            await asyncio.sleep(0.4)  # a few idle-thrust setpoints so the land detector settles
+            self.machine.go(State.ENGAGE, f"holding at the envelope's limits ({decision.reason})")
+            report = await self._settled_report(report)
+            new_limits = tuple(min(a, b) for a, b in zip(planning_limits(report), limits, strict=True))
+            if new_limits != limits:
+                limits = new_limits
+                decision = self._yaw_decision(limits)
+                await self._relax_yaw(decision)
+                flight.weaken(limits, decision, compute_envelope(self.vehicle, limits, decision.yaw_mode))
+                self.result.yaw_level = decision.level.value
+            self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
+            landing = await self._plan(limits, decision)
+            flight.switch(landing)
+            self.machine.go(State.TRACK, f"plan to {landing.plan.request.target_m} in "
+                                         f"{landing.plan.landing_time_s:.1f} s")
+            replan = await self._track(flight, stream, streamer, stop)
+            contact = flight.contact
+            assert contact is not None
+            self.result.touchdown_s = contact.t_s - self._t0  # the detector runs on sample stamps (hub clock)
+            self.result.contact_cue = contact.cue
+            self.result.contact_vertical_speed_mps = contact.vertical_speed_mps
+            self.result.contact_horizontal_speed_mps = contact.horizontal_speed_mps
+            self.result.crash = contact.crash
+            self._record.write("event", self.now(), what="contact", cue=contact.cue, t_contact_s=contact.t_s - self._t0,
+                               vertical_speed_mps=contact.vertical_speed_mps,
+                               horizontal_speed_mps=contact.horizontal_speed_mps, crash=contact.crash)
+            self.machine.go(State.TOUCHDOWN, f"ground contact ({contact.cue}, {contact.vertical_speed_mps:.2f} m/s"
+                                             f"{', crash' if contact.crash else ''})")
+            await asyncio.sleep(CONTACT_IDLE_S)  # idle setpoints: PX4's land detector sees low thrust
         finally:
+            if replan is not None:
+                replan.cancel()
             stream_stop.set()
-            with_exc = await asyncio.gather(stream, return_exceptions=True)
+            ended = await asyncio.gather(stream, return_exceptions=True)
             self.result.setpoints_sent = streamer.stats.sent
             self.result.setpoint_interval_p50_s = streamer.stats.percentile(50)
             self.result.setpoint_interval_p99_s = streamer.stats.percentile(99)
             self.result.max_setpoint_tilt_rad = flight.max_tilt_rad
-            if isinstance(with_exc[0], BaseException) and not isinstance(with_exc[0], asyncio.CancelledError):
-                log.error("setpoint stream ended with %s", with_exc[0])
+            if isinstance(ended[0], BaseException) and not isinstance(ended[0], asyncio.CancelledError):
+                log.error("setpoint stream ended with %s", ended[0])
         await self._finish_landing()
 
-    async def _engage(self, stream: asyncio.Task[None]) -> None:
-        """Setpoints first (PX4 needs them streaming), then OFFBOARD, then wait for the heartbeat to show it."""
-        await asyncio.sleep(0.25)
-        if stream.done():
-            raise FallbackError(f"setpoint stream failed before engaging: {stream.exception()}")
+    async def _engage(self, stream: asyncio.Task[None], streamer: SetpointStreamer) -> None:
+        """A few setpoints first (PX4 needs them streaming), then OFFBOARD, then wait for the heartbeat."""
+        deadline = self._clock() + ENGAGE_STREAM_TIMEOUT_S
+        while streamer.stats.sent < ENGAGE_MIN_SETPOINTS and not stream.done() and self._clock() < deadline:
+            await asyncio.sleep(1.0 / self.cfg.setpoints.rate_hz)
+        if stream.done() or streamer.stats.sent == 0:
+            exc = stream.exception() if stream.done() else None
+            raise FallbackError(f"setpoint stream failed before engaging: {exc or 'no setpoint sent'}")
+        await self._request_offboard()
+
+    async def _request_offboard(self) -> None:
         try:
             await self.link.start_offboard()
         except LinkError as e:
             raise FallbackError(f"offboard rejected: {e}") from None
-        ok = await self.hub.status.wait_for(lambda s: s.flight_mode == "OFFBOARD", 2.0)
+        ok = await self.hub.status.wait_for(lambda s: s.flight_mode == "OFFBOARD", OFFBOARD_CONFIRM_S)
         if ok is None:
             raise FallbackError("offboard accepted but PX4 never reported OFFBOARD")
-
-    async def _track(self, flight: _Flight, stream: asyncio.Task[None], stop: asyncio.Event) -> None:
-        """Watch the flight until touchdown; raise FallbackError on anything wrong."""
-        cfg = self.cfg
-        replan: asyncio.Task[Landing] | None = None
-        while True:
-            if stop.is_set():
-                raise FallbackError("shutdown requested while flying")
-            if stream.done():
-                exc = stream.exception()
-                raise FallbackError(f"setpoint stream stopped: {exc}" if exc else "setpoint stream stopped")
-            status = self.hub.status.value
-            if status is not None and status.flight_mode != "OFFBOARD":
-                raise FallbackError(f"pilot or PX4 switched to {status.flight_mode}", stand_down=True)
-            if self.hub.kinematics.age_s() > cfg.connection.link_lost_s:
-                raise FallbackError(f"link lost: no position for {self.hub.kinematics.age_s():.1f} s")
-            ts = flight.status
-            if ts is not None:
-                if ts.position_error_m > cfg.tracking.abort_error_m:
-                    raise FallbackError(f"tracking diverged: {ts.position_error_m:.1f} m off the plan")
-                if self._touched_down(ts, status, flight.ground_z_m):
-                    return
-            new_fault = self._new_fault(flight.limits)
-            need_replan = new_fault is not None or (
-                ts is not None and ts.position_error_m > cfg.tracking.replan_error_m and not ts.final_descent
-            )
-            if replan is None and need_replan:
-                limits = new_fault or flight.limits
-                decision = self._yaw_decision(limits)
-                await self._relax_yaw(decision)
-                flight.limits = limits
-                flight.decision = decision
-                log.warning("replanning: %s", "new fault" if new_fault else "tracking error")
-                replan = asyncio.create_task(self._plan(limits, decision))
-            if replan is not None and replan.done():
-                exc = replan.exception()
-                if isinstance(exc, FallbackError):
-                    # PX4's LAND would do worse with these motors than the current plan inside the new envelope
-                    log.error("replan failed (%s): continuing the current plan within the new envelope", exc)
-                    self._record.write("event", self.now(), what="replan_failed", reason=str(exc))
-                    flight.limit_envelope(compute_envelope(self.vehicle, flight.limits, flight.yaw_mode))
-                    self.result.replans_failed += 1
-                elif exc is not None:
-                    raise exc
-                else:
-                    flight.switch(replan.result())
-                    self.result.replans += 1
-                replan = None
-            await asyncio.sleep(TICK_S)
 
     def _new_fault(self, limits: tuple[float, ...]) -> tuple[float, ...] | None:
         """Limits worse than those flown with, once the estimate behind them is sharp; else None."""
         report = self._acting_report()
-        if report is None:
-            return None
-        if not sharp(report, self.cfg.detection.max_interval):
+        if report is None or not sharp(report, self.cfg.detection.max_interval):
             return None
         new = planning_limits(report)
         if worse(new, limits):
             self.result.report = report
-            merged = tuple(min(n, old) for n, old in zip(new, limits, strict=True))
             self._record.write("report", self.now(), report=report.to_dict())
-            return merged
+            return tuple(min(n, old) for n, old in zip(new, limits, strict=True))
         return None
 
-    def _touched_down(self, ts: TrackingStatus, status: FlightStatus | None, ground_z_m: float) -> bool:
-        if not ts.final_descent:
+    def _stop_allows_landing(self, flight: ActiveFlight) -> bool:
+        """After SIGTERM: go on landing only where PX4's LAND could not hold the vehicle and it fits the budget."""
+        asked = self._stop_requested_at
+        if asked is None or self._px4_can_hold(flight.limits):
             return False
-        if status is not None and status.landed_state == "ON_GROUND":
-            return True
-        kin = self.hub.kinematics.value
-        if kin is None:
-            return False
-        height = -kin.position_ned_m[2] - ground_z_m
-        return height < 0.08 and abs(kin.velocity_ned_mps[2]) < 0.1
+        left = self.cfg.safety.stop_timeout_s - STOP_MARGIN_S - (self.now() - asked)
+        plan, start = self.result.plan, self.result.plan_start_s
+        duration = None if plan is None else plan.landing_time_s
+        remaining = 0.0 if duration is None or start is None else max(duration - (self.now() - start), 0.0)
+        descent = (self.cfg.tracking.final_descent_height_m + self.cfg.tracking.altitude_error_m) / \
+            self.cfg.tracking.final_descent_speed_mps
+        return remaining + descent < left
+
+    async def _track(
+        self, flight: ActiveFlight, stream: asyncio.Task[None], streamer: SetpointStreamer, stop: asyncio.Event
+    ) -> asyncio.Task[Landing] | None:
+        """Watch the flight until contact; raise FallbackError on anything wrong. Returns a pending replan."""
+        cfg = self.cfg
+        replan: asyncio.Task[Landing] | None = None
+        link_lost_since: float | None = None
+        link_back_at: float | None = None
+        offboard_seen = True  # _engage confirmed it
+        while True:
+            if stop.is_set() and self._stop_requested_at is None:
+                self._stop_requested_at = self.now()
+            stop_now = stop.is_set() and not self._stop_allows_landing(flight)
+            stream_error = None
+            if stream.done():
+                exc = stream.exception()
+                stream_error = str(exc) if exc else ""
+            age = self.hub.kinematics.age_s()
+            recovering = link_back_at is not None and self.now() - link_back_at < REENGAGE_WINDOW_S
+            new_fault = None if replan is not None else self._new_fault(flight.limits)
+            v = verdict(WatchInputs(
+                stop_requested=stop_now, stream_error=stream_error, status=self.hub.status.value,
+                offboard_confirmed=offboard_seen and not recovering, position_age_s=age,
+                link_lost_s=cfg.connection.link_lost_s, tracking=flight.status,
+                abort_error_m=cfg.tracking.abort_error_m, replan_error_m=cfg.tracking.replan_error_m,
+                contact=flight.contact, new_fault=new_fault is not None,
+                px4_can_hold=self._px4_can_hold(flight.limits),
+            ))
+            if v.action == "contact":
+                return replan
+            if v.action == "fallback":
+                raise FallbackError(v.reason)
+            if v.action == "stand_down":
+                raise FallbackError(v.reason, stand_down=True)
+            if v.action == "ride_out":
+                if link_lost_since is None:
+                    link_lost_since = self.now()
+                    log.warning("%s: riding it out (PX4's LAND could not hold this vehicle)", v.reason)
+                    self._record.write("event", self.now(), what="link_lost")
+                elif self.now() - link_lost_since > cfg.connection.ride_out_s:
+                    raise FallbackError(f"link lost for {self.now() - link_lost_since:.1f} s")
+            elif link_lost_since is not None:
+                link_lost_since = None
+                link_back_at = self.now()
+                log.warning("link back")
+                self._record.write("event", self.now(), what="link_back")
+            if recovering:
+                replan = await self._recover_after_link_loss(flight, replan)
+                if self.hub.status.value is not None and self.hub.status.value.flight_mode == "OFFBOARD":
+                    link_back_at = None
+            if v.action == "replan" and replan is None:
+                limits = new_fault or flight.limits
+                decision = self._yaw_decision(limits)
+                await self._relax_yaw(decision)
+                flight.weaken(limits, decision, compute_envelope(self.vehicle, limits, decision.yaw_mode))
+                log.warning("replanning: %s", v.reason)
+                replan = asyncio.create_task(self._plan(limits, decision))
+            if replan is not None and replan.done():
+                self._take_replan(flight, replan)
+                replan = None
+            await asyncio.sleep(TICK_S)
+
+    async def _recover_after_link_loss(
+        self, flight: ActiveFlight, replan: asyncio.Task[Landing] | None
+    ) -> asyncio.Task[Landing] | None:
+        """The link is back: if PX4's offboard-loss failsafe took the vehicle, take it back (it cannot hold it)."""
+        status = self.hub.status.value
+        if status is None or status.flight_mode == "OFFBOARD" or not self._airborne():
+            return replan
+        log.warning("PX4 switched to %s while the link was down: taking the vehicle back", status.flight_mode)
+        await self._request_offboard()
+        self.result.reengaged += 1
+        self._record.write("event", self.now(), what="reengaged", mode=status.flight_mode)
+        if replan is None:
+            replan = asyncio.create_task(self._plan(flight.limits, flight.decision))
+        return replan
+
+    def _take_replan(self, flight: ActiveFlight, replan: asyncio.Task[Landing]) -> None:
+        """Fly a finished replan, or record why it failed (then the current plan goes on in the new envelope)."""
+        exc = replan.exception()
+        if isinstance(exc, FallbackError):
+            # PX4's LAND would do worse with these motors than the current plan inside the new envelope
+            log.error("replan failed (%s): continuing the current plan within the new envelope", exc)
+            self._record.write("event", self.now(), what="replan_failed", reason=str(exc))
+            self.result.replans_failed += 1
+        elif exc is not None:
+            raise exc
+        else:
+            flight.switch(replan.result())
+            self.result.replans += 1
 
     async def _finish_landing(self) -> None:
         """On the ground: PX4 LAND (it disarms on the ground), wait for disarm, restore parameters."""
@@ -624,11 +688,12 @@ class CompanionService:
             await self.link.land()
         except LinkError as e:
             log.warning("LAND after touchdown not accepted (%s)", e)
-        disarmed = await self.hub.status.wait_for(lambda s: not s.armed, 15.0)
+        disarmed = await self.hub.status.wait_for(lambda s: not s.armed, DISARM_AFTER_TOUCHDOWN_S)
         if disarmed is None:
-            log.warning("vehicle still armed 15 s after touchdown")
-        await self._restore_params()
+            log.warning("vehicle still armed %.0f s after touchdown", DISARM_AFTER_TOUCHDOWN_S)
+        self.result.params_restored = await self.params.restore()
         self.result.outcome = "landed"
+        log.info("landed%s", " (crash)" if self.result.crash else "")
         self.machine.go(State.DONE, "landed and disarmed" if disarmed else "landed (still armed)")
 
     async def _fallback(self, fb: FallbackError) -> None:
@@ -642,71 +707,10 @@ class CompanionService:
             except LinkError as e:
                 # a dead link: PX4's own offboard-loss failsafe (COM_OBL_RC_ACT) takes over, setpoints stopped
                 log.error("fallback command failed (%s); PX4's offboard-loss failsafe will act", e)
-        disarmed = await self.hub.status.wait_for(lambda s: not s.armed, 120.0)
-        await self._restore_params()
+        wait = FALLBACK_DISARM_WAIT_S
+        asked = self._stop_requested_at
+        if asked is not None:
+            wait = max(self.cfg.safety.stop_timeout_s - STOP_MARGIN_S - (self.now() - asked), 1.0)
+        disarmed = await self.hub.status.wait_for(lambda s: not s.armed, min(wait, FALLBACK_DISARM_WAIT_S))
+        self.result.params_restored = await self.params.restore()
         self.machine.go(State.DONE, "disarmed" if disarmed else "gave up waiting for disarm")
-
-
-class _Flight:
-    """The active landing: current plan, tracker, yaw torque, and the setpoint function the streamer calls."""
-
-    def __init__(self, svc: CompanionService, landing: Landing, decision: YawDecision) -> None:
-        self._svc = svc
-        self.limits: tuple[float, ...] = landing.plan.request.motor_limits
-        self.decision = decision
-        self.status: TrackingStatus | None = None
-        self.touching_down = False
-        self.max_tilt_rad = 0.0
-        self._last_t: float | None = None
-        self._sizer: YawTorqueSizer | None = None
-        self._tracker: Tracker
-        self._plan_t0 = 0.0
-        self.switch(landing, hover_thrust=svc._hover_thrust)
-
-    def switch(self, landing: Landing, hover_thrust: float | None = None) -> None:
-        """Follow a new plan; its t = 0 is when its start state was sampled."""
-        tr = landing.plan.trajectory
-        ref = Reference.from_states(tr.t_s, tr.position_m, tr.velocity_mps, tr.euler_rad, tr.thrust_n,
-                                    self._svc.vehicle)
-        hover = hover_thrust if hover_thrust is not None else self._tracker.hover_thrust
-        self._sizer = None
-        if self.decision.level is YawLevel.TORQUE:
-            weak = int(np.argmin(self.limits)) + 1
-            self._sizer = YawTorqueSizer(self._svc.vehicle, weak, float(min(self.limits)))
-        self._tracker = Tracker(
-            self._svc.vehicle, landing.envelope, ref, hover, self._svc._gains, ground_z_m=landing.ground_z_m,
-            max_thrust_n=landing.thrust_ceiling_n,
-            max_thrust_norm=1.0 if self._sizer is None else self._sizer.max_collective,
-        )
-        self.ground_z_m = landing.ground_z_m
-        self._plan_t0 = landing.sampled_at_s
-
-    @property
-    def yaw_mode(self) -> YawMode:
-        return self.decision.yaw_mode
-
-    def limit_envelope(self, envelope: Envelope) -> None:
-        self._tracker.set_envelope(envelope)
-
-    def setpoint(self, _t_stream_s: float) -> AttitudeSetpoint | None:
-        hub = self._svc.hub
-        kin, att = hub.kinematics.value, hub.attitude.value
-        if kin is None or att is None:
-            return None
-        now = self._svc.now()
-        dt = 0.0 if self._last_t is None else now - self._last_t
-        self._last_t = now
-        sp, self.status = self._tracker.update(
-            now - self._plan_t0, np.asarray(kin.position_ned_m), np.asarray(kin.velocity_ned_mps), att.euler_ned_rad[2]
-        )
-        if self.touching_down:
-            sp = dataclasses.replace(sp, roll_rad=0.0, pitch_rad=0.0, thrust=0.05)
-        if self._sizer is not None:
-            sp = dataclasses.replace(sp, yaw_torque=self._sizer.update(sp.thrust, dt))
-        self.max_tilt_rad = max(self.max_tilt_rad, math.acos(math.cos(sp.roll_rad) * math.cos(sp.pitch_rad)))
-        self._svc._record.write(
-            "setpoint", now, roll_rad=sp.roll_rad, pitch_rad=sp.pitch_rad, yaw_rad=sp.yaw_rad, thrust=sp.thrust,
-            yaw_torque=sp.yaw_torque, reference_enu_m=list(self.status.reference_m),
-            position_error_m=self.status.position_error_m, hover_thrust=self.status.hover_thrust,
-        )
-        return sp

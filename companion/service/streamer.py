@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import LinkError
-from companion.service.tracker import AttitudeSetpoint
 
 log = logging.getLogger(__name__)
 

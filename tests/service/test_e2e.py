@@ -90,7 +90,7 @@ async def fly(
 
 def assert_landed_at_site(f: Flight, vehicle: Vehicle, yaw_levels: tuple[str, ...]) -> None:
     assert f.result.outcome == "landed", (f.result.reason, f.states())
-    assert f.states() == [State.DEGRADED, State.PLAN, State.ENGAGE, State.TRACK, State.TOUCHDOWN, State.DONE]
+    assert f.states() == [State.DEGRADED, State.ENGAGE, State.PLAN, State.TRACK, State.TOUCHDOWN, State.DONE]
     assert f.result.yaw_level in yaw_levels
     assert f.fake.events_of("crash") == []
     assert f.touchdown_speed() <= vehicle.limits.touchdown_speed_mps
@@ -223,7 +223,7 @@ async def test_planner_deadline_missed_falls_back_to_land(s500: Vehicle, tmp_pat
     )
     assert f.result.outcome == "fallback"
     assert "deadline" in f.result.reason
-    assert State.ENGAGE not in f.states()
+    assert f.states()[:3] == [State.DEGRADED, State.ENGAGE, State.PLAN]  # held offboard while it planned
     assert f.fake.events_of("crash") == [] and not f.fake.armed
     assert any(e.data["mode"] == "LAND" for e in f.fake.events_of("mode"))
 

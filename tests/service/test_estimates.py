@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from companion.detect import DetectionReport
 from companion.detect.detector import MotorReport
-from companion.service.service import planning_limits, sharp
+from companion.service.landing import planning_limits, sharp
 
 
 def _motor(motor: int, lo: float, hi: float, evidence: tuple[str, ...]) -> MotorReport:

@@ -27,7 +27,8 @@ CHILD = textwrap.dedent(
         print("MDWE_NOT_ENFORCED"); sys.exit(3)
     except OSError:
         pass
-    from companion.service.link import MavsdkLink, TelemetryHub
+    from companion.service.hub import TelemetryHub
+    from companion.service.mavsdk_link import MavsdkLink
     import time
 
     async def main():

@@ -5,9 +5,9 @@ import math
 
 import pytest
 
+from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import LinkError
 from companion.service.streamer import SetpointStallError, SetpointStreamer
-from companion.service.tracker import AttitudeSetpoint
 
 GOOD = AttitudeSetpoint(0.1, -0.1, 0.5, 0.5)
 

@@ -12,8 +12,10 @@ gets back an attitude + normalized thrust (+ optional yaw torque) setpoint, clam
   estimate is corrected online from the vertical velocity error (an integrator that PX4's hover estimator
   would otherwise provide).
 - The plan ends ``final_descent_height_m`` above the ground (the service plans to that point); from there, or
-  when the plan's time is up, the tracker holds the end point's horizontal position and descends at
-  ``final_descent_speed_mps`` until the service sees the touchdown.
+  when the plan's time is up, the tracker holds the end point's horizontal position and descends straight down
+  at ``final_descent_speed_mps`` until the service sees the contact. It does not start down while the vehicle
+  still moves sideways faster than ``final_horizontal_speed_mps``, and its descent reference goes on below the
+  site by the altitude estimate's possible error: no flare depends on the last metre of the estimate.
 """
 
 from __future__ import annotations
@@ -25,11 +27,13 @@ import numpy as np
 import numpy.typing as npt
 
 from companion import frames
+from companion.control.setpoint import AttitudeSetpoint
 from companion.envelope import Envelope
 from companion.model import translational_acceleration
 from companion.profile import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
+HOLD_HORIZON_S = 1e6  # a hold reference never "ends" (which would start the final descent)
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,13 @@ class Reference:
 
         return lerp(self.position_m), lerp(self.velocity_mps), lerp(self.acceleration_mps2)
 
+    @staticmethod
+    def hold(position_m: FloatArray) -> Reference:
+        """Stay at ``position_m`` (ENU): brake and hold, e.g. to arrest a sink while the landing is planned."""
+        p = np.asarray(position_m, dtype=np.float64).reshape(1, 3)
+        zeros = np.zeros((2, 3))
+        return Reference(np.array([0.0, HOLD_HORIZON_S]), np.repeat(p, 2, axis=0), zeros, zeros.copy())
+
     @property
     def duration_s(self) -> float:
         return float(self.t_s[-1] - self.t_s[0])
@@ -80,26 +91,11 @@ class TrackerGains:
     kd_vertical: float = 2.2
     hover_gain: float = 0.04  # hover-thrust correction per (m/s of vertical speed error) per second
     thrust_margin: float = 0.95  # fraction of the envelope's max thrust the tracker may ask for
-    final_descent_height_m: float = 1.0
+    final_descent_height_m: float = 3.0
     final_descent_speed_mps: float = 0.3
+    final_horizontal_speed_mps: float = 0.3  # no descending below the plan's end while moving faster sideways
+    altitude_error_m: float = 1.0  # how far PX4's altitude estimate may be off near the ground
     max_descent_accel_mps2: float = 6.0  # never ask for more downward acceleration than this
-
-
-@dataclass(frozen=True)
-class AttitudeSetpoint:
-    """What goes to PX4: FRD/NED Euler angles, normalized thrust, optional normalized yaw torque."""
-
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    thrust: float  # 0..1
-    yaw_torque: float | None = None  # -1..1, sent as body_yaw_rate with MC_YAWRATE_FF = 1
-
-    def is_finite(self) -> bool:
-        values = [self.roll_rad, self.pitch_rad, self.yaw_rad, self.thrust]
-        if self.yaw_torque is not None:
-            values.append(self.yaw_torque)
-        return all(math.isfinite(v) for v in values)
 
 
 @dataclass(frozen=True)
@@ -134,6 +130,7 @@ class Tracker:
         self._max_thrust_norm = max_thrust_norm
         self._descent_z: float | None = None  # final-descent reference altitude (ENU z)
         self._last_t: float | None = None
+        self._horizontal_speed = 0.0
 
     @property
     def hover_thrust(self) -> float:
@@ -143,6 +140,10 @@ class Tracker:
         """Clamp to a new envelope from now on (a motor got weaker and no new plan exists)."""
         self._env = envelope
         self._max_thrust_n = min(self._max_thrust_n, max(envelope.max_thrust_n, self._v.weight_n))
+
+    def set_thrust_norm_ceiling(self, max_thrust_norm: float) -> None:
+        """A new hard ceiling on the normalized collective command (the yaw torque's headroom changed)."""
+        self._max_thrust_norm = max_thrust_norm
 
     def _reference(self, t_s: float, dt_s: float) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
         p, v, a = self._ref.sample(t_s)
@@ -155,11 +156,14 @@ class Tracker:
             self._descent_z = float(p[2])
         if self._descent_z is None:
             return p, v, a, False
-        # keep pressing gently below the ground until the service sees the touchdown
-        self._descent_z = max(self._ground_z - 1.0, self._descent_z - g.final_descent_speed_mps * dt_s)
+        # straight down only once the sideways motion has died out; then keep pressing gently below the site
+        # (by the estimate's possible error) until the service sees the contact
+        speed = g.final_descent_speed_mps if self._horizontal_speed <= g.final_horizontal_speed_mps else 0.0
+        floor = self._ground_z - g.altitude_error_m - g.final_descent_height_m
+        self._descent_z = max(floor, self._descent_z - speed * dt_s)
         return (
             np.array([end[0], end[1], self._descent_z]),
-            np.array([0.0, 0.0, -g.final_descent_speed_mps]),
+            np.array([0.0, 0.0, -speed]),
             np.zeros(3),
             True,
         )
@@ -170,9 +174,10 @@ class Tracker:
         """One control step at plan time ``t_s`` (seconds since engage)."""
         dt = 0.0 if self._last_t is None else min(max(t_s - self._last_t, 0.0), 0.2)
         self._last_t = t_s
-        p_ref, v_ref, a_ref, descending = self._reference(t_s, dt)
         p = frames.ned_to_enu(position_ned_m)
         v = frames.ned_to_enu(velocity_ned_mps)
+        self._horizontal_speed = float(math.hypot(v[0], v[1]))
+        p_ref, v_ref, a_ref, descending = self._reference(t_s, dt)
         g = self._g
         e_p, e_v = p_ref - p, v_ref - v
         kp = np.array([g.kp_horizontal, g.kp_horizontal, g.kp_vertical])

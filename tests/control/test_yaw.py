@@ -2,9 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from companion.errors import InputError
-from companion.profile import Vehicle
-from companion.service.yaw import (
+from companion.control.yaw import (
     YawLevel,
     YawTorqueSizer,
     choose_level,
@@ -12,6 +10,8 @@ from companion.service.yaw import (
     validate_param,
     zero_feedback_max_thrust_n,
 )
+from companion.errors import InputError
+from companion.profile import Vehicle
 
 
 def test_zero_feedback_capacity_matches_the_closed_form(s500: Vehicle) -> None:

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from companion import frames
+from companion.control.tracker import Reference, Tracker
 from companion.envelope import compute_envelope
 from companion.model import S, hover_state, rk4_step
 from companion.profile import Vehicle
-from companion.service.tracker import Reference, Tracker
 
 TRUE_HOVER = 0.52
 

@@ -1,0 +1,109 @@
+"""Ground contact and impact from what the vehicle does, trusting neither PX4's landed state nor its altitude.
+
+On PX4 SITL the altitude estimate read 0.5-0.8 m high at touchdown, and PX4's land detector stays silent while
+offboard thrust is near hover: a companion waiting for either kept streaming hover thrust and yaw torque to a
+vehicle on the ground for 10-56 s. The cues here use the velocity estimate, the attitude and the commanded
+thrust, all of which react within a few samples of the contact:
+
+- **stall**: the final descent was established, the tracker keeps asking to descend with at most hover thrust,
+  and the vertical speed has stalled: in free air less than hover thrust cannot stop a descent;
+- **impact**: the descent speed collapses faster than the commanded thrust could brake it;
+- **upset**: the vehicle tilts beyond anything the tracker commands (it tipped over on the ground, or hit
+  something).
+
+The altitude estimate only opens the window (contact is looked for below ``window_height_m`` of estimated
+height), so an error of the estimate inside that window changes nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+STALL_SPEED_FRACTION = 0.3  # descent below this share of the commanded descent speed is a stall ...
+STALL_TIME_S = 0.15  # ... once it lasted this long
+ESTABLISHED_FRACTION = 0.6  # the descent counts as established once it reached this share of the command
+HOVER_SLACK = 1.05  # "at most hover thrust": the command within 5 % of the hover estimate, or below
+IMPACT_DECEL_MPS2 = 9.0  # descent speed lost per second beyond what the thrust explains ...
+IMPACT_WINDOW_S = 0.1  # ... measured over at least this long (one sample's noise over 20 ms is 2-3 m/s^2)
+IMPACT_MIN_SPEED_MPS = 0.6  # an impact needs a descent at least this fast just before
+UPSET_TILT_RAD = math.radians(60.0)
+HISTORY_S = 0.5  # speed history kept for the contact speeds
+
+
+@dataclass(frozen=True)
+class Contact:
+    t_s: float
+    cue: str  # stall, impact, upset
+    vertical_speed_mps: float  # the fastest descent in the last HISTORY_S (positive down)
+    horizontal_speed_mps: float
+    crash: bool
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    window_height_m: float  # look for contact below this estimated height above the site
+    touchdown_limit_mps: float  # faster than this (or an upset) is a crash
+    gravity_mps2: float
+
+
+class ContactDetector:
+    """Call :meth:`update` with each new estimate sample (its own time stamp) while landing; it returns the
+    contact once."""
+
+    def __init__(self, config: ContactConfig) -> None:
+        self._c = config
+        self._history: deque[tuple[float, float, float]] = deque()  # t, descent speed, horizontal speed
+        self._established = False
+        self._stall_since: float | None = None
+        self.contact: Contact | None = None
+
+    def _speeds(self) -> tuple[float, float]:
+        return max(h[1] for h in self._history), max(h[2] for h in self._history)
+
+    def update(
+        self, t_s: float, velocity_ned_mps: tuple[float, float, float], tilt_rad: float, height_est_m: float,
+        descending: bool, descent_speed_mps: float, thrust: float, hover_thrust: float,
+    ) -> Contact | None:
+        """One tick: ``descending`` = the tracker is in its final descent at ``descent_speed_mps``."""
+        if self.contact is not None:
+            return None
+        down = velocity_ned_mps[2]
+        horizontal = math.hypot(velocity_ned_mps[0], velocity_ned_mps[1])
+        if self._history and t_s <= self._history[-1][0]:
+            return None  # not a new sample
+        previous = next((h for h in reversed(self._history) if h[0] <= t_s - IMPACT_WINDOW_S), None)
+        self._history.append((t_s, down, horizontal))
+        while self._history and self._history[0][0] < t_s - HISTORY_S:
+            self._history.popleft()
+        if height_est_m > self._c.window_height_m:
+            self._established = False
+            self._stall_since = None
+            return None
+        cue = None
+        if tilt_rad > UPSET_TILT_RAD:
+            cue = "upset"
+        elif previous is not None:
+            dt = t_s - previous[0]
+            # braking the thrust can explain: (thrust/hover - 1) g; the rest of a sudden stop is the ground
+            braking = max(thrust / max(hover_thrust, 1e-3) - 1.0, 0.0) * self._c.gravity_mps2
+            decel = (previous[1] - down) / dt - braking
+            if previous[1] >= IMPACT_MIN_SPEED_MPS and decel > IMPACT_DECEL_MPS2 and down < 0.5 * previous[1]:
+                cue = "impact"
+        if cue is None and descending:
+            if down >= ESTABLISHED_FRACTION * descent_speed_mps:
+                self._established = True
+            stalled = down < STALL_SPEED_FRACTION * descent_speed_mps and thrust <= HOVER_SLACK * hover_thrust
+            if self._established and stalled:
+                self._stall_since = t_s if self._stall_since is None else self._stall_since
+                if t_s - self._stall_since >= STALL_TIME_S:
+                    cue = "stall"
+            else:
+                self._stall_since = None
+        if cue is None:
+            return None
+        vertical, horizontal_max = self._speeds()
+        crash = cue == "upset" or vertical > self._c.touchdown_limit_mps
+        self.contact = Contact(t_s, cue, max(vertical, 0.0), horizontal_max, crash)
+        return self.contact

@@ -1,0 +1,200 @@
+"""The active landing: the reference being flown, the tracker, the yaw torque, the contact detector, and the
+setpoint function the streamer calls every tick; plus :func:`verdict`, the pure per-tick decision.
+
+A flight starts with a hold reference at the measured position (arresting the sink at the envelope's limits)
+and switches to each plan as it arrives. After ground contact the setpoints go to idle thrust, level, no yaw
+torque: never hover thrust or torque to a vehicle on the ground.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion import frames
+from companion.control.setpoint import AttitudeSetpoint
+from companion.control.touchdown import Contact, ContactConfig, ContactDetector
+from companion.control.tracker import Reference, Tracker, TrackerGains, TrackingStatus
+from companion.control.yaw import YawDecision, YawLevel, YawTorqueSizer
+from companion.envelope import Envelope, YawMode
+from companion.profile import Vehicle
+from companion.service.hub import TelemetryHub
+from companion.service.landing import Landing
+from companion.service.record import FlightRecord
+from companion.service.telemetry import FlightStatus
+
+IDLE_THRUST = 0.0  # after contact: PX4 keeps armed motors at idle
+
+
+@dataclass(frozen=True)
+class FlightSpec:
+    """What a flight needs besides its reference: the vehicle, gains and the contact detector's settings."""
+
+    vehicle: Vehicle
+    gains: TrackerGains
+    contact: ContactConfig
+
+
+class ActiveFlight:
+    """One landing in progress; :meth:`setpoint` is called by the streamer, the rest by the service."""
+
+    def __init__(
+        self, spec: FlightSpec, hub: TelemetryHub, record: FlightRecord, now: Callable[[], float],
+        envelope: Envelope, decision: YawDecision, limits: tuple[float, ...], hover_thrust: float,
+        ground_z_m: float, thrust_ceiling_n: float,
+    ) -> None:
+        self._spec = spec
+        self._hub = hub
+        self._record = record
+        self._now = now
+        self.limits = limits
+        self.decision = decision
+        self.status: TrackingStatus | None = None
+        self.contact: Contact | None = None
+        self.planned = False  # False while holding (arresting the sink before the first plan)
+        self.max_tilt_rad = 0.0
+        self.last_thrust = hover_thrust
+        self._contact = ContactDetector(spec.contact)
+        self._last_t: float | None = None
+        self._sizer: YawTorqueSizer | None = None
+        self._envelope = envelope
+        self.ground_z_m = ground_z_m
+        self._plan_t0 = now()
+        kin = hub.kinematics.value
+        here = np.zeros(3) if kin is None else frames.ned_to_enu(kin.position_ned_m)
+        self._tracker = self._make_tracker(Reference.hold(here), envelope, hover_thrust, ground_z_m, thrust_ceiling_n)
+
+    # -- changes the service makes -------------------------------------------------------------------------
+
+    def _make_tracker(
+        self, ref: Reference, envelope: Envelope, hover: float, ground_z_m: float, ceiling_n: float
+    ) -> Tracker:
+        self._sizer = None
+        if self.decision.level is YawLevel.TORQUE:
+            weak = int(np.argmin(self.limits)) + 1
+            self._sizer = YawTorqueSizer(self._spec.vehicle, weak, float(min(self.limits)))
+        return Tracker(
+            self._spec.vehicle, envelope, ref, hover, self._spec.gains, ground_z_m=ground_z_m,
+            max_thrust_n=ceiling_n, max_thrust_norm=1.0 if self._sizer is None else self._sizer.max_collective,
+        )
+
+    def switch(self, landing: Landing) -> None:
+        """Follow a new plan; its t = 0 is when its start state was sampled."""
+        tr = landing.plan.trajectory
+        ref = Reference.from_states(tr.t_s, tr.position_m, tr.velocity_mps, tr.euler_rad, tr.thrust_n,
+                                    self._spec.vehicle)
+        self._envelope = landing.envelope
+        self.ground_z_m = landing.ground_z_m
+        self._tracker = self._make_tracker(ref, landing.envelope, self._tracker.hover_thrust, landing.ground_z_m,
+                                           landing.thrust_ceiling_n)
+        self._plan_t0 = landing.sampled_at_s
+        self.planned = True
+
+    def weaken(self, limits: tuple[float, ...], decision: YawDecision, envelope: Envelope) -> None:
+        """A motor got weaker and no new plan exists (yet): clamp to the new envelope, resize the yaw torque."""
+        self.limits = limits
+        self.decision = decision
+        self._envelope = envelope
+        self._tracker.set_envelope(envelope)
+        self._sizer = None
+        if decision.level is YawLevel.TORQUE:
+            weak = int(np.argmin(limits)) + 1
+            self._sizer = YawTorqueSizer(self._spec.vehicle, weak, float(min(limits)))
+            self._tracker.set_thrust_norm_ceiling(self._sizer.max_collective)
+
+    @property
+    def yaw_mode(self) -> YawMode:
+        return self.decision.yaw_mode
+
+    # -- the streamer's tick -------------------------------------------------------------------------------
+
+    def setpoint(self, _t_stream_s: float) -> AttitudeSetpoint | None:
+        stamped, att = self._hub.kinematics.latest, self._hub.attitude.value
+        if stamped is None or att is None:
+            return None
+        kin = stamped.value
+        now = self._now()
+        dt = 0.0 if self._last_t is None else now - self._last_t
+        self._last_t = now
+        sp, self.status = self._tracker.update(
+            now - self._plan_t0, np.asarray(kin.position_ned_m), np.asarray(kin.velocity_ned_mps), att.euler_ned_rad[2]
+        )
+        roll, pitch = att.euler_ned_rad[0], att.euler_ned_rad[1]
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))
+        if self.contact is None:
+            height = -kin.position_ned_m[2] - self.ground_z_m
+            self._contact.update(
+                stamped.t_s, kin.velocity_ned_mps, tilt, height, self.status.final_descent,
+                self._spec.gains.final_descent_speed_mps, self.last_thrust, self.status.hover_thrust,
+            )
+            self.contact = self._contact.contact
+        if self.contact is not None:
+            sp = dataclasses.replace(sp, roll_rad=0.0, pitch_rad=0.0, thrust=IDLE_THRUST, yaw_torque=None)
+        elif self._sizer is not None:
+            sp = dataclasses.replace(sp, yaw_torque=self._sizer.update(sp.thrust, dt))
+        self.last_thrust = sp.thrust
+        self.max_tilt_rad = max(self.max_tilt_rad, math.acos(math.cos(sp.roll_rad) * math.cos(sp.pitch_rad)))
+        self._record.write(
+            "setpoint", now, roll_rad=sp.roll_rad, pitch_rad=sp.pitch_rad, yaw_rad=sp.yaw_rad, thrust=sp.thrust,
+            yaw_torque=sp.yaw_torque, reference_enu_m=list(self.status.reference_m),
+            position_error_m=self.status.position_error_m, hover_thrust=self.status.hover_thrust,
+        )
+        return sp
+
+
+# ---------------------------------------------------------------------------------------------- the verdict
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What one watch tick decides: go on, replan, the vehicle is down, or leave (fallback / stand down)."""
+
+    action: str  # continue, replan, contact, fallback, stand_down, ride_out
+    reason: str = ""
+
+
+CONTINUE = Verdict("continue")
+
+
+@dataclass(frozen=True)
+class WatchInputs:
+    """Everything :func:`verdict` looks at, as plain values."""
+
+    stop_requested: bool
+    stream_error: str | None  # the setpoint stream ended (with this error), or None while it runs
+    status: FlightStatus | None
+    offboard_confirmed: bool  # PX4 has reported OFFBOARD since the service engaged
+    position_age_s: float
+    link_lost_s: float
+    tracking: TrackingStatus | None
+    abort_error_m: float
+    replan_error_m: float
+    contact: Contact | None
+    new_fault: bool
+    px4_can_hold: bool  # the envelope says PX4's own LAND could hold this vehicle
+
+
+def verdict(w: WatchInputs) -> Verdict:
+    """The pure per-tick decision of an active landing (the service acts on it)."""
+    if w.contact is not None:
+        return Verdict("contact", f"ground contact ({w.contact.cue})")
+    if w.stream_error is not None:
+        return Verdict("fallback", f"setpoint stream stopped: {w.stream_error}" if w.stream_error else
+                       "setpoint stream stopped")
+    if w.position_age_s > w.link_lost_s:
+        reason = f"link lost: no position for {w.position_age_s:.1f} s"
+        return Verdict("fallback" if w.px4_can_hold else "ride_out", reason)
+    if w.offboard_confirmed and w.status is not None and w.status.flight_mode != "OFFBOARD":
+        return Verdict("stand_down", f"pilot or PX4 switched to {w.status.flight_mode}")
+    if w.stop_requested:
+        return Verdict("fallback", "shutdown requested while flying")
+    ts = w.tracking
+    if ts is not None and ts.position_error_m > w.abort_error_m:
+        return Verdict("fallback", f"tracking diverged: {ts.position_error_m:.1f} m off the plan")
+    if w.new_fault or (ts is not None and ts.position_error_m > w.replan_error_m and not ts.final_descent):
+        return Verdict("replan", "new fault" if w.new_fault else "tracking error")
+    return CONTINUE

@@ -1,0 +1,214 @@
+"""Planning a landing for the service: sites, envelopes, the worker process and its deadlines.
+
+The planner is pure and CPU-bound; here it runs in a separate process (a thread would hold the GIL against the
+setpoint loop) with a deadline, from the measured state, to the best-ranked sites. The result is a
+:class:`Landing`: the plan, the envelope it was made for and when its start state was sampled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import multiprocessing
+import signal
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from companion import frames
+from companion.control.yaw import YawDecision
+from companion.detect import DetectionReport
+from companion.envelope import Envelope, YawMode, compute_envelope
+from companion.errors import CompanionError
+from companion.planner import Plan, PlannerTuning, PlanRequest, plan_landing
+from companion.profile import Vehicle
+from companion.service.config import ServiceConfig
+from companion.service.sites import Site, landing_candidates
+
+log = logging.getLogger(__name__)
+
+WORKER_GRACE_S = 2.0  # beyond the planner's own deadline: the worker process is wedged
+HOVER_RESERVE = 1.05  # plans leave at least this x weight of thrust to the tracker on a marginal vehicle
+MAX_PLAN_THRUST_FRACTION = 0.95  # the planner never plans with more of the envelope than this
+WARM_UP_START_M = (0.0, 0.0, 5.0)
+WARM_UP_TARGET_M = (2.0, 0.0, 0.0)
+WARM_UP_DEADLINE_S = 0.2
+
+
+class FallbackError(CompanionError):
+    """Leave the landing: hand the vehicle to PX4 (``stand_down`` = the pilot has it, command nothing)."""
+
+    def __init__(self, reason: str, stand_down: bool = False) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.stand_down = stand_down
+
+
+@dataclass(frozen=True)
+class Landing:
+    """A plan, the envelope it was made for, and when its start state was sampled (service clock)."""
+
+    plan: Plan
+    envelope: Envelope
+    sampled_at_s: float
+    ground_z_m: float  # ENU altitude of the landing surface; the plan ends final_descent_height_m above it
+    thrust_ceiling_n: float  # what the tracker may ask for: the point estimate's envelope, if above the plan's
+
+
+@dataclass(frozen=True)
+class StartState:
+    """The measured state a plan starts from (ENU, the planner's frame)."""
+
+    position_m: tuple[float, float, float]
+    velocity_mps: tuple[float, float, float]
+    yaw_rad: float
+
+    @staticmethod
+    def from_ned(
+        position_ned_m: Sequence[float], velocity_ned_mps: Sequence[float], euler_ned_rad: Sequence[float]
+    ) -> StartState:
+        p = frames.ned_to_enu(position_ned_m)
+        v = frames.ned_to_enu(velocity_ned_mps)
+        yaw = float(frames.euler_ned_to_enu(euler_ned_rad)[2])
+        return StartState((float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])), yaw)
+
+
+def planning_limits(report: DetectionReport) -> tuple[float, ...]:
+    """Per-motor limits to plan with: the conservative end of each weak motor's interval, 1.0 when healthy."""
+    return tuple(1.0 if m.kind == "healthy" else min(m.limit_estimate, m.e_lower_bound) for m in report.motors)
+
+
+def estimated_limits(report: DetectionReport) -> tuple[float, ...]:
+    """The detector's point estimates (the fallback when the conservative limits admit no landing)."""
+    return tuple(m.limit_estimate for m in report.motors)
+
+
+def sharp(report: DetectionReport, max_interval: float) -> bool:
+    """Every weak motor's interval is narrower than ``max_interval``, or will not narrow: without rpm evidence
+    it keeps the outputs' own uncertainty, and waiting only lets the vehicle sink."""
+    return all(
+        m.e_upper_bound - m.e_lower_bound <= max_interval or "rpm" not in m.evidence
+        for m in report.motors
+        if m.kind != "healthy"
+    )
+
+
+def _plan_in_worker(vehicle: Vehicle, request: PlanRequest, tuning: PlannerTuning) -> Plan:
+    return plan_landing(vehicle, request, tuning)
+
+
+def _warm_up_worker(vehicle: Vehicle) -> None:
+    """Import and exercise the planner once, so the first real plan does not pay for it."""
+    plan_landing(vehicle, PlanRequest(start_m=WARM_UP_START_M, target_m=WARM_UP_TARGET_M,
+                                      deadline_s=WARM_UP_DEADLINE_S))
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C reaches the whole process group; the service decides what to do, the worker just keeps quiet
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def process_pool() -> concurrent.futures.Executor:
+    # "spawn" because forking a process that runs MAVSDK's threads is unsafe
+    return concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                  initializer=_ignore_sigint)
+
+
+class LandingPlanner:
+    """Plans landings in an executor (a worker process by default) with deadlines."""
+
+    def __init__(
+        self, cfg: ServiceConfig, vehicle: Vehicle, now: Callable[[], float], clock: Callable[[], float],
+        pool: concurrent.futures.Executor,
+    ) -> None:
+        self._cfg = cfg
+        self._vehicle = vehicle
+        self._now = now
+        self._clock = clock
+        self._pool = pool
+
+    def warm_up(self) -> asyncio.Future[None]:
+        return asyncio.get_running_loop().run_in_executor(self._pool, _warm_up_worker, self._vehicle)
+
+    def tuning(self, envelope: Envelope) -> PlannerTuning:
+        """The tracker needs thrust beyond the plan's to correct drift (and, with yaw torque, to keep the healthy
+        pair out of saturation): plans use ``planner.thrust_fraction`` of the envelope's thrust, or as much more
+        (up to the planner's own 95 %) as it takes to keep 5 % above hover on a marginal vehicle."""
+        need = HOVER_RESERVE * self._vehicle.weight_n / max(envelope.max_thrust_n, 1e-9)
+        return PlannerTuning(thrust_margin=min(MAX_PLAN_THRUST_FRACTION, max(self._cfg.planner.thrust_fraction, need)))
+
+    async def plan(
+        self, limits: tuple[float, ...], estimate: tuple[float, ...], decision: YawDecision,
+        start: Callable[[], StartState], sites: Sequence[Site],
+    ) -> Landing:
+        """Plan with the conservative limits, else with the point estimates if those differ and can land."""
+        estimate = tuple(min(max(a, b), 1.0) for a, b in zip(estimate, limits, strict=True))
+        try:
+            return await self._plan_with(limits, decision, estimate, start, sites)
+        except FallbackError:
+            if estimate == limits:
+                raise
+            log.warning("no landing with the conservative limits %s; planning with the estimates %s", limits, estimate)
+            return await self._plan_with(estimate, decision, estimate, start, sites)
+
+    async def _plan_with(
+        self, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...],
+        start: Callable[[], StartState], configured: Sequence[Site],
+    ) -> Landing:
+        """Plan to the best-ranked sites (at most three) in the worker; keep the cheapest feasible, or land below
+        when none is."""
+        cfg = self._cfg
+        yaw_mode = decision.yaw_mode
+        envelope = compute_envelope(self._vehicle, limits, yaw_mode)
+        ceiling = max(envelope.max_thrust_n, compute_envelope(self._vehicle, estimate, yaw_mode).max_thrust_n)
+        sites = list(configured)
+        if envelope.thrust_margin < cfg.safety.min_transit_margin:
+            # Too little thrust beyond hover to tilt, brake and keep attitude authority on a transit: land below.
+            log.warning("thrust margin %.2f < %.2f: landing below instead of at a configured site",
+                        envelope.thrust_margin, cfg.safety.min_transit_margin)
+            sites = []
+        here = start()
+        candidates = landing_candidates(sites, frames.enu_to_ned(here.position_m).tolist(), cfg.planner.cost, envelope,
+                                        self._vehicle)
+        best: Landing | None = None
+        t_start = self._clock()
+        for site in candidates:
+            if best is not None and (site is candidates[-1] or self._clock() - t_start > cfg.planner.deadline_s):
+                break
+            sampled_at = self._now()
+            plan = await self._plan_to(site, limits, yaw_mode, envelope, start())
+            if plan.feasible and (best is None or plan.cost < best.plan.cost):
+                best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2], ceiling)
+        if best is None:
+            raise FallbackError("planner: no feasible landing plan to any site")
+        return best
+
+    async def _plan_to(
+        self, site: Site, limits: tuple[float, ...], yaw_mode: YawMode, envelope: Envelope, here: StartState
+    ) -> Plan:
+        cfg = self._cfg
+        target = frames.ned_to_enu(site.position_ned_m)
+        # the plan ends above the site; the tracker flies the last metres straight down, slowly
+        hover_z = float(target[2]) + cfg.tracking.final_descent_height_m
+        start = here.position_m
+        request = PlanRequest(
+            start_m=(start[0], start[1], max(start[2], hover_z)),
+            target_m=(float(target[0]), float(target[1]), hover_z),
+            start_velocity_mps=here.velocity_mps, start_yaw_rad=here.yaw_rad, cost=cfg.planner.cost,
+            algorithm=cfg.planner.algorithm, strategy="horizon",
+            motor_limits=(limits[0], limits[1], limits[2], limits[3]),
+            yaw_mode=yaw_mode,
+            seed=cfg.planner.seed, deadline_s=cfg.planner.deadline_s,
+        )
+        loop = asyncio.get_running_loop()
+        try:
+            async with asyncio.timeout(cfg.planner.deadline_s + WORKER_GRACE_S):
+                plan = await loop.run_in_executor(self._pool, _plan_in_worker, self._vehicle, request,
+                                                  self.tuning(envelope))
+        except TimeoutError:
+            raise FallbackError(f"planner missed its deadline ({cfg.planner.deadline_s} s)") from None
+        except concurrent.futures.BrokenExecutor as e:
+            raise FallbackError(f"planner worker died: {e}") from None
+        log.info("plan to %s: feasible=%s cost=%.2f (%d evaluations)", site.name, plan.feasible, plan.cost,
+                 plan.stats.evaluations)
+        return plan

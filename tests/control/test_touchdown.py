@@ -1,0 +1,82 @@
+"""Contact detection from the vehicle's motion: fast on real contacts, silent in free air."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.control.touchdown import Contact, ContactConfig, ContactDetector
+
+CFG = ContactConfig(window_height_m=4.0, touchdown_limit_mps=0.5, gravity_mps2=9.81)
+HOVER = 0.52
+RATE_HZ = 50.0
+
+
+def descend(
+    speeds: list[float], heights: list[float], thrusts: list[float], rng: np.random.Generator, noise_mps: float = 0.03,
+    tilt_rad: float = 0.02, descending: bool = True,
+) -> tuple[Contact | None, float]:
+    det = ContactDetector(CFG)
+    t = 0.0
+    for v, h, thrust in zip(speeds, heights, thrusts, strict=True):
+        t += 1.0 / RATE_HZ
+        vn, ve = rng.normal(0.0, noise_mps, 2)
+        c = det.update(t, (vn, ve, v + rng.normal(0.0, noise_mps)), tilt_rad, h, descending, 0.3, thrust, HOVER)
+        if c is not None:
+            return c, t
+    return None, t
+
+
+def test_soft_touchdown_is_seen_within_0_3_s() -> None:
+    rng = np.random.default_rng(1)
+    n_air, n_ground = 150, 50  # 3 s of descent at 0.3 m/s, then the legs touch at t = 3 s
+    speeds = [0.3] * n_air + [0.0] * n_ground
+    heights = [2.5 - 0.3 * k / RATE_HZ for k in range(n_air)] + [0.7] * n_ground  # the estimate reads 0.7 m high
+    # on the ground the tracker keeps asking to descend: its thrust falls below hover
+    thrusts = [HOVER] * n_air + [HOVER - 0.01 * k for k in range(n_ground)]
+    contact, t = descend(speeds, heights, thrusts, rng)
+    assert contact is not None and contact.cue == "stall"
+    assert t - n_air / RATE_HZ <= 0.3
+    assert not contact.crash and 0.25 <= contact.vertical_speed_mps <= 0.45
+
+
+def test_impact_is_a_crash() -> None:
+    rng = np.random.default_rng(2)
+    speeds = [3.0] * 50 + [0.0] * 20  # falling at 3 m/s, then stopped by the ground in one sample
+    heights = [3.0] * 70
+    contact, t = descend(speeds, heights, [0.9] * 70, rng, descending=False)
+    assert contact is not None and contact.cue == "impact" and contact.crash
+    assert t - 50 / RATE_HZ <= 0.15
+    assert contact.vertical_speed_mps > 2.5
+
+
+def test_tipping_over_is_an_upset() -> None:
+    rng = np.random.default_rng(3)
+    contact, _ = descend([0.0] * 10, [1.0] * 10, [0.3] * 10, rng, tilt_rad=math.radians(75.0))
+    assert contact is not None and contact.cue == "upset" and contact.crash
+
+
+def test_no_contact_in_free_air_braking_and_hovering() -> None:
+    rng = np.random.default_rng(4)
+    # braking a 3 m/s descent to a hover within a second at 3 m (thrust above hover explains it), then hovering
+    speeds = [3.0 - 3.0 * min(k / 50.0, 1.0) for k in range(100)] + [0.0] * 100
+    thrusts = [HOVER * 1.35] * 50 + [HOVER] * 150
+    contact, _ = descend(speeds, [3.2] * 200, thrusts, rng, descending=False)
+    assert contact is None
+    # a descent that has not started yet (the final descent's first second, the vehicle still at rest)
+    contact, _ = descend([0.0] * 50, [3.0] * 50, [HOVER] * 50, rng)
+    assert contact is None
+
+
+def test_above_the_window_nothing_counts() -> None:
+    rng = np.random.default_rng(5)
+    contact, _ = descend([3.0] * 20 + [0.0] * 20, [8.0] * 40, [0.3] * 40, rng, descending=False)
+    assert contact is None
+
+
+def test_repeated_sample_times_are_ignored() -> None:
+    det = ContactDetector(CFG)
+    assert det.update(1.0, (0.0, 0.0, 2.0), 0.0, 2.0, False, 0.3, HOVER, HOVER) is None
+    # the same sample seen again by a late tick must not be read as a sudden stop
+    assert det.update(1.0, (0.0, 0.0, 0.0), 0.0, 2.0, False, 0.3, HOVER, HOVER) is None
