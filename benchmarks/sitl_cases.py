@@ -19,25 +19,9 @@ from pathlib import Path
 
 from companion.errors import CompanionError
 from companion.profile import load_profile
-from companion.sitl.cases import Case, CaseResult, run_case
+from companion.sitl.cases import CASES, CaseResult, run_case
 from companion.sitl.process import Px4Build
-from companion.sitl.session import Fault, FaultLaw
 
-WEAK_MOTOR = 2
-HEALTHY_HOVER_S = 60.0
-OTHER_INSTANCE = 3
-CASES: tuple[Case, ...] = (
-    Case("healthy", None, hover_s=HEALTHY_HOVER_S),
-    Case("cap 0.6", Fault(WEAK_MOTOR, 0.6)),
-    Case("cap 0.5", Fault(WEAK_MOTOR, 0.5)),
-    Case("cap 0.4", Fault(WEAK_MOTOR, 0.4), site_required=False),
-    Case("scale 0.8", Fault(WEAK_MOTOR, 0.8, FaultLaw.SCALE)),
-    Case("outputs-only cap 0.6", Fault(WEAK_MOTOR, 0.6, esc_telemetry=False)),
-    Case("instance 3 cap 0.6", Fault(WEAK_MOTOR, 0.6), instance=OTHER_INSTANCE),
-    Case("dry-run cap 0.6", Fault(WEAK_MOTOR, 0.6), dry_run=True),
-    Case("PX4 alone cap 0.6", Fault(WEAK_MOTOR, 0.6), service=False),
-    Case("PX4 alone cap 0.4", Fault(WEAK_MOTOR, 0.4), service=False),
-)
 COLUMNS = ("case", "inst/sys", "detect s", "engaged s", "contact s", "svc touchdown s", "h at svc td m",
            "PX4 alt err m", "v m/s", "h m/s", "site m", "max tilt deg", "max spin deg/s", "disarm s", "outcome",
            "yaw restored")

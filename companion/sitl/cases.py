@@ -28,7 +28,7 @@ from companion.errors import LinkError
 from companion.profile import Vehicle
 from companion.sitl import analysis
 from companion.sitl.process import Px4Build, onboard_remote_port, system_id
-from companion.sitl.session import STOCK_SIH, YAW_PARAMS, Fault, SitlSession
+from companion.sitl.session import STOCK_SIH, YAW_PARAMS, Fault, FaultLaw, SitlSession
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +90,31 @@ class CaseResult:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+WEAK_MOTOR = 2
+HEALTHY_HOVER_S = 60.0
+OTHER_INSTANCE = 3
+# The cases of the issue; the instance-3 case checks that the ids come from discovery (MAV_SYS_ID 4).
+CASES: tuple[Case, ...] = (
+    Case("healthy", None, hover_s=HEALTHY_HOVER_S),
+    Case("cap 0.6", Fault(WEAK_MOTOR, 0.6)),
+    Case("cap 0.5", Fault(WEAK_MOTOR, 0.5)),
+    Case("cap 0.4", Fault(WEAK_MOTOR, 0.4), site_required=False),
+    Case("scale 0.8", Fault(WEAK_MOTOR, 0.8, FaultLaw.SCALE)),
+    Case("outputs-only cap 0.6", Fault(WEAK_MOTOR, 0.6, esc_telemetry=False)),
+    Case("instance 3 cap 0.6", Fault(WEAK_MOTOR, 0.6), instance=OTHER_INSTANCE),
+    Case("dry-run cap 0.6", Fault(WEAK_MOTOR, 0.6), dry_run=True),
+    Case("PX4 alone cap 0.6", Fault(WEAK_MOTOR, 0.6), service=False),
+    Case("PX4 alone cap 0.4", Fault(WEAK_MOTOR, 0.4), service=False),
+)
+
+
+def case_named(name: str) -> Case:
+    for c in CASES:
+        if c.name == name:
+            return c
+    raise KeyError(name)
 
 
 def companion_command() -> list[str]:

@@ -106,10 +106,12 @@ class _Writer:
 class GcsLink:
     """The link and its recording; use as a context manager (starts/stops the receive and heartbeat threads)."""
 
-    def __init__(self, port: int, host: str = "127.0.0.1") -> None:
+    def __init__(self, port: int, host: str = "127.0.0.1", bind_port: int = 0) -> None:
+        """Send to ``host:port`` from ``bind_port`` (0: an ephemeral one; the onboard link's 14540+N to listen
+        where PX4 sends it)."""
         self.dialect = load_dialect()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind(("127.0.0.1", 0))
+        self._sock.bind(("127.0.0.1" if bind_port == 0 else "0.0.0.0", bind_port))
         self._sock.settimeout(RECV_TIMEOUT_S)
         self._tx_lock = threading.Lock()
         self._tx = self.dialect.MAVLink(_Writer(self._sock, (host, port)), srcSystem=GCS_SYSTEM_ID,
@@ -120,6 +122,7 @@ class GcsLink:
         self.target_system: int | None = None
         self.origin: TruthOrigin | None = None
         self.home: tuple[float, float, float] | None = None  # lat, lon deg, AMSL m
+        self.version: tuple[int, int, int, str] | None = None  # AUTOPILOT_VERSION: major, minor, patch, git hash
         self._cond = threading.Condition()
         self._params: dict[str, tuple[float, int, float]] = {}  # name -> (raw value, type, t_s)
         self._acks: dict[int, tuple[int, float]] = {}  # command -> (result, t_s)
@@ -138,6 +141,7 @@ class GcsLink:
             "ACTUATOR_OUTPUT_STATUS": self._on_actuator_outputs,
             "ESC_STATUS": self._on_esc_status,
             "HOME_POSITION": self._on_home,
+            "AUTOPILOT_VERSION": self._on_version,
         }
 
     # ------------------------------------------------------------------------------------------ lifecycle
@@ -215,6 +219,13 @@ class GcsLink:
     def _on_home(self, msg: Any, t_s: float) -> None:
         with self._cond:
             self.home = (msg.latitude / E7, msg.longitude / E7, msg.altitude / MM_PER_M)
+            self._cond.notify_all()
+
+    def _on_version(self, msg: Any, t_s: float) -> None:
+        v = int(msg.flight_sw_version)
+        git = bytes(msg.flight_custom_version).hex()
+        with self._cond:
+            self.version = ((v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, git)
             self._cond.notify_all()
 
     def _on_truth(self, msg: Any, t_s: float) -> None:

@@ -57,6 +57,11 @@ def gcs_port(instance: int) -> int:
     return GCS_PORT_BASE + instance
 
 
+def onboard_listen_port(instance: int) -> int:
+    """Where PX4 listens for the onboard link."""
+    return ONBOARD_LISTEN_PORT_BASE + instance
+
+
 def onboard_remote_port(instance: int) -> int:
     """Where PX4 sends the onboard link: what ``companion run`` listens on (``udpin://0.0.0.0:PORT``)."""
     return ONBOARD_REMOTE_PORT_BASE + instance

@@ -1,16 +1,39 @@
-"""PX4 SITL sessions: opt-in (``pytest -m sitl``), skipped unless COMPANION_SITL_URL names a running SITL."""
+"""PX4 SITL tests: opt-in (``pytest -m sitl``); they need a PX4 SITL build named by COMPANION_PX4_BIN.
+
+Without it every ``sitl`` test is skipped with that reason; the default run deselects them anyway
+(``-m 'not sitl'`` in pyproject). COMPANION_SITL_INSTANCE (default 1) picks the PX4 instance the tests start;
+the other-instance test uses the next one. COMPANION_SITL_KEEP=DIR keeps each case's PX4 log, service log and
+flight record there.
+"""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
+from companion.sitl.process import ENV_PX4_BIN, Px4Build
 
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if os.environ.get("COMPANION_SITL_URL"):
-        return
-    skip = pytest.mark.skip(reason="no PX4 SITL: set COMPANION_SITL_URL (e.g. udpin://0.0.0.0:14540), see README")
-    for item in items:
-        if "sitl" in item.keywords:
-            item.add_marker(skip)
+ENV_INSTANCE = "COMPANION_SITL_INSTANCE"
+ENV_KEEP = "COMPANION_SITL_KEEP"
+DEFAULT_INSTANCE = 1
+
+
+@pytest.fixture(scope="session")
+def px4_build() -> Px4Build:
+    build = Px4Build.from_env()
+    if build is None:
+        pytest.skip(f"no PX4 SITL binary: set {ENV_PX4_BIN}=<PX4-Autopilot>/build/px4_sitl_default/bin/px4")
+    return build
+
+
+@pytest.fixture(scope="session")
+def sitl_instance() -> int:
+    return int(os.environ.get(ENV_INSTANCE, DEFAULT_INSTANCE))
+
+
+@pytest.fixture(scope="session")
+def keep_dir() -> Path | None:
+    raw = os.environ.get(ENV_KEEP)
+    return Path(raw) if raw else None

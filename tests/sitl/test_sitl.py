@@ -1,87 +1,72 @@
-"""The fake-autopilot end-to-end scenarios, against a real PX4 SITL (``make px4_sitl sihsim_quadx``).
+"""The service against real PX4 SITL (SIH set to the S500 profile), judged on SIH's ground truth.
 
-Setup per test through MAVSDK: arm, take off, climb to 20 m at the current position; then the service runs
-against the same SITL. On SIH there is no ESC telemetry, so the detector runs on actuator outputs alone; SIH
-ignores per-motor failure injection, so the degraded-motor scenario needs a SITL build that honours
-MAV_CMD_INJECT_FAILURE motor "slow" (e.g. Gazebo) -- it is skipped, with that reason, when the injected motor's
-output does not react.
+Each test starts its own PX4 instance, flies to 141 m from home at 20 m, holds, starts ``companion run`` as a
+process (landing site at home), weakens motor 2 through the SIH degradation parameters, and checks the truth at
+ground contact: vertical and horizontal speed within the profile's touchdown limit, within 2 m of the site
+where the case requires it, PX4's yaw gains restored. A SIH without those parameters (stock PX4) skips.
+About 1.5 min each, real time.
 """
 
 from __future__ import annotations
 
-import asyncio
-import os
-from typing import Any
+import dataclasses
+from pathlib import Path
 
 import pytest
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
-from mavsdk.asyncio.plugins.param import ParamAsync
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from companion.profile import Vehicle
-from companion.service.config import LandingSite, ServiceConfig, with_overrides
-from companion.service.service import CompanionService
+from companion.profile import Vehicle, bundled_profile_path
+from companion.sitl.cases import Case, CaseResult, case_named, run_case
+from companion.sitl.process import Px4Build, system_id
 
 pytestmark = pytest.mark.sitl
-URL = os.environ.get("COMPANION_SITL_URL", "udpin://0.0.0.0:14540")
+SITE_TOLERANCE_M = 2.0
+LANDING_CASES = ("cap 0.6", "cap 0.5", "cap 0.4", "scale 0.8", "outputs-only cap 0.6")
 
 
-async def _airborne(altitude_m: float = 20.0) -> tuple[Mavsdk, Any]:
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    await m.__aenter__()
-    await m.add_any_connection(URL)
-    system = await m.first_autopilot(timeout_s=20.0)
-    assert system is not None, f"no PX4 on {URL}"
-    param, action, telemetry = ParamAsync(system), ActionAsync(system), TelemetryAsync(system)
-    await param.set_param_int("COM_OBL_RC_ACT", 4)
-    await param.set_param_int("SYS_FAILURE_EN", 1)
-    await param.set_param_float("MIS_TAKEOFF_ALT", altitude_m)
-    await action.arm()
-    await action.takeoff()
-    async for pos in telemetry.subscribe_position():
-        if pos.relative_altitude_m > altitude_m - 1.0:
-            break
-    await action.hold()
-    return m, system
+def _fly(case: Case, build: Px4Build, vehicle: Vehicle, instance: int, keep: Path | None) -> CaseResult:
+    result = run_case(case, build, vehicle, bundled_profile_path("s500"), instance, keep)
+    if result.skipped:
+        pytest.skip(result.skipped)
+    assert result.error is None, result.error
+    return result
 
 
-async def _service(stop: asyncio.Event, vehicle: Vehicle, **overrides: Any) -> CompanionService:
-    cfg = with_overrides(ServiceConfig(landing_sites=[LandingSite(name="home", north_m=0.0, east_m=0.0)]),
-                         {"connection.url": URL, **overrides})
-    return CompanionService(cfg, vehicle)
+def _assert_landed(result: CaseResult, case: Case, vehicle: Vehicle) -> None:
+    timeline = "\n".join(result.states)
+    assert result.detected_s is not None, f"no detection:\n{timeline}"
+    assert result.contact_s is not None, f"no ground contact in the truth:\n{timeline}"
+    assert result.soft(vehicle.touchdown_speed_mps), (
+        f"touchdown {result.vertical_mps:.2f} m/s down, {result.horizontal_mps:.2f} m/s sideways "
+        f"(limit {vehicle.touchdown_speed_mps} m/s):\n{timeline}")
+    if case.site_required:
+        assert result.site_distance_m is not None and result.site_distance_m <= SITE_TOLERANCE_M, (
+            f"landed {result.site_distance_m:.1f} m from the site:\n{timeline}")
+    assert result.service_outcome is not None and result.service_outcome.startswith("landed"), result.service_outcome
+    assert result.yaw_params_restored, f"PX4 yaw gains not restored ({result.yaw_params_changed})"
 
 
-async def test_healthy_hover_is_left_alone(s500: Vehicle) -> None:
-    m, _ = await _airborne()
-    try:
-        stop = asyncio.Event()
-        svc = await _service(stop, s500)
-        asyncio.get_running_loop().call_later(15.0, stop.set)
-        result = await svc.run(stop)
-        assert result.outcome == "idle"
-        assert result.transitions == []
-    finally:
-        await m.__aexit__(None, None, None)
+def test_healthy_hover_is_left_alone(px4_build: Px4Build, s500: Vehicle, sitl_instance: int,
+                                     keep_dir: Path | None) -> None:
+    case = case_named("healthy")
+    result = _fly(case, px4_build, s500, sitl_instance, keep_dir)
+    assert result.states == [], f"the service acted on a healthy vehicle: {result.states}"
+    assert result.false_alarm is False
+    assert result.contact_s is None, "the vehicle came down while hovering"
+    assert result.service_outcome is not None and result.service_outcome.startswith("idle")
 
 
-async def test_weak_motor_is_landed(s500: Vehicle) -> None:
-    m, system = await _airborne()
-    try:
-        telemetry = TelemetryAsync(system)
-        await telemetry.set_rate_actuator_output_status(50.0)
-        failure = FailureAsync(system)  # created after SYS_FAILURE_EN=1: it reads the parameter once
-        before = await anext(telemetry.subscribe_actuator_output_status())
-        await failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.SLOW, 2)
-        await asyncio.sleep(2.0)
-        after = await anext(telemetry.subscribe_actuator_output_status())
-        if abs(after.actuator[1] - before.actuator[1]) < 30.0:
-            pytest.skip("this SITL ignores per-motor failure injection (SIH does): no degraded motor to land")
-        stop = asyncio.Event()
-        svc = await _service(stop, s500)
-        result = await asyncio.wait_for(svc.run(stop), 120.0)
-        assert result.outcome in ("landed", "fallback"), result.reason
-        assert result.detected_s is not None
-    finally:
-        await m.__aexit__(None, None, None)
+@pytest.mark.parametrize("name", LANDING_CASES)
+def test_weak_motor_is_landed_softly(name: str, px4_build: Px4Build, s500: Vehicle, sitl_instance: int,
+                                     keep_dir: Path | None) -> None:
+    case = case_named(name)
+    _assert_landed(_fly(case, px4_build, s500, sitl_instance, keep_dir), case, s500)
+
+
+def test_other_instance_and_system_id(px4_build: Px4Build, s500: Vehicle, sitl_instance: int,
+                                      keep_dir: Path | None) -> None:
+    """Another PX4 instance (other ports, MAV_SYS_ID instance + 1): the service takes the ids from discovery."""
+    other = sitl_instance + 1
+    case = dataclasses.replace(case_named("cap 0.6"), name=f"instance {other} cap 0.6", instance=other)
+    result = _fly(case, px4_build, s500, sitl_instance, keep_dir)
+    assert result.system_id == system_id(other)
+    _assert_landed(result, case, s500)

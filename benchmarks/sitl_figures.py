@@ -1,0 +1,288 @@
+"""PX4-alone figures from real PX4 SITL (SIH set to the profile), for calibrating the fake autopilot.
+
+Scripted on the GCS link, judged on SIH's ground truth (HIL_STATE_QUATERNION, ~100 Hz):
+- one weak motor from 20 m in Hold (caps 0.6 / 0.5 / 0.4, scale 0.8): sink rate 1 s and 2 s after the fault,
+  time to ground, impact speed, max tilt, spin rate, motor outputs (PWM) and ESC rpm 1 s after the fault,
+  PX4's altitude / vertical-speed estimate error during the descent and at contact, land-detector lag;
+- the same with PX4's yaw feedback zeroed 1 s before the fault (caps 0.6 / 0.5): spin rate, altitude change;
+- a healthy flight: hover PWM and rpm, HEARTBEAT latency of DO_SET_MODE Hold and Land, land detector after a
+  normal LAND (contact -> ON_GROUND, -> disarm), ESC_STATUS / ACTUATOR_OUTPUT_STATUS inter-arrival and value
+  steps on the onboard link at the default rate and after SET_MESSAGE_INTERVAL 50 Hz.
+
+Usage: ``COMPANION_PX4_BIN=.../bin/px4 python benchmarks/sitl_figures.py [--instance 1] [--out FILE]``
+(about 8 min of real time). Writes JSON (``companion.sitl_figures/1``) with the command and PX4's version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import logging
+import math
+import shlex
+import statistics
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from companion.errors import CompanionError
+from companion.profile import Vehicle, load_profile
+from companion.sitl import analysis
+from companion.sitl.gcs import GcsLink
+from companion.sitl.params import sitl_params
+from companion.sitl.process import Px4Build, onboard_listen_port, onboard_remote_port
+from companion.sitl.recording import EscSample, OutputsSample, between
+from companion.sitl.session import (
+    MSG_ACTUATOR_OUTPUT_STATUS,
+    MSG_ESC_STATUS,
+    STOCK_SIH,
+    YAW_FEEDBACK_PARAMS,
+    Fault,
+    FaultLaw,
+    Px4Mode,
+    SitlSession,
+)
+
+log = logging.getLogger("sitl_figures")
+
+SCHEMA = "companion.sitl_figures/1"
+ALTITUDE_M = 20.0
+WEAK_MOTOR = 2
+SETTLE_S = 5.0  # in Hold before anything is measured
+HOVER_WINDOW_S = 3.0
+AFTER_FAULT_S = 1.0
+SAMPLE_HALF_WINDOW_S = 0.1
+OBSERVE_S = 15.0  # after a fault without contact
+AFTER_CONTACT_S = 8.0  # wait for ON_GROUND / disarm after a crash
+YAW_ZERO_LEAD_S = 1.0
+STREAM_WINDOW_S = 6.0
+STREAM_RATE_HZ = 50.0
+MODE_REPEATS = 3
+MODE_DWELL_S = 3.0
+LAND_TIMEOUT_S = 60.0
+MSG_HEARTBEAT = 0
+FAULTS: dict[str, Fault] = {
+    "cap 0.6": Fault(WEAK_MOTOR, 0.6),
+    "cap 0.5": Fault(WEAK_MOTOR, 0.5),
+    "cap 0.4": Fault(WEAK_MOTOR, 0.4),
+    "scale 0.8": Fault(WEAK_MOTOR, 0.8, FaultLaw.SCALE),
+}
+YAW_ZEROED = ("cap 0.6", "cap 0.5")
+
+
+def _r(x: float | None, digits: int = 3) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(x, digits)
+
+
+def _mean_outputs(samples: list[OutputsSample], t_s: float) -> list[float | None]:
+    window = between(samples, t_s - SAMPLE_HALF_WINDOW_S, t_s + SAMPLE_HALF_WINDOW_S)
+    return [_r(statistics.fmean(s.values[i] for s in window), 1) if window else None for i in range(4)]
+
+
+def _mean_rpm(samples: list[EscSample], t_s: float) -> list[float | None]:
+    window = between(samples, t_s - SAMPLE_HALF_WINDOW_S, t_s + SAMPLE_HALF_WINDOW_S)
+    return [_r(statistics.fmean(s.rpm[i] for s in window), 0) if window else None for i in range(4)]
+
+
+def _airborne_in_hold(session: SitlSession, vehicle: Vehicle) -> None:
+    session.configure(vehicle)
+    session.link.set_message_rate(MSG_ESC_STATUS, STREAM_RATE_HZ)
+    session.arm()
+    session.takeoff(ALTITUDE_M)
+    session.set_mode(Px4Mode.HOLD)
+    time.sleep(SETTLE_S)
+
+
+def _vd_at(truth: list[Any], t_s: float) -> float | None:
+    s = analysis.at(truth, t_s)
+    return None if s is None else _r(s.velocity_ned_mps[2], 2)
+
+
+def weak_motor(session: SitlSession, vehicle: Vehicle, fault: Fault, zero_yaw: bool) -> dict[str, Any]:
+    """PX4 alone (Hold) with one weak motor from 20 m; optionally with yaw feedback zeroed 1 s before."""
+    _airborne_in_hold(session, vehicle)
+    rec = session.link.recording
+    t_hover = time.time()
+    hover_out = _mean_outputs(rec.outputs.snapshot(), t_hover - HOVER_WINDOW_S / 2)
+    if zero_yaw:
+        session.link.set_params(dict.fromkeys(YAW_FEEDBACK_PARAMS, 0.0))
+        time.sleep(YAW_ZERO_LEAD_S)
+    t_fault = session.inject(fault)
+    deadline = time.time() + OBSERVE_S
+    contact = None
+    while time.time() < deadline:
+        session.px4.check_alive()
+        contact = analysis.first_contact(rec.truth.snapshot(), t_fault)
+        if contact is not None:
+            break
+        time.sleep(0.1)
+    if contact is not None:
+        time.sleep(AFTER_CONTACT_S)
+    truth = rec.truth.snapshot()
+    end_s = contact.t_s if contact is not None else time.time()
+    h0 = analysis.at(truth, t_fault)
+    h_end = analysis.at(truth, end_s)
+    out: dict[str, Any] = {
+        "fault": {"motor": fault.motor, "efficiency": fault.efficiency, "law": fault.law.name.lower()},
+        "yaw_feedback_zeroed": zero_yaw,
+        "hover_outputs_pwm": hover_out,
+        "sink_mps_at_1s": _vd_at(truth, t_fault + 1.0),
+        "sink_mps_at_2s": _vd_at(truth, t_fault + 2.0),
+        "max_sink_mps": _r(max((s.velocity_ned_mps[2] for s in between(truth, t_fault, end_s)), default=math.nan), 2),
+        "time_to_ground_s": None if contact is None else _r(contact.t_s - t_fault, 2),
+        "impact_vertical_mps": None if contact is None else _r(contact.vertical_mps, 2),
+        "impact_horizontal_mps": None if contact is None else _r(contact.horizontal_mps, 2),
+        "altitude_change_m": None if h0 is None or h_end is None
+        else _r(analysis.height_m(h_end) - analysis.height_m(h0), 2),
+        "observed_s": _r(end_s - t_fault, 2),
+        "max_tilt_deg": _r(math.degrees(analysis.max_tilt_rad(truth, t_fault, end_s)), 1),
+        "max_spin_dps": _r(math.degrees(analysis.max_yaw_rate_radps(truth, t_fault, end_s)), 0),
+        "mean_spin_dps_last_1s": _r(math.degrees(analysis.mean_yaw_rate_radps(truth, end_s - 1.0, end_s)), 0),
+        "outputs_pwm_at_1s": _mean_outputs(rec.outputs.snapshot(), t_fault + AFTER_FAULT_S),
+        "esc_rpm_at_1s": _mean_rpm(rec.esc.snapshot(), t_fault + AFTER_FAULT_S),
+    }
+    err = analysis.estimate_error(rec.estimate.snapshot(), truth, t_fault, end_s)
+    if err is not None:
+        out["px4_max_altitude_error_m"] = _r(err.max_altitude_error_m, 2)
+        out["px4_max_vertical_speed_error_mps"] = _r(err.max_vertical_speed_error_mps, 2)
+    if contact is not None:
+        out["px4_altitude_error_at_contact_m"] = _r(analysis.altitude_error_at(rec, contact.t_s - 0.05), 2)
+        landed = analysis.first_landed(rec.landed.snapshot(), contact.t_s)
+        disarmed = analysis.first_disarmed(rec.status.snapshot(), contact.t_s)
+        out["contact_to_on_ground_s"] = None if landed is None else _r(landed - contact.t_s, 2)
+        out["contact_to_disarm_s"] = None if disarmed is None else _r(disarmed - contact.t_s, 2)
+    return out
+
+
+def _stream_stats(times: list[float], values: list[tuple[float, ...]]) -> dict[str, Any]:
+    if len(times) < 2:
+        return {"samples": len(times)}
+    gaps = sorted(b - a for a, b in itertools.pairwise(times))
+    steps = sorted({abs(b[i] - a[i]) for a, b in itertools.pairwise(values) for i in range(4)} - {0.0})
+    return {
+        "samples": len(times),
+        "rate_hz": _r((len(times) - 1) / (times[-1] - times[0]), 1),
+        "interval_p50_ms": _r(1e3 * gaps[len(gaps) // 2], 1),
+        "interval_p90_ms": _r(1e3 * gaps[int(0.9 * (len(gaps) - 1))], 1),
+        "interval_max_ms": _r(1e3 * gaps[-1], 1),
+        "smallest_value_step": _r(steps[0], 4) if steps else None,
+    }
+
+
+def _streams(onboard: GcsLink, t0_s: float, t1_s: float) -> dict[str, Any]:
+    rec = onboard.recording
+    esc = between(rec.esc.snapshot(), t0_s, t1_s)
+    outs = between(rec.outputs.snapshot(), t0_s, t1_s)
+    return {"ESC_STATUS": _stream_stats([s.t_s for s in esc], [s.rpm for s in esc]),
+            "ACTUATOR_OUTPUT_STATUS": _stream_stats([s.t_s for s in outs], [s.values for s in outs])}
+
+
+def _mode_latency(session: SitlSession, mode: Px4Mode) -> dict[str, float | None]:
+    t_sent = session.set_mode(mode)
+    ack = session.link.ack_time(176)
+    seen = session.wait_mode(mode, 5.0)
+    return {"ack_s": None if ack is None else _r(ack - t_sent, 3), "heartbeat_s": _r(seen - t_sent, 3)}
+
+
+def healthy(session: SitlSession, vehicle: Vehicle, instance: int) -> dict[str, Any]:
+    _airborne_in_hold(session, vehicle)
+    rec = session.link.recording
+    t = time.time()
+    out: dict[str, Any] = {
+        "hover_outputs_pwm": _mean_outputs(rec.outputs.snapshot(), t - HOVER_WINDOW_S / 2),
+        "hover_rpm": _mean_rpm(rec.esc.snapshot(), t - HOVER_WINDOW_S / 2),
+    }
+    with GcsLink(onboard_listen_port(instance), bind_port=onboard_remote_port(instance)) as onboard:
+        onboard.connect(10.0)
+        t0 = time.time()
+        time.sleep(STREAM_WINDOW_S)
+        out["onboard_default"] = _streams(onboard, t0, time.time())
+        onboard.set_message_rate(MSG_ESC_STATUS, STREAM_RATE_HZ)
+        onboard.set_message_rate(MSG_ACTUATOR_OUTPUT_STATUS, STREAM_RATE_HZ)
+        time.sleep(1.0)
+        t0 = time.time()
+        time.sleep(STREAM_WINDOW_S)
+        out["onboard_50hz"] = _streams(onboard, t0, time.time())
+    latencies: dict[str, list[dict[str, float | None]]] = {"land_default_hb": [], "hold_default_hb": []}
+    for _ in range(MODE_REPEATS):
+        latencies["land_default_hb"].append(_mode_latency(session, Px4Mode.LAND))
+        time.sleep(MODE_DWELL_S)
+        latencies["hold_default_hb"].append(_mode_latency(session, Px4Mode.HOLD))
+        time.sleep(MODE_DWELL_S)
+    out["mode_switch"] = latencies
+    t_land = session.set_mode(Px4Mode.LAND)
+    session.wait_truth(lambda s: analysis.height_m(s) <= analysis.CONTACT_HEIGHT_M, LAND_TIMEOUT_S, "LAND")
+    disarmed = session.wait_disarmed(t_land, LAND_TIMEOUT_S)
+    contact = analysis.first_contact(rec.truth.snapshot(), t_land)
+    if contact is not None:
+        landed = analysis.first_landed(rec.landed.snapshot(), contact.t_s)
+        out["land_mode"] = {
+            "touchdown_vertical_mps": _r(contact.vertical_mps, 2),
+            "contact_to_on_ground_s": None if landed is None else _r(landed - contact.t_s, 2),
+            "contact_to_disarm_s": None if disarmed is None else _r(disarmed - contact.t_s, 2),
+            "px4_altitude_error_at_contact_m": _r(analysis.altitude_error_at(rec, contact.t_s - 0.05), 2),
+        }
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--instance", type=int, default=1)
+    parser.add_argument("--profile", type=Path, default=Path(__file__).resolve().parent.parent / "profiles/s500.toml")
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "data" / "sitl_figures.json")
+    parser.add_argument("--only", choices=["healthy", *FAULTS, *(f"{k} yaw zeroed" for k in YAW_ZEROED)],
+                        action="append", help="run only these experiments")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        build = Px4Build.from_env()
+        vehicle = load_profile(args.profile)
+    except CompanionError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if build is None:
+        print("error: set COMPANION_PX4_BIN to a PX4 SITL build's bin/px4", file=sys.stderr)
+        return 2
+    doc: dict[str, Any] = {
+        "schema": SCHEMA,
+        "command": "COMPANION_PX4_BIN=<build>/bin/px4 python "
+        + shlex.join(["benchmarks/sitl_figures.py", *sys.argv[1:]]),
+        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "profile": vehicle.name,
+        "px4_params": {k: _r(float(v), 6) for k, v in sitl_params(vehicle).items()},
+        "start": {"altitude_m": ALTITUDE_M, "mode": "Hold", "weak_motor": WEAK_MOTOR},
+        "experiments": {},
+    }
+    experiments: list[tuple[str, Any]] = [("healthy", lambda s: healthy(s, vehicle, args.instance))]
+    experiments += [(name, lambda s, f=f: weak_motor(s, vehicle, f, False)) for name, f in FAULTS.items()]
+    experiments += [(f"{name} yaw zeroed", lambda s, f=FAULTS[name]: weak_motor(s, vehicle, f, True))
+                    for name in YAW_ZEROED]
+    for name, run in experiments:
+        if args.only and name not in args.only:
+            continue
+        print(f"{name} ...", file=sys.stderr, flush=True)
+        try:
+            with SitlSession(build, args.instance) as session:
+                if "px4_version" not in doc:
+                    session.link.request_message(148)  # AUTOPILOT_VERSION
+                    session.link.wait_for(lambda: session.link.version is not None, 5.0, "AUTOPILOT_VERSION")
+                    major, minor, patch, git = session.link.version or (0, 0, 0, "")
+                    doc["px4_version"] = f"v{major}.{minor}.{patch} ({git[:16]})"
+                if not session.can_degrade_motors():
+                    doc["experiments"][name] = {"skipped": STOCK_SIH}
+                    continue
+                doc["experiments"][name] = run(session)
+        except CompanionError as e:
+            doc["experiments"][name] = {"error": str(e)}
+        print(json.dumps(doc["experiments"][name]), file=sys.stderr, flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

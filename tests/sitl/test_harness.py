@@ -1,0 +1,101 @@
+"""The SITL harness's own logic, without PX4: runs in the default suite."""
+
+from __future__ import annotations
+
+import os
+import stat
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.errors import ConfigError
+from companion.service.config import parse_config
+from companion.sitl import analysis
+from companion.sitl.cases import read_record, service_config, state_times
+from companion.sitl.gcs import PARAM_TYPE_INT32, PARAM_TYPE_REAL32, _decode_param, _encode_param
+from companion.sitl.process import ENV_PX4_BIN, Px4Build, Px4Process
+from companion.sitl.recording import TruthSample
+
+
+def _truth(t_s: float, down_m: float, vd_mps: float, vn_mps: float = 0.0) -> TruthSample:
+    return TruthSample(t_s, (0.0, 0.0, down_m), (vn_mps, 0.0, vd_mps), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
+def test_int_parameters_travel_bytewise() -> None:
+    raw = _encode_param(4, PARAM_TYPE_INT32)
+    assert raw != 4.0  # the int's bytes, not its value
+    assert _decode_param(raw, PARAM_TYPE_INT32) == 4
+    assert _decode_param(_encode_param(0.5212, PARAM_TYPE_REAL32), PARAM_TYPE_REAL32) == pytest.approx(0.5212)
+
+
+def test_contact_speed_is_the_last_airborne_sample() -> None:
+    # on the ground before takeoff, climb to 2 m, fall at 3 m/s, SIH stops the vehicle dead at contact
+    truth = [_truth(0.0, 0.0, 0.0), _truth(1.0, -2.0, 0.0)]
+    truth += [_truth(1.0 + 0.01 * k, -2.0 + 0.03 * k, 3.0, 0.4) for k in range(1, 67)]
+    truth += [_truth(1.68, 0.01, 0.0), _truth(1.7, 0.01, 0.0)]
+    contact = analysis.first_contact(truth, 0.0)
+    assert contact is not None
+    assert contact.t_s == pytest.approx(1.68)
+    assert contact.vertical_mps == pytest.approx(3.0)
+    assert contact.horizontal_mps == pytest.approx(0.4)
+    assert analysis.first_contact(truth[:10], 0.0) is None  # still airborne: no contact
+    assert analysis.first_contact(truth[:1], 0.0) is None  # on the ground, never airborne: no contact
+
+
+def test_service_config_is_valid_and_points_at_the_instance(tmp_path: Path) -> None:
+    text = service_config(Path("/opt/s500.toml"), 3, tmp_path / "flight.jsonl", dry_run=True)
+    cfg = parse_config(text, "generated")
+    assert cfg.connection.url == "udpin://0.0.0.0:14543"
+    assert cfg.dry_run is True
+    assert cfg.record.path == str(tmp_path / "flight.jsonl")
+    assert [(s.north_m, s.east_m, s.down_m) for s in cfg.landing_sites] == [(0.0, 0.0, 0.0)]
+
+
+def test_state_times_are_on_the_wall_clock(tmp_path: Path) -> None:
+    path = tmp_path / "flight.jsonl"
+    path.write_text('{"type":"event","t_s":0.5,"what":"start","wall_time_s":1000.0}\n'
+                    '{"type":"state","t_s":2.0,"old":"MONITOR","new":"DEGRADED","reason":"m2"}\n'
+                    '{"type":"state","t_s":2.5,"old":"DEGRAD')  # torn last line
+    assert state_times(read_record(path)) == [(1002.0, "DEGRADED", "m2")]
+
+
+def test_px4_build_from_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.delenv(ENV_PX4_BIN, raising=False)
+    assert Px4Build.from_env() is None
+    monkeypatch.setenv(ENV_PX4_BIN, str(tmp_path / "missing"))
+    with pytest.raises(ConfigError, match=ENV_PX4_BIN):
+        Px4Build.from_env()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat_path = Path(f"/proc/{pid}/stat")
+    return not (stat_path.exists() and stat_path.read_text().split()[2] == "Z")
+
+
+def test_stop_kills_the_whole_process_group(tmp_path: Path) -> None:
+    """A PX4 stand-in that ignores SIGTERM and leaves a child behind: stop() still ends both."""
+    etc = tmp_path / "etc"
+    (etc / "init.d-posix").mkdir(parents=True)
+    binary = tmp_path / "px4"
+    binary.write_text("#!/bin/sh\ntrap '' TERM\nsleep 60 &\necho $! > child.pid\nwhile true; do sleep 1; done\n")
+    binary.chmod(binary.stat().st_mode | stat.S_IXUSR)
+    proc = Px4Process(Px4Build(binary, etc), instance=9, run_dir=tmp_path / "run")
+    proc.start()
+    child_file = tmp_path / "run" / "child.pid"
+    deadline = time.monotonic() + 5.0
+    while not (child_file.exists() and child_file.read_text().strip()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    child = int(child_file.read_text())
+    leader = proc.pid
+    assert leader is not None and proc.alive() and _alive(child)
+    proc.stop()
+    assert not proc.alive()
+    deadline = time.monotonic() + 2.0
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(child)
