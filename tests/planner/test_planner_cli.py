@@ -138,3 +138,64 @@ def test_bad_input_exits_2_with_a_clear_message(args: tuple[str, ...], message: 
 def test_missing_profile_exits_2(tmp_path: Path) -> None:
     result = runner.invoke(app, ["--profile", str(tmp_path / "none.toml"), "--start", "1,2,3"])
     assert result.exit_code == 2 and "none.toml" in result.stderr and "Traceback" not in result.output
+
+
+def test_keep_out_cylinder_is_avoided_and_reported() -> None:
+    code, out, err = run("--start", "100,100,20", "--keep-out-cylinder", "50,50,10,40", "--json", "-")
+    assert code == 0, err
+    doc = json.loads(out)
+    (zone,) = doc["keep_out"]
+    assert zone["shape"] == "cylinder" and zone["center_m"] == [50.0, 50.0] and zone["radius_m"] == 10.0
+    assert zone["bottom_z_m"] == 0.0 and zone["top_z_m"] == 40.0
+    assert doc["keep_out_clearance_m"][0] >= zone["margin_m"]
+    assert "keep-out" in err
+
+
+def test_keep_out_geojson_needs_home(tmp_path: Path) -> None:
+    zones = tmp_path / "zones.geojson"
+    zones.write_text(
+        '{"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "Point", '
+        '"coordinates": [8.5462, 47.3981]}, "properties": {"radius_m": 8, "ceiling_m": 30, "name": "mast"}}]}'
+    )
+    code, _, err = run("--start", "100,100,20", "--keep-out", str(zones))
+    assert code == 2 and "--home" in err
+    code, out, err = run("--start", "100,100,20", "--keep-out", str(zones), "--home", "47.3977,8.5456", "--json", "-")
+    assert code == 0, err
+    assert json.loads(out)["keep_out"][0]["name"] == "mast"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--start", "100,100,20", "--seed", "-1"), "--seed -1"),
+        (("--start", "1e308,0,0"), "--start"),
+        (("--start", "1,2,3", "--target", "0,-1e9,0"), "--target"),
+        (("--start", "1,2,3", "--start-velocity", "0,1e6,0"), "--start-velocity"),
+        (("--start", "1,2,3", "--keep-out-cylinder", "1,2,3"), "--keep-out-cylinder"),
+        (("--start", "1,2,3", "--keep-out-cylinder", "1,2,-3,5"), "--keep-out-cylinder"),
+        (("--start", "1,2,3", "--keep-out-margin", "nan"), "--keep-out-margin"),
+    ],
+)
+def test_absurd_input_exits_2_naming_the_option(args: tuple[str, ...], message: str) -> None:
+    code, out, err = run(*args)
+    assert code == 2
+    assert message in err and "Traceback" not in err + out
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_a_bad_plot_path_writes_nothing(tmp_path: Path) -> None:
+    js, cs = tmp_path / "p.json", tmp_path / "p.csv"
+    code, _, err = run("--start", "10,10,5", "--json", str(js), "--csv", str(cs), "--plot", str(tmp_path / "x.xyz"))
+    assert code == 2 and "--plot" in err
+    assert not js.exists() and not cs.exists()
+
+
+def test_an_unwritable_output_is_refused_before_planning(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    js = tmp_path / "p.json"
+    code, _, err = run("--start", "10,10,5", "--json", str(js), "--csv", str(blocker / "p.csv"))
+    assert code == 2 and "--csv" in err and "Traceback" not in err
+    assert not js.exists()
+    code, _, err = run("--start", "10,10,5", "--json", str(tmp_path))
+    assert code == 2 and "--json" in err
