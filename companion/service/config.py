@@ -11,7 +11,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from companion.errors import ConfigError
 from companion.fileformats import parse_toml_model, read_text, validation_problems
 from companion.planner.zones import KeepOutSpec
-from companion.planner.zones import KeepOutSpec
 
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 MIN_TRUE_APPROACH_HEIGHT_M = 2.0  # the straight-down descent starts at least this high, whatever the estimate
@@ -155,7 +154,6 @@ class ServiceConfig(_Strict):
     yaw_relaxation: YawRelaxationConfig = YawRelaxationConfig()
     safety: SafetyConfig = SafetyConfig()
     landing_sites: list[LandingSite] = []
-    keep_out: list[KeepOutSpec] = []  # [[keep_out]] zones the landing path and site must stay clear of
     keep_out: list[KeepOutSpec] = []  # [[keep_out]] zones the landing path and site must stay clear of
     record: RecordConfig = RecordConfig()
     dry_run: bool = False
