@@ -20,6 +20,7 @@ import numpy as np
 from companion.model import S
 from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle
+from companion.report import FlightLog
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
 from companion.service.record import FlightRecord
 from companion.service.service import CompanionService, ServiceResult
@@ -178,8 +179,13 @@ def landed_safely(summary: dict[str, Any], touchdown_limit_mps: float) -> bool:
     )
 
 
-def plot_demo(outcome: DemoOutcome, path: Path) -> None:
-    """Planned vs flown path, altitude, thrust, per-motor effectiveness and the state timeline."""
+# Line styles per motor: healthy motors sit on the same value, so each needs a style of its own to stay visible.
+_MOTOR_STYLES = ("-", (0, (6, 3)), (0, (2, 2)), (0, (4, 2, 1, 2)))
+
+
+def plot_demo(outcome: DemoOutcome, path: Path, flight: FlightLog | None = None) -> None:
+    """Planned vs flown path, altitude, thrust (planned and flown), per-motor effectiveness and the state
+    timeline; ``flight`` (the service's flight record) adds the flown setpoints."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -197,6 +203,7 @@ def plot_demo(outcome: DemoOutcome, path: Path) -> None:
         ax_xy.plot(p[:, 0], p[:, 1], "--", label="planned")
         tp = res.plan.trajectory.t_s + (res.plan_start_s or 0.0) + outcome.sim_offset_s
         ax_z.plot(tp, p[:, 2], "--", label="planned")
+        ax_thr.plot(tp, res.plan.trajectory.thrust_n, "--", label="planned u_z [N]")
     ax_xy.plot([0], [0], "kx", label="landing site")
     ax_xy.set(xlabel="x east [m]", ylabel="y north [m]", title="path")
     ax_xy.axis("equal")
@@ -209,21 +216,27 @@ def plot_demo(outcome: DemoOutcome, path: Path) -> None:
     ax_v.plot(t, np.degrees(x[:, S.R]) / 100.0, label="yaw rate / 100 [deg/s]")
     ax_v.set(xlabel="t [s]", title=f"velocity (touchdown {s['touchdown_speed_mps'] or float('nan'):.2f} m/s)")
     ax_v.legend()
-    if res.plan is not None:
-        tp = res.plan.trajectory.t_s + (res.plan_start_s or 0.0) + outcome.sim_offset_s
-        ax_thr.plot(tp, res.plan.trajectory.thrust_n, label="planned u_z [N]")
-    ax_thr.axhline(outcome.weight_n, color="grey", lw=0.5, label="weight")
+    ax_thr.axhline(outcome.weight_n, color="grey", lw=0.5, label="weight [N]")
     ax_thr.set(xlabel="t [s]", ylabel="N", title="collective thrust")
-    ax_thr.legend()
+    handles, labels = ax_thr.get_legend_handles_labels()
+    if flight is not None and flight.setpoints:
+        ax_sp = ax_thr.twinx()
+        sp_t = np.array([r["t_s"] for r in flight.setpoints]) + outcome.sim_offset_s
+        flown = ax_sp.plot(sp_t, [r["thrust"] for r in flight.setpoints], color="C3", lw=0.8,
+                           label="flown setpoint (normalized, right axis)")
+        ax_sp.set(ylabel="normalized thrust", ylim=(0.0, 1.0))
+        handles, labels = [*handles, *flown], [*labels, flown[0].get_label()]
+    ax_thr.legend(handles, labels, fontsize="small")
     eff = np.array(truth.effectiveness)
     for i in range(eff.shape[1]):
-        ax_eff.plot(t, eff[:, i], label=f"motor {i + 1} (truth)")
-    if s["estimated_motor_limits"]:
-        for i, e in enumerate(s["estimated_motor_limits"]):
+        ax_eff.plot(t, eff[:, i], color=f"C{i}", ls=_MOTOR_STYLES[i % len(_MOTOR_STYLES)], lw=2.0,
+                    label=f"motor {i + 1} (truth)")
+    if s["estimated_motor_limits"] and s["detected_s"] is not None:
+        for i, e in enumerate(s["estimated_motor_limits"]):  # nothing was estimated before the detection
             if e < 1.0:
-                ax_eff.axhline(e, ls="--", color=f"C{i}", label=f"motor {i + 1} estimate")
+                ax_eff.hlines(e, s["detected_s"], t[-1], ls=":", color=f"C{i}", label=f"motor {i + 1} planned with")
     ax_eff.set(xlabel="t [s]", ylim=(0, 1.05), title="motor effectiveness")
-    ax_eff.legend()
+    ax_eff.legend(fontsize="small")
     names = [st["state"] for st in s["states"]]
     times = [st["t_s"] for st in s["states"]]
     ax_st.step([0.0, *times], [0, *range(1, len(names) + 1)], where="post")
@@ -233,4 +246,3 @@ def plot_demo(outcome: DemoOutcome, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
-

@@ -1,17 +1,24 @@
-"""Shared file-format helpers: validated TOML documents and JSON that never carries NaN."""
+"""Shared file-format helpers: validated TOML documents, JSONL records read defensively, JSON without NaN."""
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from companion.errors import ConfigError
+from companion.errors import ConfigError, InputError
 
 M = TypeVar("M", bound=BaseModel)
+
+# Recorded times (seconds on the recorder's clock) beyond this are not a clock anyone flies with: a corrupt
+# line. A service left running for a year stays three orders of magnitude below it.
+MAX_RECORD_TIME_S = 1e10
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:
@@ -33,7 +40,10 @@ def validation_problems(err: ValidationError) -> list[str]:
             msg = "unknown key"
         elif e["type"] == "missing":
             msg = "missing field"
-        problems.append(f"{_format_loc(tuple(e['loc']))}: {msg}")
+        elif e["type"] == "value_error":
+            msg = msg.removeprefix("Value error, ")
+        loc = tuple(e["loc"])
+        problems.append(f"{_format_loc(loc)}: {msg}" if loc else msg)
     return problems
 
 
@@ -56,6 +66,39 @@ def read_text(path: str | Path) -> tuple[str, str]:
         return p.read_text(encoding="utf-8"), str(p)
     except OSError as e:
         raise ConfigError(str(p), [f"cannot read: {e.strerror or e}"]) from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(str(p), [f"not a text file (invalid UTF-8 at byte {e.start})"]) from None
+
+
+def record_time(value: object) -> float | None:
+    """A record line's time stamp in seconds, or None when it is missing, not a number or implausible."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    t = float(value)
+    return t if math.isfinite(t) and abs(t) <= MAX_RECORD_TIME_S else None
+
+
+def iter_jsonl(path: Path) -> Iterator[dict[str, Any] | None]:
+    """The JSON objects of a JSONL file, one per non-blank line, streamed (never the whole file in memory).
+
+    A line that is not a JSON object (bad syntax, a 5000-digit integer, an array) yields None so the caller
+    can count it; a file that cannot be read or is not text is an :class:`InputError` naming it.
+    """
+    try:
+        with path.open(encoding="utf-8") as f:
+            for line in f:
+                if not line.strip():
+                    continue
+                try:
+                    obj = json.loads(line)
+                except (ValueError, RecursionError):  # JSONDecodeError, int digit limit, absurd nesting
+                    yield None
+                    continue
+                yield obj if isinstance(obj, dict) else None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: not a JSONL text file ({e.reason})") from None
 
 
 def json_safe(value: Any) -> Any:
@@ -67,3 +110,26 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [json_safe(v) for v in value]
     return value
+
+
+def check_writable(path: str | Path, field: str) -> Path:
+    """Refuse an output path that cannot be written, before any work is done (nothing is created here).
+
+    ``field`` names the option or configuration key in the message. Missing parent folders are fine when the
+    nearest existing one is a writable folder (writers create the rest).
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{field} {p}: is a directory, expected a file name")
+    if p.exists():
+        if not os.access(p, os.W_OK):
+            raise InputError(f"{field} {p}: the file is not writable")
+        return p
+    parent = p.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{field} {p}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{field} {p}: cannot create files in {parent}")
+    return p

@@ -29,6 +29,13 @@ from companion.fileformats import parse_toml_model, read_text
 
 FloatArray = npt.NDArray[np.float64]
 
+BUNDLED_PROFILES = ("s500", "x500")
+# Two rotors closer than this fraction of the longest arm are one rotor counted twice (a copy-paste slip).
+MIN_ROTOR_SPACING_FRACTION = 0.1
+# Condition number of the normalized allocation (thrust, roll, pitch, yaw per rotor) above which the layout
+# cannot command roll, pitch and yaw independently (a regular quad-X is 1).
+MAX_ALLOCATION_CONDITION = 20.0
+
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -128,7 +135,23 @@ class ProfileModel(_Strict):
                 raise ValueError(f"motors[{i}] sits on the centre of mass (x_m = y_m = 0)")
         spins = [m.spin for m in self.motors]
         if spins.count("ccw") != 2:
-            raise ValueError(f"a quadrotor needs two ccw and two cw motors, got {spins}")
+            raise ValueError(f"motors: a quadrotor needs two ccw and two cw motors, got {spins}")
+        arm_m = max(math.hypot(m.x_m, m.y_m) for m in self.motors)
+        for j, b in enumerate(self.motors, start=1):
+            for i, a in enumerate(self.motors[: j - 1], start=1):
+                if math.hypot(a.x_m - b.x_m, a.y_m - b.y_m) < MIN_ROTOR_SPACING_FRACTION * arm_m:
+                    raise ValueError(
+                        f"motors[{j}] is at the position of motors[{i}] "
+                        f"(x_m = {b.x_m}, y_m = {b.y_m}): each rotor needs its own place"
+                    )
+        allocation = np.array(
+            [[1.0, m.y_m / arm_m, m.x_m / arm_m, 1.0 if m.spin == "cw" else -1.0] for m in self.motors]
+        ).T
+        if np.linalg.cond(allocation) > MAX_ALLOCATION_CONDITION:
+            raise ValueError(
+                "motors: with these positions and spins the rotors cannot produce roll, pitch and yaw "
+                "independently (check x_m, y_m and spin against PX4's CA_ROTORn_PX/PY and the quad-X order)"
+            )
         return self
 
 
@@ -239,8 +262,19 @@ def parse_profile(text: str, source: str = "<string>") -> Vehicle:
 
 
 def load_profile(path: str | Path) -> Vehicle:
-    """Load a profile file; every failure is a :class:`ConfigError` naming the file (and the field)."""
-    return parse_profile(*read_text(path))
+    """Load a profile by file path or bundled name (``s500``, ``x500``); every failure is a
+    :class:`ConfigError` naming the file (and the field)."""
+    return parse_profile(*read_text(resolve_profile(path)))
+
+
+def resolve_profile(name_or_path: str | Path) -> Path:
+    """A profile's file: an existing path as given, else a bundled profile's name; neither is an error."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    if str(name_or_path) in BUNDLED_PROFILES:
+        return bundled_profile_path(str(name_or_path))
+    raise ConfigError(str(p), [f"no such profile file (and not a bundled profile: {', '.join(BUNDLED_PROFILES)})"])
 
 
 def bundled_profile_path(name: str) -> Path:
@@ -250,4 +284,4 @@ def bundled_profile_path(name: str) -> Path:
         candidate = folder / f"{name}.toml"
         if candidate.exists():
             return candidate
-    raise ConfigError(f"{name}.toml", ["no such bundled profile"])
+    raise ConfigError(f"{name}.toml", [f"no such bundled profile (bundled: {', '.join(BUNDLED_PROFILES)})"])

@@ -78,8 +78,54 @@ def test_wrong_motor_count() -> None:
 def test_bad_toml_and_missing_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"not valid TOML"):
         parse_profile("mass_kg = = 1", "x.toml")
-    with pytest.raises(ConfigError, match=r"nope\.toml: cannot read"):
+    with pytest.raises(ConfigError, match=r"nope\.toml: no such profile file \(and not a bundled profile"):
         load_profile(tmp_path / "nope.toml")
+    (tmp_path / "dir.toml").mkdir()
+    with pytest.raises(ConfigError, match=r"dir\.toml: cannot read"):
+        load_profile(tmp_path / "dir.toml")
+
+
+def test_binary_file_is_a_config_error(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.toml"
+    junk.write_bytes(bytes(range(128, 256)) * 3)
+    with pytest.raises(ConfigError, match=r"junk\.toml: not a text file \(invalid UTF-8"):
+        load_profile(junk)
+
+
+def test_bundled_names_load_from_any_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert load_profile("s500").name == "S500" and load_profile("x500").name == "X500"
+    (tmp_path / "s500").write_text(S500_TEXT.replace('name = "S500"', 'name = "local"', 1))
+    assert load_profile("s500").name == "local"  # an existing file wins over the bundled name
+
+
+def _motor(text: str, n: int, x_m: float, y_m: float, spin: str | None = None) -> str:
+    """The profile text with motor ``n``'s position (and spin) replaced."""
+    head, *motors = text.split("[[motors]]")
+    lines = motors[n - 1].splitlines()
+    lines = [f"x_m = {x_m}" if ln.startswith("x_m") else f"y_m = {y_m}" if ln.startswith("y_m") else ln for ln in lines]
+    if spin is not None:
+        lines = [f'spin = "{spin}"' if ln.startswith("spin") else ln for ln in lines]
+    motors[n - 1] = "\n".join(lines) + "\n"
+    return "[[motors]]".join([head, *motors])
+
+
+def test_coincident_rotors_are_rejected() -> None:
+    text = _motor(S500_TEXT, 2, 0.171827, 0.171827)  # motor 2 on top of motor 1
+    with pytest.raises(ConfigError, match=r"motors\[2\] is at the position of motors\[1\]"):
+        parse_profile(text, "twin.toml")
+
+
+def test_layout_that_cannot_yaw_or_roll_independently_is_rejected() -> None:
+    # both ccw rotors on the right side: roll and yaw torques are no longer independent
+    text = _motor(_motor(S500_TEXT, 2, -0.171827, 0.171827, "ccw"), 4, -0.171827, -0.171827, "cw")
+    with pytest.raises(ConfigError, match=r"motors: with these positions and spins the rotors cannot produce"):
+        parse_profile(text, "sided.toml")
+    # all four rotors on one line through the centre: no pitch (or roll) torque at all
+    line = _motor(_motor(_motor(S500_TEXT, 1, 0.3, 0.0), 2, -0.3, 0.0), 3, 0.15, 0.0)
+    line = _motor(line, 4, -0.15, 0.0)
+    with pytest.raises(ConfigError, match=r"motors: with these positions"):
+        parse_profile(line, "line.toml")
 
 
 def test_both_profiles_load(x500: Vehicle) -> None:

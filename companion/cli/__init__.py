@@ -1,41 +1,36 @@
-"""The ``companion`` command line. Only this package configures logging handlers."""
+"""The ``companion`` command line. Only this package configures logging handlers.
+
+Log output goes to stderr. ``run`` and ``sim`` show INFO by default (connecting, a client attaching, state
+changes), the other commands WARNING; each ``-v`` shows one level more. The format suits where it goes: on a
+terminal ``LEVEL message``; under systemd (``JOURNAL_STREAM`` set) ``<priority>logger: message``, which
+journald turns into the entry's priority and stamps with its own time; anywhere else (a file, a pipe) with a
+timestamp and the logger's name.
+"""
 
 from __future__ import annotations
 
-import logging
-from typing import Annotated
+import sys
+from typing import Any
 
-import typer
-
-from companion.cli import profile
-from companion.cli.demo import demo
-from companion.cli.detect import detect
-from companion.cli.plan import plan
-from companion.cli.report import report
-from companion.cli.run import run
-from companion.cli.sim import sim
-
-app = typer.Typer(
-    help="Land a PX4 quadrotor with degraded motors in minimum time: plan, simulate, detect, fly.",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-)
-app.add_typer(profile.app, name="profile")
-app.command("demo")(demo)
-app.command("plan")(plan)
-app.command("run")(run)
-app.command("sim")(sim)
-app.command("detect")(detect)
-app.command("report")(report)
-
-
-@app.callback()
-def _root(
-    verbose: Annotated[int, typer.Option("--verbose", "-v", count=True, help="More log output (-vv debug).")] = 0,
-) -> None:
-    level = logging.WARNING - 10 * min(verbose, 2)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+# Ctrl-C anywhere, even while the commands are still being imported: exit status 130, no traceback.
+INTERRUPTED_STATUS = 130
 
 
 def main() -> None:
-    app()
+    """The console entry point. The app is imported here, not at module level, so that an interrupt during the
+    (slow) import of the commands exits cleanly too."""
+    try:
+        from companion.cli.commands import app
+
+        app()
+    except KeyboardInterrupt:
+        sys.exit(INTERRUPTED_STATUS)
+
+
+def __getattr__(name: str) -> Any:
+    """``from companion.cli import app`` (tests, embedding) still works, imported on first use."""
+    if name == "app":
+        from companion.cli.commands import app
+
+        return app
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -5,14 +5,26 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import tempfile
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from companion.cli.options import fail, parse_law, parse_motor_limits
+from companion.cli.options import (
+    DEFAULT_PROFILE,
+    ProfileOption,
+    check_number,
+    check_output,
+    check_plot,
+    check_seed,
+    fail,
+    flag,
+    parse_law,
+    parse_motor_limits,
+)
 from companion.errors import CompanionError
-from companion.profile import bundled_profile_path, load_profile
+from companion.profile import load_profile
 
 log = logging.getLogger(__name__)
 
@@ -46,42 +58,61 @@ def _table(s: dict[str, Any]) -> str:
 
 
 def demo(
-    profile: Annotated[Path | None, typer.Option("--profile", help="Vehicle profile (default: the S500).")] = None,
+    profile: ProfileOption = DEFAULT_PROFILE,
     motor_limit: Annotated[
         list[str] | None, typer.Option("--motor-limit", help="MOTOR:FRACTION, repeatable (default 2:0.6).")
     ] = None,
     law: Annotated[str, typer.Option("--law", help="cap (speed ceiling) or scale (weak motor).")] = "cap",
-    fault_at: Annotated[float, typer.Option("--fault-at", help="Fault onset, seconds after start.")] = 5.0,
+    fault_at: Annotated[
+        float, typer.Option("--fault-at", metavar="SECONDS", help="Fault onset, seconds after start.")
+    ] = 5.0,
     cost: Annotated[str, typer.Option("--cost", help="min-time or min-distance.")] = "min-time",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulator noise and the planner.")] = 1,
-    plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG of the flight.")] = None,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed (>= 0) of the simulator's noise and gusts and of the planner.")
+    ] = 1,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write a figure of the flight (format by suffix: png, svg, pdf).")
+    ] = None,
     json_out: Annotated[str | None, typer.Option("--json", help="Write the summary JSON here ('-' = stdout).")] = None,
     record: Annotated[Path | None, typer.Option("--record", help="Write the service's flight record (JSONL).")] = None,
-    no_esc: Annotated[bool, typer.Option("--no-esc", help="no ESC telemetry (like PX4 SIH: outputs only)")] = False,
+    no_esc: Annotated[bool, flag("--no-esc", help="No ESC telemetry (like PX4 SIH: outputs only).")] = False,
 ) -> None:
     """Fly the paper's scenario: airborne at (100, 100, 20), a motor degrades, the service lands it at home."""
     from companion.demo import DemoSpec, landed_safely, plot_demo, run_demo
+    from companion.report import read_flight_log
 
-    try:
-        vehicle = load_profile(profile or bundled_profile_path("s500"))
+    try:  # every input and output is checked before the fake takes off
+        vehicle = load_profile(profile)
         limits = parse_motor_limits(motor_limit or ["2:0.6"])
         if cost not in ("min-time", "min-distance"):
             raise CompanionError(f"--cost must be min-time or min-distance, got {cost!r}")
-        spec = DemoSpec(
-            motor_limits=limits, law=parse_law(law), fault_at_s=fault_at, cost=cost, seed=seed, record_path=record,
-            esc_telemetry=not no_esc,
-        )
-        outcome = asyncio.run(run_demo(vehicle, spec))
+        check_number(fault_at, "--fault-at", "s")
+        check_seed(seed)
+        check_plot(plot)
+        check_output(json_out, "--json")
+        check_output(record, "--record")
+        with tempfile.TemporaryDirectory(prefix="companion-demo-") as tmp:
+            # the plot shows the flown setpoints, which only the flight record has
+            record_path = record if record is not None or plot is None else Path(tmp) / "flight.jsonl"
+            spec = DemoSpec(
+                motor_limits=limits, law=parse_law(law), fault_at_s=fault_at, cost=cost, seed=seed,
+                record_path=record_path, esc_telemetry=not no_esc,
+            )
+            outcome = asyncio.run(run_demo(vehicle, spec))
+            s = outcome.summary
+            if json_out == "-":
+                typer.echo(json.dumps(s, indent=2))
+            else:
+                if json_out is not None:
+                    Path(json_out).write_text(json.dumps(s, indent=2) + "\n")
+                typer.echo(
+                    f"companion demo: {vehicle.name}, start {list(spec.start_enu_m)} m, landing site home\n{_table(s)}"
+                )
+            if plot is not None and record_path is not None:
+                plot_demo(outcome, plot, read_flight_log(record_path))
     except CompanionError as e:
         raise fail(e) from None
-    s = outcome.summary
-    if plot is not None:
-        plot_demo(outcome, plot)
-    if json_out == "-":
-        typer.echo(json.dumps(s, indent=2))
-    else:
-        if json_out is not None:
-            Path(json_out).write_text(json.dumps(s, indent=2) + "\n")
-        typer.echo(f"companion demo: {vehicle.name}, start {list(spec.start_enu_m)} m, landing site home\n{_table(s)}")
+    except OSError as e:
+        raise fail(CompanionError(f"cannot write an output: {e.strerror or e} ({e.filename})")) from None
     if not landed_safely(s, vehicle.limits.touchdown_speed_mps):
         raise typer.Exit(1)

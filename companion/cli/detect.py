@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from companion.cli.options import fail
+from companion.cli.options import DEFAULT_PROFILE, ProfileOption, check_number, check_output, fail, flag
 from companion.detect.config import DetectorConfig
 from companion.detect.detector import DetectionReport, MotorReport
 from companion.detect.replay import Record, ReplayResult, read_record, replay
@@ -28,8 +27,8 @@ _CHANGE_RESOLUTION_S = 0.1
 
 
 def _cell(m: MotorReport) -> str:
-    if m.kind == "healthy":
-        return f"ok >={m.e_lower_bound:.2f}"
+    if m.kind == "healthy":  # its lower bound stays in the JSON; printed, it reads like a fault
+        return "ok"
     if m.kind == "unknown":
         return "unknown" + (" (stale)" if "stale" in m.evidence else "")
     if m.e_estimate is not None:
@@ -91,9 +90,19 @@ def _text(record: Record, result: ReplayResult, rows: list[DetectionReport], pro
     lines += [f"{rep.t_s:>9.2f}  " + "".join(f"{_cell(m):<18}" for m in rep.motors) for rep in rows]
     lines += ["", "changes:" if result.changes else "changes: none"]
     lines += [f"{c.t_s:>9.2f} s  motor {c.motor}: {c.old} -> {c.new}" for c in result.changes]
+    if record.bad_times:
+        lines.append(f"skipped {record.bad_times} lines with a missing, non-finite or implausible time stamp")
+    lines += [f"gap in the record: no samples from {a:.3f} s to {b:.3f} s (clock jump?)" for a, b in result.gaps]
     lines += ["", f"detection at {result.final.t_s:.2f} s:"]
+    if not result.usable_evidence:
+        lines.append(f"  no usable evidence: none of the {len(record.samples)} samples let the detector judge a motor "
+                     "(NaN, missing or stale values); no motor limits estimate")
+        return lines
     lines += [f"  {_describe(m)}" for m in result.final.motors]
-    lines.append("  motor limits estimate: " + " ".join(f"{e:.2f}" for e in result.final.motor_limits_estimate))
+    lines.append("  motor limits estimate: " + " ".join(
+        "?" if m.kind == "unknown" else f"{e:.2f}"
+        for m, e in zip(result.final.motors, result.final.motor_limits_estimate, strict=True)
+    ))
     for motor, latency in _latencies(record, result).items():
         lines.append(
             f"  motor {motor}: "
@@ -104,28 +113,31 @@ def _text(record: Record, result: ReplayResult, rows: list[DetectionReport], pro
 
 def detect(
     record: Annotated[Path, typer.Argument(help="flight record (JSONL: service, fake autopilot) or PX4 ULog (.ulg)")],
-    profile: Annotated[Path, typer.Option(help="vehicle profile (TOML)")] = Path("profiles/s500.toml"),
+    profile: ProfileOption = DEFAULT_PROFILE,
     json_out: Annotated[
         str | None, typer.Option("--json", help="also write the result as JSON to FILE ('-': only JSON, on stdout)")
     ] = None,
-    every: Annotated[float, typer.Option(help="timeline interval [s]")] = 1.0,
-    outputs_only: Annotated[bool, typer.Option(help="ignore ESC telemetry, as on PX4 SIH")] = False,
+    every: Annotated[float, typer.Option(metavar="SECONDS", help="timeline interval in seconds of record time")] = 1.0,
+    outputs_only: Annotated[bool, flag("--outputs-only", help="ignore ESC telemetry, as on PX4 SIH")] = False,
 ) -> None:
     """Replay a recorded flight through the degraded-motor detector."""
     try:
-        if not math.isfinite(every) or every <= 0.0:
-            raise InputError(f"--every {every}: must be a positive number of seconds")
+        check_number(every, "--every", "s", positive=True)
+        check_output(json_out, "--json")
         vehicle = load_profile(profile)
         rec = read_record(record, vehicle)
         result = replay(rec, vehicle, DetectorConfig(use_rpm=not outputs_only), min(every, _CHANGE_RESOLUTION_S))
         rows = _rows(result, every)
         doc = {
             "record": str(record),
-            "profile": str(profile),
+            "profile": profile,
             "samples": len(rec.samples),
             "skipped": rec.skipped,
             "dropped": dict(rec.dropped),
             "truth": [{"t_s": f.t_s, "motor": f.motor, "e": f.e, "law": f.law} for f in rec.faults],
+            "bad_times": rec.bad_times,
+            "gaps_s": [list(g) for g in result.gaps],
+            "usable_evidence": result.usable_evidence,
             "latency_s": {str(k): v for k, v in _latencies(rec, result).items()},
             "changes": [{"t_s": c.t_s, "motor": c.motor, "old": c.old, "new": c.new} for c in result.changes],
             "timeline": [r.to_dict() for r in rows],

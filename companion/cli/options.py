@@ -1,16 +1,40 @@
-"""Option parsing shared by every CLI command (``--motor-limit``, coordinates), with clear errors."""
+"""Option parsing shared by every CLI command (``--motor-limit``, coordinates, output paths), with clear errors.
+
+Every check here runs before a command does any work, so bad input exits 2 with one line naming the option
+and nothing is flown, planned or written.
+"""
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 
 from companion.errors import InputError
+from companion.fileformats import check_writable
 from companion.model.motor import DegradationLaw
+from companion.profile import BUNDLED_PROFILES
 
 N_MOTORS = 4
+DEFAULT_PROFILE = "s500"
+
+ProfileOption = Annotated[
+    str,
+    typer.Option(
+        "--profile",
+        metavar="NAME|PATH",
+        help=f"Vehicle profile: a bundled name ({', '.join(BUNDLED_PROFILES)}) or a TOML file.",
+    ),
+]
+
+
+def flag(*names: str, help: str) -> Any:
+    """A boolean on/off flag (``--dry-run``), shown in ``--help`` without a value placeholder."""
+    return typer.Option(*names, help=help, metavar="")
 
 
 def fail(err: Exception, code: int = 2) -> typer.Exit:
@@ -22,9 +46,12 @@ def fail(err: Exception, code: int = 2) -> typer.Exit:
 def parse_motor_limits(specs: Sequence[str] | None, n_motors: int = N_MOTORS) -> tuple[float, ...]:
     """``["2:0.6", "all:0.9"]`` -> per-motor speed limits in PX4 order (1-based motor numbers).
 
-    Later entries override earlier ones, so ``--motor-limit all:0.9 --motor-limit 2:0.6`` works as read.
+    ``all:E`` first, then single motors, so ``--motor-limit all:0.9 --motor-limit 2:0.6`` works as read; a motor
+    given twice, ``all`` given twice or after a single motor (which it would silently override) is an error.
     """
     limits = [1.0] * n_motors
+    given: set[int] = set()
+    seen_all = False
     for spec in specs or ():
         motor, sep, value = spec.partition(":")
         if not sep:
@@ -36,6 +63,9 @@ def parse_motor_limits(specs: Sequence[str] | None, n_motors: int = N_MOTORS) ->
         if not math.isfinite(e) or not 0.0 <= e <= 1.0:
             raise InputError(f"--motor-limit {spec!r}: the fraction must be in [0, 1], got {value}")
         if motor.strip().lower() == "all":
+            if seen_all or given:
+                raise InputError(f"--motor-limit {spec!r}: 'all' must come first and only once")
+            seen_all = True
             limits = [e] * n_motors
             continue
         try:
@@ -44,6 +74,9 @@ def parse_motor_limits(specs: Sequence[str] | None, n_motors: int = N_MOTORS) ->
             raise InputError(f"--motor-limit {spec!r}: motor must be 1..{n_motors} or 'all'") from None
         if not 1 <= idx <= n_motors:
             raise InputError(f"--motor-limit {spec!r}: motor must be 1..{n_motors} (PX4 numbering), got {idx}")
+        if idx in given:
+            raise InputError(f"--motor-limit {spec!r}: motor {idx} is given more than once")
+        given.add(idx)
         limits[idx - 1] = e
     return tuple(limits)
 
@@ -70,3 +103,40 @@ def parse_vector3(text: str, name: str) -> tuple[float, float, float]:
     if not all(math.isfinite(v) for v in values):
         raise InputError(f"{name} {text!r}: values must be finite")
     return values[0], values[1], values[2]
+
+
+def check_seed(seed: int, name: str = "--seed") -> int:
+    """Random seeds are non-negative integers (numpy's generators reject anything else)."""
+    if seed < 0:
+        raise InputError(f"{name} {seed}: must be a non-negative integer")
+    return seed
+
+
+def check_number(value: float, name: str, unit: str, *, minimum: float = 0.0, positive: bool = False) -> float:
+    """A finite number at or above ``minimum`` (strictly above when ``positive``), named with its unit."""
+    if not math.isfinite(value) or value < minimum or (positive and value <= minimum):
+        bound = f"> {minimum:g}" if positive else f">= {minimum:g}"
+        raise InputError(f"{name} {value}: must be a finite number {bound} {unit}")
+    return value
+
+
+def check_output(path: str | Path | None, name: str) -> Path | None:
+    """An output file's path (``--json FILE``, ``--record FILE``) is writable; ``-`` and None pass."""
+    if path is None or str(path) == "-":
+        return None
+    return check_writable(path, name)
+
+
+def check_plot(path: Path | None, name: str = "--plot") -> Path | None:
+    """A plot's path: matplotlib installed, a format it writes (by the suffix), a writable place."""
+    if path is None:
+        return None
+    if importlib.util.find_spec("matplotlib") is None:
+        raise InputError(f"{name} needs matplotlib: pip install 'companion[plot]' (or pip install matplotlib)")
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    formats = FigureCanvasBase.get_supported_filetypes()
+    suffix = path.suffix.lower().lstrip(".")
+    if suffix not in formats:
+        raise InputError(f"{name} {path}: unknown image format {suffix!r}; use one of {', '.join(sorted(formats))}")
+    return check_writable(path, name)

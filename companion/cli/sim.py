@@ -5,13 +5,23 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from companion.cli.options import fail, parse_law, parse_motor_limits, parse_vector3
+from companion.cli.options import (
+    DEFAULT_PROFILE,
+    ProfileOption,
+    check_number,
+    check_output,
+    check_seed,
+    fail,
+    flag,
+    parse_law,
+    parse_motor_limits,
+    parse_vector3,
+)
 from companion.errors import CompanionError, InputError
 from companion.profile import Vehicle, load_profile
 from companion.sim import FakeAutopilot, FakeConfig
@@ -35,7 +45,7 @@ async def _serve(fa_config: FakeConfig, vehicle: Vehicle, duration: float | None
 
 
 def sim(
-    profile: Annotated[Path, typer.Option(help="vehicle profile (TOML)")] = Path("profiles/s500.toml"),
+    profile: ProfileOption = DEFAULT_PROFILE,
     port: Annotated[int, typer.Option(help="UDP port to listen on (0 = any free port)")] = 14600,
     host: Annotated[str, typer.Option(help="address to bind")] = "127.0.0.1",
     remote: Annotated[
@@ -49,30 +59,34 @@ def sim(
         list[str] | None, typer.Option("--motor-limit", help="MOTOR:FRACTION of max rotor speed, repeatable (2:0.6)")
     ] = None,
     fault_at: Annotated[
-        float | None, typer.Option(help="apply --motor-limit at this sim time (seconds) instead of from the start")
+        float | None,
+        typer.Option(metavar="SECONDS", help="apply --motor-limit at this sim time instead of from the start"),
     ] = None,
     law: Annotated[str, typer.Option(help="degradation law of --motor-limit: cap | scale")] = "cap",
-    no_esc: Annotated[bool, typer.Option("--no-esc", help="no ESC telemetry (like PX4 SIH: outputs only)")] = False,
+    no_esc: Annotated[bool, flag("--no-esc", help="no ESC telemetry (like PX4 SIH: outputs only)")] = False,
     record: Annotated[Path | None, typer.Option(help="write the ground-truth scenario record (JSONL) here")] = None,
-    rate: Annotated[float, typer.Option(help="physics rate (Hz)")] = 250.0,
-    duration: Annotated[float | None, typer.Option(help="stop after this many seconds")] = None,
-    seed: Annotated[int, typer.Option(help="seed of the telemetry noise")] = 0,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="log events")] = False,
+    rate: Annotated[float, typer.Option(metavar="HZ", help="physics rate in Hz")] = 250.0,
+    duration: Annotated[float | None, typer.Option(metavar="SECONDS", help="stop after this many seconds")] = None,
+    seed: Annotated[int, typer.Option(help="seed (>= 0) of the telemetry noise")] = 0,
+    verbose: Annotated[bool, flag("--verbose", "-v", help="debug log output (the default shows INFO)")] = False,
 ) -> None:
     """Run a fake PX4 autopilot (MAVLink over UDP) flying the profile's model, optionally with a weak motor."""
-
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
+    if verbose:
+        logging.getLogger().setLevel(logging.DEBUG)
     try:
         vehicle = load_profile(profile)
         limits = parse_motor_limits(motor_limit)
         the_law = parse_law(law)
         spawn_enu = parse_vector3(spawn, "--spawn") if spawn is not None else None
-        if fault_at is not None and not (math.isfinite(fault_at) and fault_at >= 0.0):
-            raise InputError(f"--fault-at {fault_at}: must be >= 0 s")
+        if fault_at is not None:
+            check_number(fault_at, "--fault-at", "s")
         if fault_at is not None and not motor_limit:
             raise InputError("--fault-at needs at least one --motor-limit")
-        if duration is not None and not duration > 0.0:
-            raise InputError(f"--duration {duration}: must be > 0 s")
+        if duration is not None:
+            check_number(duration, "--duration", "s", positive=True)
+        check_number(rate, "--rate", "Hz", positive=True)
+        check_seed(seed)
+        check_output(record, "--record")
         faults: tuple[ScheduledFault, ...] = ()
         if fault_at is None:
             motor_limits = limits
@@ -99,4 +113,3 @@ def sim(
     except OSError as e:  # e.g. the port is taken
         typer.echo(f"error: cannot open udp {host}:{port}: {e.strerror or e}", err=True)
         raise typer.Exit(2) from None
-

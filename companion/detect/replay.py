@@ -23,11 +23,17 @@ its ``fault`` events the ground truth.
 
 PX4 ULog (``.ulg``): ``actuator_outputs`` (instance 0, the motor outputs) and ``esc_status`` (rpm, online flags,
 ``failures`` when the firmware logs them), read with ``pyulog`` (optional dependency ``companion[ulog]``).
-Lines or messages that cannot be used are counted and skipped, never fatal.
+Lines or messages that cannot be used are counted and skipped, never fatal; so are time stamps that are not
+finite or beyond :data:`~companion.fileformats.MAX_RECORD_TIME_S` (counted apart, as ``bad_times``).
+
+A replay costs time and memory in proportion to the samples, whatever the time stamps: it reports at most once
+per sample (on the ``every_s`` grid, skipping empty grid cells), and pauses longer than :data:`GAP_S` (a clock
+jump, a recorder restart) are listed in the result instead of being filled with reports.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -42,6 +48,7 @@ from companion.detect.config import DetectorConfig
 from companion.detect.detector import DetectionReport, MotorDetector, MotorKind
 from companion.detect.samples import Sample
 from companion.errors import InputError
+from companion.fileformats import iter_jsonl, record_time
 from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle
 
@@ -49,6 +56,8 @@ logger = logging.getLogger(__name__)
 
 JsonRecord = Mapping[str, object]
 USED_TYPES = ("actuator_outputs", "esc_status", "esc_info")
+# A pause between samples longer than this is a gap in the record (clock jump, restart), listed by the replay.
+GAP_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -64,8 +73,9 @@ class Record:
     source: str
     samples: tuple[Sample, ...]
     faults: tuple[TruthFault, ...]
-    skipped: int  # lines or messages that could not be used
+    skipped: int  # lines or messages that could not be used (including those with bad times)
     dropped: Mapping[str, int]  # adapter drops (duplicates, out of order, malformed) by reason
+    bad_times: int = 0  # lines skipped for a missing, non-finite or implausible time stamp
 
 
 @dataclass(frozen=True)
@@ -78,21 +88,21 @@ class KindChange:
 
 @dataclass(frozen=True)
 class ReplayResult:
-    timeline: tuple[DetectionReport, ...]  # one report every ``every_s``
+    timeline: tuple[DetectionReport, ...]  # at most one report per ``every_s`` grid cell with samples
     changes: tuple[KindChange, ...]  # kind changes, at report resolution
     final: DetectionReport
+    gaps: tuple[tuple[float, float], ...] = ()  # (last sample before, first sample after) of each long pause
+
+    @property
+    def usable_evidence(self) -> bool:
+        """Whether any report judged any motor (False: every sample was NaN, missing or stale)."""
+        return any(m.kind != "unknown" for rep in self.timeline for m in rep.motors)
 
 
 def _truth(motor: object, e: object, law: object, t_s: float) -> TruthFault | None:
     if isinstance(motor, int) and not isinstance(motor, bool) and isinstance(e, int | float):
         return TruthFault(t_s, motor, float(e), law if law in ("cap", "scale") else None)
     return None
-
-
-def _time(value: object) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        return None
-    return float(value)
 
 
 def _scenario_state(rec: JsonRecord, t: float) -> list[tuple[float, str, JsonRecord]]:
@@ -113,17 +123,18 @@ def samples_from_records(records: Iterable[JsonRecord], vehicle: Vehicle, source
     normalized = TelemetryAdapter(vehicle, output_units="normalized")
     timed: list[tuple[float, str, JsonRecord]] = []
     faults: list[TruthFault] = []
-    skipped = 0
+    skipped = bad_times = 0
     for rec in records:
         kind, scenario = rec.get("type"), rec.get("kind")
         if kind in (*USED_TYPES, "fault"):
-            t = _time(rec.get("t_s"))
+            t = record_time(rec.get("t_s"))
         elif scenario == "state" or (scenario == "event" and rec.get("event") == "fault"):
-            t = _time(rec.get("t"))
+            t = record_time(rec.get("t"))
         else:
             continue
         if t is None:
             skipped += 1
+            bad_times += 1
             continue
         if kind == "fault" or scenario == "event":
             fault = (
@@ -157,32 +168,24 @@ def samples_from_records(records: Iterable[JsonRecord], vehicle: Vehicle, source
         if sample is not None:
             samples.append(sample)
     dropped = adapter.dropped + normalized.dropped
-    return Record(source, tuple(samples), tuple(faults), skipped, dict(dropped))
+    return Record(source, tuple(samples), tuple(faults), skipped, dict(dropped), bad_times)
 
 
 def read_jsonl(path: Path, vehicle: Vehicle) -> Record:
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read the record: {e}") from None
     parsed: list[JsonRecord] = []
     bad = 0
-    for line in lines:
-        if not line.strip():
-            continue
-        try:
-            obj = json.loads(line)
-        except ValueError:
+    for obj in iter_jsonl(path):
+        if obj is None:
             bad += 1
-            continue
-        if isinstance(obj, dict):
-            parsed.append(obj)
         else:
-            bad += 1
+            parsed.append(obj)
     record = samples_from_records(parsed, vehicle, str(path))
     if not record.samples:
-        raise InputError(f"{path}: no actuator_outputs / esc_status / esc_info records (is it a JSONL record?)")
-    return Record(record.source, record.samples, record.faults, record.skipped + bad, record.dropped)
+        times = f"; {record.bad_times} with implausible time stamps" if record.bad_times else ""
+        raise InputError(
+            f"{path}: no usable actuator_outputs / esc_status / esc_info records (is it a JSONL record?{times})"
+        )
+    return dataclasses.replace(record, skipped=record.skipped + bad)
 
 
 def write_jsonl(path: Path, records: Iterable[JsonRecord]) -> None:
@@ -270,15 +273,17 @@ def read_record(path: Path, vehicle: Vehicle) -> Record:
 def replay(
     record: Record, vehicle: Vehicle, config: DetectorConfig | None = None, every_s: float = 0.1
 ) -> ReplayResult:
-    """Feed every sample in time order; report every ``every_s`` of record time and once at the end."""
-    if not every_s > 0.0:
+    """Feed every sample in time order; report on the ``every_s`` grid of record time (grid cells without a
+    sample are skipped) and once at the end."""
+    if not (math.isfinite(every_s) and every_s > 0.0):
         raise InputError(f"report interval must be > 0, got {every_s}")
     if not record.samples:
         raise InputError(f"{record.source}: nothing to replay")
     det = MotorDetector(vehicle, config)
     timeline: list[DetectionReport] = []
     changes: list[KindChange] = []
-    next_t = record.samples[0].t_s
+    gaps: list[tuple[float, float]] = []
+    next_t = last_t = record.samples[0].t_s
 
     def emit(t: float) -> None:
         rep = det.report(t)
@@ -289,10 +294,12 @@ def replay(
         timeline.append(rep)
 
     for sample in record.samples:
-        while sample.t_s >= next_t + every_s:
-            next_t += every_s
+        if sample.t_s >= next_t + every_s:
+            if sample.t_s - last_t > GAP_S:
+                gaps.append((last_t, sample.t_s))
+            next_t += every_s * max(1, math.floor((sample.t_s - next_t) / every_s))  # grid point at or before it
             emit(next_t)
         det.update(sample)
-    final_t = record.samples[-1].t_s
-    emit(final_t)
-    return ReplayResult(tuple(timeline), tuple(changes), timeline[-1])
+        last_t = sample.t_s
+    emit(last_t)
+    return ReplayResult(tuple(timeline), tuple(changes), timeline[-1], tuple(gaps))

@@ -14,9 +14,10 @@ import logging
 import queue
 import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
-from companion.fileformats import json_safe
+from companion.errors import InputError
+from companion.fileformats import check_writable, json_safe
 
 log = logging.getLogger(__name__)
 
@@ -24,18 +25,28 @@ _STOP = object()
 
 
 class FlightRecord:
-    """Append-only JSONL writer; :meth:`write` never blocks (records are dropped if the disk cannot keep up)."""
+    """Append-only JSONL writer; :meth:`write` never blocks (records are dropped if the disk cannot keep up).
 
-    def __init__(self, path: str | Path | None, max_queue: int = 20000) -> None:
+    The file is opened when the record is entered, in the caller's thread: a path that cannot be written is an
+    :class:`InputError` naming ``field`` (the option or key it came from) before anything runs without a record.
+    """
+
+    def __init__(self, path: str | Path | None, max_queue: int = 20000, field: str = "record.path") -> None:
         self._path = Path(path) if path is not None else None
+        self._field = field
         self._queue: queue.Queue[object] = queue.Queue(maxsize=max_queue)
         self._thread: threading.Thread | None = None
         self.dropped = 0
 
     def __enter__(self) -> FlightRecord:
         if self._path is not None:
-            self._path.parent.mkdir(parents=True, exist_ok=True)
-            self._thread = threading.Thread(target=self._run, name="flight-record", daemon=True)
+            check_writable(self._path, self._field)
+            try:
+                self._path.parent.mkdir(parents=True, exist_ok=True)
+                f = self._path.open("a", encoding="utf-8")
+            except OSError as e:
+                raise InputError(f"{self._field} {self._path}: cannot write: {e.strerror or e}") from None
+            self._thread = threading.Thread(target=self._run, args=(f,), name="flight-record", daemon=True)
             self._thread.start()
         return self
 
@@ -56,15 +67,19 @@ class FlightRecord:
             self._thread.join(timeout=5.0)
             self._thread = None
             if self.dropped:
-                log.warning("flight record dropped %d records (disk too slow)", self.dropped)
+                log.warning("flight record dropped %d records (disk too slow or failed)", self.dropped)
 
-    def _run(self) -> None:
-        assert self._path is not None
-        with self._path.open("a", encoding="utf-8") as f:
-            while True:
-                item = self._queue.get()
-                if item is _STOP:
-                    break
-                f.write(json.dumps(json_safe(item), separators=(",", ":")) + "\n")
-                if self._queue.empty():
-                    f.flush()
+    def _run(self, f: TextIO) -> None:
+        writing = True
+        with f:
+            while (item := self._queue.get()) is not _STOP:
+                if not writing:  # keep draining so writers and close() never block
+                    self.dropped += 1
+                    continue
+                try:
+                    f.write(json.dumps(json_safe(item), separators=(",", ":")) + "\n")
+                    if self._queue.empty():
+                        f.flush()
+                except OSError as e:  # disk full, device gone: the flight goes on without its record
+                    log.error("flight record %s: write failed (%s); recording stops", self._path, e.strerror or e)
+                    writing = False

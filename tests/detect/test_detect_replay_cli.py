@@ -95,7 +95,7 @@ def test_cli_errors_exit_2_with_a_message(tmp_path: Path, profile_path: str) -> 
     junk = tmp_path / "junk.jsonl"
     junk.write_text('not json\n[1, 2]\n{"type": "telemetry", "t_s": 1.0}\n')
     code, _, err = invoke(str(junk), "--profile", profile_path)
-    assert code == 2 and "no actuator_outputs" in err
+    assert code == 2 and "no usable actuator_outputs" in err
     code, _, err = invoke(str(junk), "--profile", str(tmp_path / "nope.toml"))
     assert code == 2 and "nope.toml" in err
     code, _, err = invoke(str(junk), "--profile", profile_path, "--every", "0")
