@@ -10,7 +10,8 @@ Scripted on the GCS link, judged on SIH's ground truth (HIL_STATE_QUATERNION, ~1
   steps on the onboard link at the default rate and after SET_MESSAGE_INTERVAL 50 Hz.
 
 Usage: ``COMPANION_PX4_BIN=.../bin/px4 python benchmarks/sitl_figures.py [--instance 1] [--out FILE]``
-(about 8 min of real time). Writes JSON (``companion.sitl_figures/1``) with the command and PX4's version.
+(about 8 min of real time). Writes JSON (``companion.sitl_figures/1``) with the commands and PX4's version;
+``--merge --only NAME`` re-runs one experiment into an existing file.
 """
 
 from __future__ import annotations
@@ -77,13 +78,13 @@ def _r(x: float | None, digits: int = 3) -> float | None:
     return None if x is None or not math.isfinite(x) else round(x, digits)
 
 
-def _mean_outputs(samples: list[OutputsSample], t_s: float) -> list[float | None]:
-    window = between(samples, t_s - SAMPLE_HALF_WINDOW_S, t_s + SAMPLE_HALF_WINDOW_S)
+def _mean_outputs(samples: list[OutputsSample], t_s: float, half_s: float = SAMPLE_HALF_WINDOW_S) -> list[float | None]:
+    window = between(samples, t_s - half_s, t_s + half_s)
     return [_r(statistics.fmean(s.values[i] for s in window), 1) if window else None for i in range(4)]
 
 
-def _mean_rpm(samples: list[EscSample], t_s: float) -> list[float | None]:
-    window = between(samples, t_s - SAMPLE_HALF_WINDOW_S, t_s + SAMPLE_HALF_WINDOW_S)
+def _mean_rpm(samples: list[EscSample], t_s: float, half_s: float = SAMPLE_HALF_WINDOW_S) -> list[float | None]:
+    window = between(samples, t_s - half_s, t_s + half_s)
     return [_r(statistics.fmean(s.rpm[i] for s in window), 0) if window else None for i in range(4)]
 
 
@@ -106,7 +107,7 @@ def weak_motor(session: SitlSession, vehicle: Vehicle, fault: Fault, zero_yaw: b
     _airborne_in_hold(session, vehicle)
     rec = session.link.recording
     t_hover = time.time()
-    hover_out = _mean_outputs(rec.outputs.snapshot(), t_hover - HOVER_WINDOW_S / 2)
+    hover_out = _mean_outputs(rec.outputs.snapshot(), t_hover - HOVER_WINDOW_S / 2, HOVER_WINDOW_S / 2)
     if zero_yaw:
         session.link.set_params(dict.fromkeys(YAW_FEEDBACK_PARAMS, 0.0))
         time.sleep(YAW_ZERO_LEAD_S)
@@ -192,8 +193,8 @@ def healthy(session: SitlSession, vehicle: Vehicle, instance: int) -> dict[str, 
     rec = session.link.recording
     t = time.time()
     out: dict[str, Any] = {
-        "hover_outputs_pwm": _mean_outputs(rec.outputs.snapshot(), t - HOVER_WINDOW_S / 2),
-        "hover_rpm": _mean_rpm(rec.esc.snapshot(), t - HOVER_WINDOW_S / 2),
+        "hover_outputs_pwm": _mean_outputs(rec.outputs.snapshot(), t - HOVER_WINDOW_S / 2, HOVER_WINDOW_S / 2),
+        "hover_rpm": _mean_rpm(rec.esc.snapshot(), t - HOVER_WINDOW_S / 2, HOVER_WINDOW_S / 2),
     }
     with GcsLink(onboard_listen_port(instance), bind_port=onboard_remote_port(instance)) as onboard:
         onboard.connect(10.0)
@@ -233,6 +234,7 @@ def main() -> int:
     parser.add_argument("--instance", type=int, default=1)
     parser.add_argument("--profile", type=Path, default=Path(__file__).resolve().parent.parent / "profiles/s500.toml")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "data" / "sitl_figures.json")
+    parser.add_argument("--merge", action="store_true", help="update the experiments of an existing --out file")
     parser.add_argument("--only", choices=["healthy", *FAULTS, *(f"{k} yaw zeroed" for k in YAW_ZEROED)],
                         action="append", help="run only these experiments")
     args = parser.parse_args()
@@ -246,16 +248,22 @@ def main() -> int:
     if build is None:
         print("error: set COMPANION_PX4_BIN to a PX4 SITL build's bin/px4", file=sys.stderr)
         return 2
+    command = "COMPANION_PX4_BIN=<build>/bin/px4 python " + shlex.join(["benchmarks/sitl_figures.py", *sys.argv[1:]])
     doc: dict[str, Any] = {
         "schema": SCHEMA,
-        "command": "COMPANION_PX4_BIN=<build>/bin/px4 python "
-        + shlex.join(["benchmarks/sitl_figures.py", *sys.argv[1:]]),
+        "commands": [command],
         "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "profile": vehicle.name,
         "px4_params": {k: _r(float(v), 6) for k, v in sitl_params(vehicle).items()},
         "start": {"altitude_m": ALTITUDE_M, "mode": "Hold", "weak_motor": WEAK_MOTOR},
         "experiments": {},
     }
+    if args.merge and args.out.exists():
+        old = json.loads(args.out.read_text())
+        old["commands"] = [*old.get("commands", []), command]
+        old["created_utc"] = doc["created_utc"]
+        old.pop("px4_version", None)
+        doc = old
     experiments: list[tuple[str, Any]] = [("healthy", lambda s: healthy(s, vehicle, args.instance))]
     experiments += [(name, lambda s, f=f: weak_motor(s, vehicle, f, False)) for name, f in FAULTS.items()]
     experiments += [(f"{name} yaw zeroed", lambda s, f=FAULTS[name]: weak_motor(s, vehicle, f, True))
@@ -270,7 +278,7 @@ def main() -> int:
                     session.link.request_message(148)  # AUTOPILOT_VERSION
                     session.link.wait_for(lambda: session.link.version is not None, 5.0, "AUTOPILOT_VERSION")
                     major, minor, patch, git = session.link.version or (0, 0, 0, "")
-                    doc["px4_version"] = f"v{major}.{minor}.{patch} ({git[:16]})"
+                    doc["px4_version"] = f"v{major}.{minor}.{patch} (git {git[:10]})"
                 if not session.can_degrade_motors():
                     doc["experiments"][name] = {"skipped": STOCK_SIH}
                     continue

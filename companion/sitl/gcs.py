@@ -223,7 +223,7 @@ class GcsLink:
 
     def _on_version(self, msg: Any, t_s: float) -> None:
         v = int(msg.flight_sw_version)
-        git = bytes(msg.flight_custom_version).hex()
+        git = bytes(msg.flight_custom_version)[::-1].hex()  # PX4 packs the git hash little-endian
         with self._cond:
             self.version = ((v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, git)
             self._cond.notify_all()
