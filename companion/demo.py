@@ -20,7 +20,7 @@ import numpy as np
 from companion.model import S
 from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle
-from companion.report import FlightLog
+from companion.report import MOTOR_LINE_STYLES, FlightLog
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
 from companion.service.record import FlightRecord
 from companion.service.service import CompanionService, ServiceResult
@@ -179,10 +179,6 @@ def landed_safely(summary: dict[str, Any], touchdown_limit_mps: float) -> bool:
     )
 
 
-# Line styles per motor: healthy motors sit on the same value, so each needs a style of its own to stay visible.
-_MOTOR_STYLES = ("-", (0, (6, 3)), (0, (2, 2)), (0, (4, 2, 1, 2)))
-
-
 def plot_demo(outcome: DemoOutcome, path: Path, flight: FlightLog | None = None) -> None:
     """Planned vs flown path, altitude, thrust (planned and flown), per-motor effectiveness and the state
     timeline; ``flight`` (the service's flight record) adds the flown setpoints."""
@@ -229,7 +225,7 @@ def plot_demo(outcome: DemoOutcome, path: Path, flight: FlightLog | None = None)
     ax_thr.legend(handles, labels, fontsize="small")
     eff = np.array(truth.effectiveness)
     for i in range(eff.shape[1]):
-        ax_eff.plot(t, eff[:, i], color=f"C{i}", ls=_MOTOR_STYLES[i % len(_MOTOR_STYLES)], lw=2.0,
+        ax_eff.plot(t, eff[:, i], color=f"C{i}", ls=MOTOR_LINE_STYLES[i % len(MOTOR_LINE_STYLES)], lw=2.0,
                     label=f"motor {i + 1} (truth)")
     if s["estimated_motor_limits"] and s["detected_s"] is not None:
         for i, e in enumerate(s["estimated_motor_limits"]):  # nothing was estimated before the detection

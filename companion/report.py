@@ -36,6 +36,8 @@ DRY_RUN_REASON = "dry run"
 STAND_DOWN_REASON = "pilot or PX4 switched"
 # Flying states: a record that ends in one of them was cut off (service stopped or killed).
 FLYING_STATES = ("DEGRADED", "PLAN", "ENGAGE", "TRACK", "TOUCHDOWN", "FALLBACK")
+# One line style per motor: healthy motors sit on the same value, so each needs its own style to stay visible.
+MOTOR_LINE_STYLES = ("-", "--", ":", "-.")
 
 
 def _number(value: object) -> float | None:
@@ -281,15 +283,14 @@ def _plot_limits(ax: Any, log: FlightLog) -> None:
     """Each motor's point estimate (solid steps, held to the end of the record) and the limits the service
     planned with: the conservative end of each weak motor's interval (dashed, from each plan on)."""
     end_t = max((r["t_s"] for r in (*log.telemetry, *log.states, *log.reports, *log.plans)), default=0.0)
-    styles = ("-", (0, (6, 3)), (0, (2, 2)), (0, (4, 2, 1, 2)))  # overlapping healthy motors stay visible
     if log.reports:
         rt = [r["t_s"] for r in log.reports] + [end_t]
         n = min(len(r["report"]["motor_limits_estimate"]) for r in log.reports)
         limits = np.array([r["report"]["motor_limits_estimate"][:n] for r in log.reports], dtype=float)
         limits = np.vstack([limits, limits[-1]])
         for i in range(n):
-            ax.step(rt, limits[:, i], where="post", color=f"C{i}", ls=styles[i % len(styles)], lw=2.0,
-                    label=f"motor {i + 1} point estimate")
+            style = MOTOR_LINE_STYLES[i % len(MOTOR_LINE_STYLES)]
+            ax.step(rt, limits[:, i], where="post", color=f"C{i}", ls=style, lw=2.0, label=f"motor {i + 1} point estimate")
     for k, plan in enumerate(log.plans):
         t_next = log.plans[k + 1]["t_s"] if k + 1 < len(log.plans) else end_t
         for i, e in enumerate(plan["plan"]["motor_limits"]):

@@ -53,7 +53,8 @@ def configure_logging(command: str | None, verbose: int) -> None:
         handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
     else:
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    logging.basicConfig(level=level, handlers=[handler])  # a no-op when a host (pytest) installed its own
+    logging.basicConfig(handlers=[handler])  # a no-op when a host (pytest) installed handlers of its own
+    logging.getLogger().setLevel(level)
 
 
 @app.callback()

@@ -3,9 +3,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from companion.cli import app
+from companion.report import FlightLog, read_flight_log
 
 runner = CliRunner()
 
@@ -45,7 +47,74 @@ def test_report_summary_json_and_plot(tmp_path: Path) -> None:
     assert s["setpoints"] == 100
     assert abs(s["setpoint_interval_p99_s"] - 0.02) < 1e-6
     assert s["motor_limits_estimate"] == [1.0, 0.6, 1.0, 1.0]
+    assert s["outcome"] == "landed" and s["reason"] == "landed and disarmed"
     assert (tmp_path / "r.png").stat().st_size > 10_000
+
+
+def test_report_text_states_outcome_and_rounds(tmp_path: Path) -> None:
+    rec = tmp_path / "flight.jsonl"
+    _record(rec)
+    res = runner.invoke(app, ["report", str(rec)])
+    assert res.exit_code == 0, res.output
+    lines = res.stdout.splitlines()
+    assert lines[0] == "outcome: landed (landed and disarmed)"
+    assert "setpoint_interval_p99_s: 0.02 s" in lines  # not 0.020000000000000462
+    assert "touchdown_s: 9.0 s" in lines and "detected_s: 3.1 s" in lines
+
+
+def _log(states: list[tuple[str, str, str]], descent: list[float] | None = None) -> FlightLog:
+    """A flight log with these (old, new, reason) transitions and, optionally, a descent at these speeds."""
+    log = FlightLog(states=[{"t_s": 1.0 + k, "old": o, "new": n, "reason": r} for k, (o, n, r) in enumerate(states)])
+    log.reports.append({"t_s": 1.0, "report": {"motor_limits_estimate": [1.0, 0.6, 1.0, 1.0]}})
+    z_m = 5.0
+    for k, v in enumerate(descent or []):
+        z_m = max(z_m - v * 0.02, 0.0)
+        log.telemetry.append({"t_s": 1.0 + 0.02 * k, "position_ned_m": [3.0, 4.0, -z_m],
+                              "velocity_ned_mps": [0.0, 0.0, v if z_m > 0.0 else 0.0]})
+    return log
+
+
+DETECT = ("MONITOR", "DEGRADED", "motors [2]")
+PLAN = ("DEGRADED", "PLAN", "limits")
+
+
+@pytest.mark.parametrize(
+    ("states", "outcome"),
+    [
+        ([DETECT, PLAN, ("PLAN", "MONITOR", "dry run: would fly a 14.0 s landing")], "dry run"),
+        ([DETECT, PLAN, ("PLAN", "FALLBACK", "planner: no feasible landing plan"), ("FALLBACK", "DONE", "disarmed")],
+         "fallback"),
+        ([DETECT, PLAN, ("PLAN", "ENGAGE", "plan"), ("ENGAGE", "TRACK", "engaged"),
+          ("TRACK", "FALLBACK", "pilot or PX4 switched to POSCTL"), ("FALLBACK", "DONE", "disarmed")], "stood down"),
+        ([DETECT, PLAN, ("PLAN", "ENGAGE", "plan"), ("ENGAGE", "TRACK", "engaged")], "aborted"),
+        ([], "no fault"),
+    ],
+)
+def test_outcome_from_the_state_transitions(states: list[tuple[str, str, str]], outcome: str) -> None:
+    assert _log(states).outcome()[0] == outcome
+
+
+def test_touchdown_speed_crash_and_landing_error() -> None:
+    fallback = [DETECT, PLAN, ("PLAN", "FALLBACK", "planner missed its deadline"), ("FALLBACK", "DONE", "disarmed")]
+    crash = _log(fallback, descent=[3.0] * 150)
+    assert crash.touchdown_speed_mps() == pytest.approx(3.0)
+    assert crash.outcome() == ("crashed", "touchdown at 3.00 m/s after a fallback: planner missed its deadline")
+    soft = _log(fallback, descent=[0.4] * 800)
+    assert soft.touchdown_speed_mps() == pytest.approx(0.4) and soft.outcome()[0] == "fallback"
+    soft.plans.append({"t_s": 2.0, "plan": {"target_m": [0.0, 0.0, 0.0], "motor_limits": [1.0, 0.55, 1.0, 1.0]}})
+    assert soft.landing_error_m() == pytest.approx(5.0)  # stopped at east 4, north 3
+    assert soft.summary()["motor_limits_planned"] == [1.0, 0.55, 1.0, 1.0]
+
+
+def test_read_flight_log_sorts_and_counts(tmp_path: Path) -> None:
+    rec = tmp_path / "r.jsonl"
+    rec.write_text(
+        '{"type": "state", "t_s": 2.0, "old": "DEGRADED", "new": "PLAN", "reason": "b"}\n'
+        '{"type": "state", "t_s": 1.0, "old": "MONITOR", "new": "DEGRADED", "reason": "a"}\n'
+        '{"type": "state", "t_s": 3.0, "old": "PLAN"}\n'
+    )
+    log = read_flight_log(rec)
+    assert [s["reason"] for s in log.states] == ["a", "b"] and log.skipped == 1
 
 
 def test_report_missing_file_exits_2(tmp_path: Path) -> None:
