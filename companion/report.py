@@ -290,7 +290,8 @@ def _plot_limits(ax: Any, log: FlightLog) -> None:
         limits = np.vstack([limits, limits[-1]])
         for i in range(n):
             style = MOTOR_LINE_STYLES[i % len(MOTOR_LINE_STYLES)]
-            ax.step(rt, limits[:, i], where="post", color=f"C{i}", ls=style, lw=2.0, label=f"motor {i + 1} point estimate")
+            ax.step(rt, limits[:, i], where="post", color=f"C{i}", ls=style, lw=2.0,
+                    label=f"motor {i + 1} point estimate")
     for k, plan in enumerate(log.plans):
         t_next = log.plans[k + 1]["t_s"] if k + 1 < len(log.plans) else end_t
         for i, e in enumerate(plan["plan"]["motor_limits"]):
