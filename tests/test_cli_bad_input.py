@@ -81,6 +81,15 @@ def test_binary_profile_in_every_command(garbage: Path) -> None:
         _bad(*args, names="garbage.toml: not a text file")
     code, err = _invoke("profile", "validate", str(garbage))
     assert code == 2 and "garbage.toml: not a text file" in err and "Traceback" not in err
+    _bad("run", "--config", str(garbage), names="garbage.toml: not a text file")
+
+
+def test_demo_numbers_and_choices() -> None:
+    _bad("demo", "--fault-at", "1e9", names="--fault-at 1000000000.0: must be below 90 s")
+    _bad("demo", "--fault-at", "-1", names="--fault-at -1.0")
+    _bad("demo", "--cost", "fastest", names="--cost")
+    _bad("demo", "--law", "half", names="--law 'half'")
+    _bad("run", "--cost", "fastest", names="planner.cost")
 
 
 def test_output_paths_are_checked_before_any_work(tmp_path: Path) -> None:

@@ -23,7 +23,7 @@ from companion.cli.options import (
     parse_law,
     parse_motor_limits,
 )
-from companion.errors import CompanionError
+from companion.errors import CompanionError, InputError
 from companion.profile import load_profile
 
 log = logging.getLogger(__name__)
@@ -87,6 +87,8 @@ def demo(
         if cost not in ("min-time", "min-distance"):
             raise CompanionError(f"--cost must be min-time or min-distance, got {cost!r}")
         check_number(fault_at, "--fault-at", "s")
+        if fault_at >= DemoSpec.timeout_s:
+            raise InputError(f"--fault-at {fault_at}: must be below {DemoSpec.timeout_s:g} s (when the demo stops)")
         check_seed(seed)
         check_plot(plot)
         check_output(json_out, "--json")
