@@ -43,7 +43,8 @@ def _setup(
 def _initial(enc: horizon.Encoding, size: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     x = rng.uniform(enc.lo, enc.hi, size=(size, enc.lo.shape[0]))
-    x[: horizon.SEEDS.shape[0]] = horizon.SEEDS
+    rows = enc.seeds[:size]
+    x[: rows.shape[0]] = rows
     return x
 
 

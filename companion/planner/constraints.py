@@ -53,10 +53,10 @@ class PlanBounds:
         tuning: PlannerTuning,
         margin: float = 1.0,
         rate_margin: float = 1.0,
-        keep_out_extra_m: float = 0.0,
+        speed_margin: float = 1.0,
     ) -> PlanBounds:
-        """The plan's bounds; ``margin`` < 1 tightens them for a search that must leave room for resampling, and
-        ``keep_out_extra_m`` adds to every zone's clearance (a coarse search grid's spacing)."""
+        """The plan's bounds; ``margin``, ``rate_margin`` and ``speed_margin`` < 1 tighten them for a search that
+        must leave room for resampling."""
         lim = vehicle.limits
         vx, vy, vz = request.start_velocity_mps
         # A start faster than a limit (a replan after a gust) cannot be undone instantly: the plan may not
@@ -64,7 +64,7 @@ class PlanBounds:
         # to a zone than its margin (drift, a gust): the plan may not go closer than it starts.
         start = np.asarray(request.start_m, dtype=np.float64)
         need = tuple(
-            min(z.margin_m + keep_out_extra_m, float(clearance_m(z, start))) for z in request.keep_out
+            min(z.margin_m, float(clearance_m(z, start))) for z in request.keep_out
         )
         return cls(
             thrust_min_n=envelope.min_thrust_n / margin,
@@ -72,9 +72,9 @@ class PlanBounds:
             tilt_max_rad=envelope.max_tilt_rad * margin,
             body_rate_max_radps=lim.max_body_rate_radps * rate_margin,
             yaw_rate_max_radps=lim.max_yaw_rate_radps * rate_margin if request.yaw_mode == "held" else None,
-            horizontal_speed_max_mps=max(lim.max_horizontal_speed_mps * margin, math.hypot(vx, vy)),
-            climb_speed_max_mps=max(lim.max_climb_speed_mps * margin, vz),
-            descent_speed_max_mps=max(lim.max_descent_speed_mps * margin, -vz),
+            horizontal_speed_max_mps=max(lim.max_horizontal_speed_mps * speed_margin, math.hypot(vx, vy)),
+            climb_speed_max_mps=max(lim.max_climb_speed_mps * speed_margin, vz),
+            descent_speed_max_mps=max(lim.max_descent_speed_mps * speed_margin, -vz),
             floor_z_m=request.target_m[2],
             target_m=request.target_m,
             position_tolerance_m=tuning.position_tolerance_m,

@@ -47,20 +47,24 @@ FloatArray = npt.NDArray[np.float64]
 
 log = logging.getLogger(__name__)
 
-# genes: accel, brake, cruise, across, descent, down, up, delay, early, stretch, climb; with zones in the way
-# also the lateral detour's offset, centre and span
-_LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0])
-_HI = np.array([1.5, 1.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0])
+# genes: accel, brake, cruise, across, descent, down, up, delay, early, stretch, climb, lift, boost at the start,
+# boost at the end; with zones in the way also the lateral detour's offset, centre and span
+_LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+_HI = np.array([1.5, 1.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0, 1.0, 1.0, 1.0])
 _DETOUR_LO = np.array([-1.0, 0.05, 0.2])
 _DETOUR_HI = np.array([1.0, 0.95, 1.0])
-_STRETCH, _CLIMB, _OFFSET, _CENTRE, _SPAN = 9, 10, 11, 12, 13
-_N_SOLVED = 6  # pulses whose levels the terminal conditions fix
+_STRETCH, _CLIMB, _LIFT, _BOOST_START, _BOOST_END, _OFFSET, _CENTRE, _SPAN = 9, 10, 11, 12, 13, 14, 15, 16
+_N_BOOST = 2  # fixed-level pulses along the tilted thrust axis: speeding up, and braking into the flare
+_MAX_LIFT = 0.5  # upward acceleration per unit of braking at the lift gene's 1 (the flare frees braking thrust)
+_N_SOLVED = 6  # pulses whose levels the terminal conditions fix (then the boosts, then the detour)
 _DETOUR = np.array([1.0, -1.0, -1.0, 1.0])  # the detour's four pulses: out, stop, back, stop (no net motion)
 _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle)
 _BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin) gets the detour genes
 _DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
 _ZONE_GRID_S = 0.2  # with zones, the search grid is at least this fine
-_DESIGN_MARGIN = 0.997  # knots at 1 design a hair inside the bounds: the sampled pulses overshoot the design slightly
+_RAMP_POINTS = (0.02, 0.98)  # fractions of a ramp where the turn rate is checked (it peaks at an end)
+_RAMP_ROOM = 1.05  # horizontal pulses ramp this much slower than the turn-rate bound allows at their knot
+_DESIGN_MARGIN = 0.999  # knots at 1 design a hair inside the bounds: the sampled pulses overshoot the design slightly
 _PENALTY_WEIGHT = 1.0  # in units of the cost scale; soft enough for the GA to walk along the bounds
 _RIDGE = 1e-10  # keeps the level solve defined when two pulses coincide (the result is then penalized)
 
@@ -82,7 +86,13 @@ class Encoding:
     speed_h_mps: float
     speed_down_mps: float
     climb_ratio: float  # climb speed per along-track speed gained at the climb gene's 1
-    ramp_s: float
+    boost_mps2: float  # horizontal acceleration a boost adds at its gene's 1 (thrust beyond level flight at max tilt)
+    boost_slope: float  # its vertical acceleration per horizontal: 1 / tan(max tilt), along the tilted thrust axis
+    climb_budget_mps: float  # how much climb speed a starting boost may build up
+    stop_budget_mps: float  # how much descent speed a final boost may take off
+    ramp_s: float  # shortest ramp (vertical pulses, the detour)
+    gravity_mps2: float
+    turn_rate_radps: float  # the search's bound on the thrust axis' turn rate
     lo: FloatArray
     hi: FloatArray
     detour_max_m: float  # lateral offset at the offset gene's +-1; 0: no detour genes
@@ -106,7 +116,8 @@ def search_bounds(problem: Problem) -> PlanBounds:
     """The real bounds tightened for the coarse search."""
     cfg = problem.tuning.horizon
     return PlanBounds.for_problem(
-        problem.vehicle, problem.envelope, problem.request, problem.tuning, cfg.search_margin, cfg.rate_margin
+        problem.vehicle, problem.envelope, problem.request, problem.tuning, cfg.search_margin, cfg.rate_margin,
+        cfg.speed_margin,
     )
 
 
@@ -130,6 +141,38 @@ def _detour_room(problem: Problem, frame: FloatArray) -> tuple[float, list[tuple
     return _DETOUR_ROOM * widest, seeds
 
 
+def _seeds(
+    bounds: PlanBounds, weight_n: float, g: float, accel_h: float, climb_ratio: float, touchdown_mps: float
+) -> list[list[float]]:
+    """Initial members: the bang-coast-bang at full thrust and tilt, and the all-out corners.
+
+    At the tilt limit a thrust vector with vertical acceleration ``k a`` per horizontal ``a`` gives
+    ``a = g tan(tilt) / (1 - k tan(tilt))``; all of the usable thrust is spent when
+    ``k = (1 - W / (T cos(tilt))) / tan(tilt)``. That coupling is the climb gene while speeding up (up to the
+    climb limit at cruise speed) and the lift gene while braking (up to what stops the descent at touchdown
+    speed); the knots follow, then a few less aggressive copies.
+    """
+    tan_tilt = math.tan(bounds.tilt_max_rad)
+    k_full = max(0.0, (1.0 - weight_n / (bounds.thrust_max_n * math.cos(bounds.tilt_max_rad))) / tan_tilt)
+    stop_descent = (bounds.descent_speed_max_mps - touchdown_mps) / max(bounds.horizontal_speed_max_mps, 1e-6)
+    k_climb, k_lift = min(k_full, climb_ratio), min(k_full, _MAX_LIFT, max(stop_descent, 0.0))
+    accel = min(_HI[0], g * tan_tilt / (1.0 - k_climb * tan_tilt) / accel_h)
+    brake = min(_HI[1], g * tan_tilt / (1.0 - k_lift * tan_tilt) / accel_h)
+    climb = k_climb / max(climb_ratio, 1e-9)
+    lift = k_lift / _MAX_LIFT
+    # with little thrust beyond level flight the vertical pulses must be gentle, or they overload it when tilted
+    analytic = [
+        [accel * f, brake * f, 1.0, 1.0, 1.0, down, up, 0.5, 0.0, 0.0, climb * f, lift * f, 0.0, 0.0]
+        for f in (1.0, 0.95, 0.9)
+        for down, up in ((1.0, 1.0), (0.9, 0.5), (0.8, 0.25))
+    ]
+    boosted = [[*([1.0] * 7), delay, 0.0, 0.0, 0.0, 0.0, f, f] for f in (1.0, 0.9) for delay in (0.5, 0.25)]
+    corners = [
+        [*([1.0] * 7), delay, early, 0.0, 0.0, 0.0, 0.0, 0.0] for delay in (0.5, 0.0, 1.0) for early in (0.0, 1.0)
+    ]
+    return analytic + boosted + corners
+
+
 def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     frame = _path_frame(problem)
     d = problem.target - problem.p0
@@ -139,12 +182,9 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     tilt = min(bounds.tilt_max_rad, math.acos(min(1.0, weight / bounds.thrust_max_n)))
     drag_h = float(decay_rates(problem.vehicle)[0]) * bounds.horizontal_speed_max_mps  # held at full speed
     room, detours = _detour_room(problem, frame)
-    corners = [
-        [*([1.0] * 7), delay, early, 0.0, climb]
-        for climb in (1.0, 0.0)
-        for delay in (0.5, 0.0, 1.0)
-        for early in (0.0, 1.0)
-    ]
+    accel_h = max(g * math.tan(tilt) - drag_h, 0.2)
+    climb_ratio = bounds.climb_speed_max_mps / max(bounds.horizontal_speed_max_mps, 1e-6)
+    corners = _seeds(bounds, weight, g, accel_h, climb_ratio, float(-problem.touchdown_velocity_mps[2]))
     lo, hi = _LO, _HI
     if room > 0.0:
         lo, hi = np.concatenate([_LO, _DETOUR_LO]), np.concatenate([_HI, _DETOUR_HI])
@@ -157,13 +197,19 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         descent_m=-float(d[2]),
         descent_v0_mps=-float(v0[2]),
         touchdown_mps=float(-problem.touchdown_velocity_mps[2]),
-        accel_h_mps2=max(g * math.tan(tilt) - drag_h, 0.2),
+        accel_h_mps2=accel_h,
         accel_down_mps2=max(min(_MAX_DOWN_G * g, g - bounds.thrust_min_n / m), 0.2),
         accel_up_mps2=max((bounds.thrust_max_n - weight) / m, 0.2),
         speed_h_mps=_DESIGN_MARGIN * bounds.horizontal_speed_max_mps,
         speed_down_mps=_DESIGN_MARGIN * bounds.descent_speed_max_mps,
-        climb_ratio=bounds.climb_speed_max_mps / max(bounds.horizontal_speed_max_mps, 1e-6),
+        climb_ratio=climb_ratio,
+        boost_mps2=max(bounds.thrust_max_n - weight / math.cos(tilt), 0.0) * math.sin(tilt) / m,
+        boost_slope=1.0 / math.tan(max(tilt, 1e-3)),
+        climb_budget_mps=max(bounds.climb_speed_max_mps - float(v0[2]), 0.0),
+        stop_budget_mps=max(bounds.descent_speed_max_mps - float(-problem.touchdown_velocity_mps[2]), 0.0),
         ramp_s=problem.tuning.horizon.ramp_s,
+        gravity_mps2=g,
+        turn_rate_radps=bounds.body_rate_max_radps,
         lo=lo,
         hi=hi,
         detour_max_m=room,
@@ -172,18 +218,37 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
 
 
 def _leg(
-    dist: FloatArray, v_start: float, v_cruise: FloatArray, v_end: float, a1: FloatArray, a2: FloatArray, ramp: float
+    dist: FloatArray,
+    v_start: float | FloatArray,
+    v_cruise: FloatArray,
+    v_end: float | FloatArray,
+    a1: FloatArray,
+    a2: FloatArray,
+    ramp1: FloatArray,
+    ramp2: FloatArray,
+    boost1: tuple[FloatArray, FloatArray] | None = None,
+    boost2: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Pulse widths and duration of a speed-up / cruise / slow-down leg (a symmetric pulse averages its speeds)."""
-    w1 = np.abs(v_cruise - v_start) / a1 + ramp
-    w2 = np.abs(v_cruise - v_end) / a2 + ramp
-    coast = np.maximum(dist - 0.5 * (v_start + v_cruise) * w1 - 0.5 * (v_cruise + v_end) * w2, 0.0) / v_cruise
+    """Pulse widths and duration of a speed-up / cruise / slow-down leg (a symmetric pulse averages its speeds).
+
+    ``boost1``, ``boost2``: speed change and width of a boost at the very start / end of the leg. It shortens the
+    pulse by its speed change, and covers ``dv (w - w_boost) / 2`` more distance than a symmetric pulse would
+    (the speed changes early while speeding up, late while braking).
+    """
+    w1, w2 = np.abs(v_cruise - v_start) / a1 + ramp1, np.abs(v_cruise - v_end) / a2 + ramp2
+    extra: FloatArray | float = 0.0
+    if boost1 is not None and boost2 is not None:
+        (dv1, wb1), (dv2, wb2) = boost1, boost2
+        w1 = np.maximum(w1 - dv1 / a1, ramp1)
+        w2 = np.maximum(w2 - dv2 / a2, ramp2)
+        extra = 0.5 * (dv1 * np.maximum(w1 - wb1, 0.0) + dv2 * np.maximum(w2 - wb2, 0.0))
+    coast = np.maximum(dist - 0.5 * (v_start + v_cruise) * w1 - 0.5 * (v_cruise + v_end) * w2 - extra, 0.0) / v_cruise
     return w1, w2, w1 + coast + w2
 
 
 @dataclass(frozen=True, eq=False)
 class Pulses:
-    """Six trapezoids (P, 6, 1): rise from ``start`` over ``ramp``, fall from ``fall`` over ``ramp``."""
+    """K trapezoids (P, K, 1): rise from ``start`` over ``ramp``, fall from ``fall`` over ``ramp``."""
 
     t_f: FloatArray  # (P,)
     start: FloatArray
@@ -194,9 +259,12 @@ class Pulses:
         """(P, 24) every kink of the piecewise-linear force."""
         return np.concatenate([self.start, self.start + self.ramp, self.fall, self.fall + self.ramp], axis=1)[..., 0]
 
-    def ramp_middles(self) -> FloatArray:
-        """(P, 12) where the force turns, i.e. where the attitude moves."""
-        return np.concatenate([self.start, self.fall], axis=1)[..., 0] + 0.5 * np.tile(self.ramp[..., 0], 2)
+    def ramp_points(self) -> FloatArray:
+        """(P, 6 K) where the force turns, i.e. where the attitude moves: both ends and the middle of each ramp
+        (the thrust axis turns fastest at one of them)."""
+        begin = np.concatenate([self.start, self.fall], axis=1)[..., 0]
+        ramp = np.tile(self.ramp[..., 0], 2)
+        return np.concatenate([begin + f * ramp for f in _RAMP_POINTS], axis=1)
 
     def value(self, t: FloatArray) -> FloatArray:
         """Shape (P, 6, E) at times t (P, 1, E); the integrals and slope below likewise."""
@@ -224,67 +292,89 @@ class Pulses:
 
 
 def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pulses:
-    """The pulses of each individual (P, G): six with solved levels, then the detour's four if any.
+    """The pulses of each individual (P, G): six with solved levels, the two boosts, then the detour's four if any.
 
     ``t_final`` overrides the final time (the fine resample).
     """
     g = genes.T
-    ramp = enc.ramp_s
+    ramp = np.full(genes.shape[0], enc.ramp_s)
     cruise = g[2] * enc.speed_h_mps
+    a1, a2, a_c = g[0] * enc.accel_h_mps2, g[1] * enc.accel_h_mps2, g[3] * enc.accel_h_mps2
+    # horizontal pulses tilt the thrust axis: they ramp slowly enough for the turn-rate bound (small-angle rate)
+    # Boosts: thrust beyond level flight along the tilted axis, first while speeding up (until the climb speed is
+    # spent) and last while braking (until the descent is stopped); they give the along-track speed changes a
+    # head start, so the pulses of the leg are that much shorter.
+    b1, b2 = g[_BOOST_START] * enc.boost_mps2, g[_BOOST_END] * enc.boost_mps2
+    r1, r2, r_c = (
+        np.maximum(ramp, _RAMP_ROOM * a / (enc.gravity_mps2 * enc.turn_rate_radps)) for a in (a1 + b1, a2 + b2, a_c)
+    )
+    dv_b1 = np.minimum(enc.climb_budget_mps / enc.boost_slope, b1 * np.abs(cruise - enc.along_v0_mps) / a1)
+    dv_b2 = np.minimum(enc.stop_budget_mps / enc.boost_slope, b2 * cruise / a2)
+    wb1 = r1 + dv_b1 / np.maximum(b1, 1e-9)
+    wb2 = r2 + dv_b2 / np.maximum(b2, 1e-9)
     w1, w2, t_h = _leg(
-        np.asarray(enc.along_m), enc.along_v0_mps, cruise, 0.0, g[0] * enc.accel_h_mps2, g[1] * enc.accel_h_mps2, ramp
+        np.asarray(enc.along_m), enc.along_v0_mps, cruise, 0.0, a1, a2, r1, r2, (dv_b1, wb1), (dv_b2, wb2)
     )
     # climbing while speeding up (the tilt bound then allows more thrust): the descent starts that much higher
-    climb = g[_CLIMB] * enc.climb_ratio * np.maximum(cruise - enc.along_v0_mps, 0.0)
+    climb = g[_CLIMB] * enc.climb_ratio * np.maximum(cruise - enc.along_v0_mps, 0.0) + enc.boost_slope * dv_b1
+    # and braking with an upward push: the flare has that much less to do
+    lift = g[_LIFT] * _MAX_LIFT * cruise + enc.boost_slope * dv_b2
     w1z, w2z, t_v = _leg(
         enc.descent_m + 0.5 * climb * w1,
         enc.descent_v0_mps - climb,
         g[4] * enc.speed_down_mps,
-        enc.touchdown_mps,
+        enc.touchdown_mps + lift,
         g[5] * enc.accel_down_mps2,
         g[6] * enc.accel_up_mps2,
+        ramp,
         ramp,
     )
     # the horizontal leg may end early, inside the flare, so that braking and flaring do not share the thrust
     early = g[8] * w2z
     t_f = np.maximum(t_h + early, t_v) * (1.0 + g[_STRETCH]) if t_final is None else np.full(genes.shape[0], t_final)
-    w_c = np.abs(enc.across_v0_mps) / (g[3] * enc.accel_h_mps2) + 2.0 * ramp
+    w_c = np.abs(enc.across_v0_mps) / a_c + 2.0 * r_c
     delay = g[7] * np.maximum(t_f - t_v, 0.0)
     zero = np.zeros_like(t_f)
-    starts = [zero, t_f - early - w2, zero, t_f - w_c, delay, t_f - w2z]
-    ends = [w1, t_f - early, w_c, t_f, delay + w1z, t_f]
+    starts = [zero, t_f - early - w2, zero, t_f - w_c, delay, t_f - w2z, zero, t_f - early - np.minimum(wb2, w2)]
+    ends = [w1, t_f - early, w_c, t_f, delay + w1z, t_f, np.minimum(wb1, w1), t_f - early]
     if enc.detour:
         centre = g[_CENTRE] * t_f
         quarter = 0.5 * g[_SPAN] * np.minimum(centre, t_f - centre)
         for k in range(_DETOUR.shape[0]):
             starts.append(centre + (k - 2) * quarter)
             ends.append(centre + (k - 1) * quarter)
+    ramps = [r1, r2, r_c, r_c, ramp, ramp, r1, r2] + [ramp] * (len(starts) - _N_SOLVED - _N_BOOST)
     start = np.clip(np.stack(starts, axis=-1), 0.0, t_f[:, None])[..., None]
     end = np.clip(np.stack(ends, axis=-1), 0.0, t_f[:, None])[..., None]
     width = np.maximum(end - start, 2e-6)
-    r = np.minimum(ramp, 0.5 * width)
+    r = np.minimum(np.stack(ramps, axis=-1)[..., None], 0.5 * width)
     return Pulses(t_f=t_f, start=start, fall=start + width - r, ramp=r)
 
 
 def directions(enc: Encoding, genes: FloatArray) -> FloatArray:
-    """(P, K, 3) world direction of each pulse; the speed-up pulse climbs by the climb gene."""
+    """(P, K, 3) world direction of each pulse; the speed-up pulse climbs by the climb gene, the braking pulse
+    (a negative level) pushes up by the lift gene."""
     dirs = np.repeat(enc.directions[None], genes.shape[0], axis=0)
     dirs[:, 0, 2] = genes[:, _CLIMB] * enc.climb_ratio
+    dirs[:, 1, 2] = -genes[:, _LIFT] * _MAX_LIFT
+    boosts = np.array([[1.0, 1.0, enc.boost_slope], [-1.0, -1.0, enc.boost_slope]]) * enc.directions[[0, 0]]
+    boosts[:, 2] = enc.boost_slope
+    dirs = np.concatenate([dirs, np.broadcast_to(boosts, (genes.shape[0], _N_BOOST, 3))], axis=1)
     if enc.detour:
         dirs = np.concatenate([dirs, np.broadcast_to(enc.directions[2], (genes.shape[0], _DETOUR.shape[0], 3))], axis=1)
     return dirs
 
 
 def fixed_levels(enc: Encoding, genes: FloatArray, p: Pulses) -> FloatArray:
-    """(P, B) levels of the pulses that are not solved: the detour, scaled so that it peaks at its offset."""
+    """(P, B) levels of the pulses that are not solved: the boosts, and the detour scaled to peak at its offset."""
+    boosts = genes[:, [_BOOST_START, _BOOST_END]] * enc.boost_mps2
     if not enc.detour:
-        return np.zeros((genes.shape[0], 0))
-    detour = slice(_N_SOLVED, None)
-    centre = p.start[:, _N_SOLVED + 2]  # (P, 1): where the detour turns back
-    peak = np.sum(_DETOUR * p.double_integral(centre[:, None, :])[:, detour, 0], axis=-1)  # per unit level
+        return boosts
+    first = _N_SOLVED + _N_BOOST
+    centre = p.start[:, first + 2]  # (P, 1): where the detour turns back
+    peak = np.sum(_DETOUR * p.double_integral(centre[:, None, :])[:, first:, 0], axis=-1)  # per unit level
     level = genes[:, _OFFSET] * enc.detour_max_m / np.maximum(peak, 1e-6)
-    levels: FloatArray = level[:, None] * _DETOUR
-    return levels
+    return np.concatenate([boosts, level[:, None] * _DETOUR], axis=1)
 
 
 def _solve_levels(m: FloatArray, rhs: FloatArray, fixed: FloatArray) -> FloatArray:
@@ -354,7 +444,7 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flig
     # linear, so its magnitude and tilt peak at corners), mid-ramp (where the thrust axis turns) and the
     # midpoint of the plan's last sample (the touchdown attitude, last so that the terminal check sees it).
     grid = t_f * np.linspace(0.0, 1.0, n_grid + 1)  # (P, 1, N + 1)
-    mids = p.ramp_middles()[:, None, :]
+    mids = p.ramp_points()[:, None, :]
     t_all = np.concatenate([grid, mids, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
     value, integral = p.value(t_all), p.integral(t_all)
     force = _to_force(problem, _specific_force(problem, dirs, levels, value, integral))
