@@ -274,7 +274,8 @@ def resolve_profile(name_or_path: str | Path) -> Path:
         return p
     if str(name_or_path) in BUNDLED_PROFILES:
         return bundled_profile_path(str(name_or_path))
-    raise ConfigError(str(p), [f"no such profile file (and not a bundled profile: {', '.join(BUNDLED_PROFILES)})"])
+    bundled = ", ".join(BUNDLED_PROFILES)
+    raise ConfigError(str(p), [f"cannot read: no such profile file (and not a bundled profile: {bundled})"])
 
 
 def bundled_profile_path(name: str) -> Path:

@@ -238,7 +238,7 @@ def test_bundled_profile_names_work_from_any_directory(tmp_path: Path, monkeypat
     assert "profile: S500 (s500)" in res.stdout
     res = runner.invoke(app, ["detect", str(rec), "--profile", "x500"])
     assert "profile: X500 (x500)" in res.stdout
-    _bad("detect", str(rec), "--profile", "s501", names="s501: no such profile file (and not a bundled profile")
+    _bad("detect", str(rec), "--profile", "s501", names="s501: cannot read: no such profile file (and not a bundled")
 
 
 def test_help_shows_flags_as_flags_and_units() -> None:
@@ -257,7 +257,7 @@ def test_ctrl_c_exits_130_without_a_traceback(tmp_path: Path) -> None:
     rec = tmp_path / "long.jsonl"
     rec.write_text(_actuator_lines([0.004 * k for k in range(150_000)]))  # a ~10 s replay
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    for delay_s in (0.05, 2.5):  # while importing the commands, and in the middle of the replay
+    for delay_s in (0.4, 2.5):  # while importing the commands (about 1 s), and in the middle of the replay
         proc = subprocess.Popen(
             [sys.executable, "-m", "companion", "detect", str(rec)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             text=True, env=env,

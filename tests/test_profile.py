@@ -78,7 +78,7 @@ def test_wrong_motor_count() -> None:
 def test_bad_toml_and_missing_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"not valid TOML"):
         parse_profile("mass_kg = = 1", "x.toml")
-    with pytest.raises(ConfigError, match=r"nope\.toml: no such profile file \(and not a bundled profile"):
+    with pytest.raises(ConfigError, match=r"nope\.toml: cannot read: no such profile file \(and not a bundled profile"):
         load_profile(tmp_path / "nope.toml")
     (tmp_path / "dir.toml").mkdir()
     with pytest.raises(ConfigError, match=r"dir\.toml: cannot read"):
