@@ -71,15 +71,30 @@ class FlightRecord:
 
     def _run(self, f: TextIO) -> None:
         writing = True
-        with f:
+        try:
             while (item := self._queue.get()) is not _STOP:
                 if not writing:  # keep draining so writers and close() never block
                     self.dropped += 1
                     continue
                 try:
-                    f.write(json.dumps(json_safe(item), separators=(",", ":")) + "\n")
+                    line = json.dumps(json_safe(item), separators=(",", ":"))
+                except (TypeError, ValueError) as e:  # a value JSON cannot hold: lose the line, not the record
+                    log.warning("flight record: line dropped (%s)", e)
+                    self.dropped += 1
+                    continue
+                try:
+                    f.write(line + "\n")
                     if self._queue.empty():
                         f.flush()
                 except OSError as e:  # disk full, device gone: the flight goes on without its record
-                    log.error("flight record %s: write failed (%s); recording stops", self._path, e.strerror or e)
+                    self._write_failed(e)
                     writing = False
+        finally:
+            try:
+                f.close()
+            except OSError as e:
+                if writing:
+                    self._write_failed(e)
+
+    def _write_failed(self, err: OSError) -> None:
+        log.error("flight record %s: write failed (%s); recording stops", self._path, err.strerror or err)

@@ -1,0 +1,52 @@
+"""The flight record: a path that cannot be written fails at entry, naming its field; a failing disk never
+stops the flight."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import pytest
+
+from companion.errors import InputError
+from companion.service.record import FlightRecord
+
+
+def test_lines_are_written_and_folders_created(tmp_path: Path) -> None:
+    path = tmp_path / "new" / "flight.jsonl"
+    with FlightRecord(path) as record:
+        record.write("event", 1.23456789, what="start")
+        record.write("setpoint", 2.0, thrust=float("nan"))
+    lines = [json.loads(ln) for ln in path.read_text().splitlines()]
+    assert lines == [{"type": "event", "t_s": 1.234568, "what": "start"},
+                     {"type": "setpoint", "t_s": 2.0, "thrust": None}]
+
+
+def test_unwritable_paths_fail_at_entry_naming_the_field(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match=r"^--record .*: is a directory"), FlightRecord(tmp_path, field="--record"):
+        pass
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with (
+        pytest.raises(InputError, match=r"^record.path .*file/flight.jsonl: .*file is not a directory"),
+        FlightRecord(blocker / "flight.jsonl"),
+    ):
+        pass
+
+
+def test_a_value_json_cannot_hold_loses_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "flight.jsonl"
+    with FlightRecord(path) as record:
+        record.write("event", 1.0, what=object())
+        record.write("event", 2.0, what="after")
+    assert record.dropped == 1
+    assert [json.loads(ln)["what"] for ln in path.read_text().splitlines()] == ["after"]
+
+
+def test_a_full_disk_drops_records_without_raising(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.ERROR), FlightRecord("/dev/full") as record:
+        for k in range(2000):  # far more than a write buffer holds
+            record.write("telemetry", 0.02 * k, position_ned_m=[0.0, 0.0, -5.0])
+    assert record.dropped > 0
+    assert any("write failed" in r.getMessage() for r in caplog.records)
