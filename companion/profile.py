@@ -136,6 +136,13 @@ class ProfileModel(_Strict):
         spins = [m.spin for m in self.motors]
         if spins.count("ccw") != 2:
             raise ValueError(f"motors: a quadrotor needs two ccw and two cw motors, got {spins}")
+        max_thrust_n = len(self.motors) * self.rotor.thrust_coeff_n_per_rpm2 * self.rotor.max_rpm**2
+        weight_n = self.vehicle.mass_kg * self.vehicle.gravity_mps2
+        if not max_thrust_n > weight_n:
+            raise ValueError(
+                f"rotor: all motors at max_rpm give {max_thrust_n:.3g} N, not more than the weight {weight_n:.3g} N "
+                "(vehicle.mass_kg): this vehicle cannot fly even healthy"
+            )
         arm_m = max(math.hypot(m.x_m, m.y_m) for m in self.motors)
         for j, b in enumerate(self.motors, start=1):
             for i, a in enumerate(self.motors[: j - 1], start=1):

@@ -110,6 +110,11 @@ def _motor(text: str, n: int, x_m: float, y_m: float, spin: str | None = None) -
     return "[[motors]]".join([head, *motors])
 
 
+def test_a_vehicle_too_heavy_to_fly_is_rejected() -> None:
+    with pytest.raises(ConfigError, match=r"heavy.toml: rotor: all motors at max_rpm give 32 N, not more than the"):
+        parse_profile(_broken("mass_kg = 1.7 ", "mass_kg = 3.5 "), "heavy.toml")
+
+
 def test_coincident_rotors_are_rejected() -> None:
     text = _motor(S500_TEXT, 2, 0.171827, 0.171827)  # motor 2 on top of motor 1
     with pytest.raises(ConfigError, match=r"motors\[2\] is at the position of motors\[1\]"):
