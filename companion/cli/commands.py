@@ -61,7 +61,11 @@ def configure_logging(command: str | None, verbose: int) -> None:
 def _root(
     ctx: typer.Context,
     verbose: Annotated[
-        int, typer.Option("--verbose", "-v", count=True, help="More log output (-v info, -vv debug).")
+        int,
+        typer.Option(
+            "--verbose", "-v", count=True, metavar="",
+            help="One log level more per -v (run and sim show INFO by default, the others WARNING).",
+        ),
     ] = 0,
 ) -> None:
     configure_logging(ctx.invoked_subcommand, verbose)
