@@ -85,7 +85,7 @@ def demo(
         vehicle = load_profile(profile)
         limits = parse_motor_limits(motor_limit or ["2:0.6"])
         if cost not in ("min-time", "min-distance"):
-            raise CompanionError(f"--cost must be min-time or min-distance, got {cost!r}")
+            raise InputError(f"--cost must be min-time or min-distance, got {cost!r}")
         check_number(fault_at, "--fault-at", "s")
         if fault_at >= DemoSpec.timeout_s:
             raise InputError(f"--fault-at {fault_at}: must be below {DemoSpec.timeout_s:g} s (when the demo stops)")

@@ -2,12 +2,13 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
 
 from companion.cli import app
-from companion.report import FlightLog, read_flight_log
+from companion.report import FlightLog, plot_flight_log, read_flight_log
 
 runner = CliRunner()
 
@@ -121,3 +122,27 @@ def test_report_missing_file_exits_2(tmp_path: Path) -> None:
     res = runner.invoke(app, ["report", str(tmp_path / "none.jsonl")])
     assert res.exit_code == 2
     assert "cannot read" in res.output
+
+
+def test_plot_has_a_title_and_labels_which_limits_it_shows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import matplotlib.pyplot as plt
+
+    caught: list[Any] = []
+    close = plt.close
+    monkeypatch.setattr(plt, "close", lambda fig: (caught.append(fig), close(fig)))
+    rec = tmp_path / "flight.jsonl"
+    _record(rec)
+    log = read_flight_log(rec)
+    log.plans.append({"t_s": 3.3, "plan": {"target_m": [0.0, 0.0, 0.0], "motor_limits": [1.0, 0.55, 1.0, 1.0],
+                                          "planning_time_s": 0.1, "trajectory": {"t_s": [0.0], "x_m": [0.0],
+                                                                                  "y_m": [0.0], "z_m": [5.0]}}})
+    plot_flight_log(log, tmp_path / "r.png")
+    fig = caught[0]
+    assert fig._suptitle.get_text() == (
+        "companion flight record flight.jsonl: landed: landed and disarmed (touchdown 1.00 m/s)"
+    )
+    limits = next(a for a in fig.axes if a.get_title() == "estimated motor limits")
+    labels = [str(ln.get_label()) for ln in limits.get_lines()]
+    assert "motor 2 point estimate" in labels and "motor 2 planned with (conservative end)" in labels
+    planned = limits.get_lines()[labels.index("motor 2 planned with (conservative end)")]
+    assert list(planned.get_ydata()) == [0.55, 0.55]
