@@ -5,6 +5,9 @@ multiple shooting with the exact zero-order-hold step) and the same hard constra
 check: thrust in [u_min, u_max] of the envelope, tilt, thrust-axis turn rate <= body-rate limit, horizontal /
 climb / descent speeds, z >= ground, and at touchdown: within the position tolerance, speed <= the profile's
 touchdown speed, tilt <= the touchdown tilt. Free final time; minimum time.
+
+Keep-out cylinders (the only zone shape here) are kept at their radius plus margin on every node, whatever the
+height (a zone taller than the flight); the initial guess then passes beside them.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from companion.envelope import compute_envelope
 from companion.planner.constraints import PlanBounds
 from companion.planner.request import PlannerTuning, PlanRequest
 from companion.planner.zoh import decay_rates
+from companion.planner.zones import CylinderZone
 from companion.profile import Vehicle
 
 
@@ -75,17 +79,34 @@ def solve_min_time(
         opti.subject_to(v[0, k] ** 2 + v[1, k] ** 2 <= b.horizontal_speed_max_mps**2)
         opti.subject_to(opti.bounded(-b.descent_speed_max_mps, v[2, k], b.climb_speed_max_mps))
         opti.subject_to(p[2, k] >= b.floor_z_m)
+    for zone in request.keep_out:
+        if not isinstance(zone, CylinderZone):
+            raise ValueError(f"the optimum handles keep-out cylinders only, not {zone.name!r}")
+        cx, cy = zone.center_m
+        for k in range(n + 1):
+            opti.subject_to((p[0, k] - cx) ** 2 + (p[1, k] - cy) ** 2 >= (zone.radius_m + zone.margin_m) ** 2)
     opti.subject_to(ca.sumsqr(p[:, n] - target) <= b.position_tolerance_m**2)
     opti.subject_to(ca.sumsqr(v[:, n]) <= b.touchdown_speed_max_mps**2)
     last = f[:, n - 1]
     opti.subject_to(last[2] >= math.cos(b.touchdown_tilt_max_rad) * ca.sqrt(ca.sumsqr(last) + 1e-9))
     opti.subject_to(opti.bounded(0.2 * guess_time_s, t_f, 5.0 * guess_time_s))
     opti.minimize(t_f)
-    # initial guess: straight line at constant speed, hover thrust
+    # initial guess: straight line at constant speed (beside the zones), hover thrust
     s = np.linspace(0.0, 1.0, n + 1)
+    line = np.outer(p0, 1 - s) + np.outer(target, s)
+    for zone in request.keep_out:
+        assert isinstance(zone, CylinderZone)
+        rel = line[:2].T - np.asarray(zone.center_m)  # (N + 1, 2) from the zone's centre
+        along = (target - p0)[:2] / max(float(np.linalg.norm((target - p0)[:2])), 1e-9)
+        side = np.array([-along[1], along[0]])
+        room = zone.radius_m + zone.margin_m + 5.0
+        offset, ahead = rel @ side, rel @ along
+        taper = np.clip(1.0 - np.abs(ahead) / (2.0 * room), 0.0, 1.0)
+        push = taper * np.maximum(room - np.abs(offset), 0.0) * np.where(offset >= 0.0, 1.0, -1.0)
+        line[:2] += np.outer(side, push)
     opti.set_initial(t_f, guess_time_s)
-    opti.set_initial(p, np.outer(p0, 1 - s) + np.outer(target, s))
-    opti.set_initial(v, np.tile(((target - p0) / guess_time_s)[:, None], (1, n + 1)))
+    opti.set_initial(p, line)
+    opti.set_initial(v, np.gradient(line, axis=1) * n / guess_time_s)
     opti.set_initial(f, np.tile(np.array([0.0, 0.0, m * g])[:, None], (1, n)))
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 3000, "tol": 1e-8})
     try:

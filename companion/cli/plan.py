@@ -33,6 +33,7 @@ from companion.planner import (
     plot_plan,
     write_csv,
 )
+from companion.planner.memory import keep_freed_memory
 from companion.planner.request import MAX_COORDINATE_M, MAX_SPEED_MPS, check_vector
 from companion.planner.zones import DEFAULT_MARGIN_M, CylinderZone, KeepOutZone, zones_from_geojson
 from companion.profile import load_profile
@@ -211,6 +212,7 @@ def plan(
             keep_out=zones,
         )
         request.validate()
+        keep_freed_memory()
         with _progress_bar(sys.stderr.isatty()) as progress:
             result = plan_landing(vehicle, request, progress=progress)
         if json_out == "-":

@@ -260,35 +260,36 @@ class Pulses:
         return np.concatenate([self.start, self.start + self.ramp, self.fall, self.fall + self.ramp], axis=1)[..., 0]
 
     def ramp_points(self) -> FloatArray:
-        """(P, 6 K) where the force turns, i.e. where the attitude moves: both ends and the middle of each ramp
-        (the thrust axis turns fastest at one of them)."""
+        """(P, 4 K) where the force turns, i.e. where the attitude moves: both ends of each ramp (the thrust axis
+        turns fastest at one of them)."""
         begin = np.concatenate([self.start, self.fall], axis=1)[..., 0]
         ramp = np.tile(self.ramp[..., 0], 2)
         return np.concatenate([begin + f * ramp for f in _RAMP_POINTS], axis=1)
 
-    def value(self, t: FloatArray) -> FloatArray:
-        """Shape (P, 6, E) at times t (P, 1, E); the integrals and slope below likewise."""
-        return np.clip((t - self.start) / self.ramp, 0.0, 1.0) - np.clip((t - self.fall) / self.ramp, 0.0, 1.0)
+    def evaluate(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Value, integral, double integral and slope (P, K, E) of every pulse at times t (P, 1, E), in one pass.
 
-    def integral(self, t: FloatArray) -> FloatArray:
-        return self._rise_integral(t - self.start) - self._rise_integral(t - self.fall)
+        A trapezoid is a unit ramp rising at ``start`` minus one rising at ``fall``; with ``a = max(x, 0)`` and
+        ``b = max(x - ramp, 0)`` (x the time since the ramp starts) a ramp is ``(a - b) / ramp``, its integral
+        ``(a^2 - b^2) / (2 ramp)`` and its double integral ``(a^3 - b^3) / (6 ramp)``.
+        """
+        k = self.start.shape[1]
+        edges = np.concatenate([self.start, self.fall], axis=1)  # (P, 2K, 1)
+        ramp = np.concatenate([self.ramp, self.ramp], axis=1)
+        a = np.maximum(t - edges, 0.0)
+        b = np.maximum(a - ramp, 0.0)
+        a2, b2 = a * a, b * b
+        ramps = (
+            (a - b) / ramp,
+            (a2 - b2) / (2.0 * ramp),
+            (a2 * a - b2 * b) / (6.0 * ramp),
+            ((a > 0.0) & (b <= 0.0)) / ramp,
+        )
+        v, i, d, sl = (r[:, :k] - r[:, k:] for r in ramps)
+        return v, i, d, sl
 
     def double_integral(self, t: FloatArray) -> FloatArray:
-        return self._rise_double_integral(t - self.start) - self._rise_double_integral(t - self.fall)
-
-    def slope(self, t: FloatArray) -> FloatArray:
-        rising = (t > self.start) & (t < self.start + self.ramp)
-        falling = (t > self.fall) & (t < self.fall + self.ramp)
-        return (rising.astype(np.float64) - falling.astype(np.float64)) / self.ramp
-
-    def _rise_integral(self, x: FloatArray) -> FloatArray:
-        x = np.maximum(x, 0.0)
-        return np.where(x < self.ramp, 0.5 * x * x / self.ramp, x - 0.5 * self.ramp)
-
-    def _rise_double_integral(self, x: FloatArray) -> FloatArray:
-        x = np.maximum(x, 0.0)
-        r = self.ramp
-        return np.where(x < r, x * x * x / (6.0 * r), r * r / 6.0 + 0.5 * x * (x - r))
+        return self.evaluate(t)[2]
 
 
 def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pulses:
@@ -427,8 +428,16 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flig
     p = pulses(enc, genes)
     dirs = directions(enc, genes)
     t_f = p.t_f[:, None, None]
-    area = p.integral(t_f)  # (P, K, 1)
-    moment = p.double_integral(t_f)
+    # One evaluation at every time that matters: the grid (states; its last point is t_f), every corner (the force
+    # is piecewise linear, so its magnitude and tilt peak at corners), both ends of every ramp (where the thrust
+    # axis turns) and the midpoint of the plan's last sample (the touchdown attitude, last so that the terminal
+    # check sees it).
+    grid = t_f * np.linspace(0.0, 1.0, n_grid + 1)  # (P, 1, N + 1)
+    turns = p.ramp_points()[:, None, :]
+    t_all = np.concatenate([grid, turns, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
+    value, integral, double, slope = p.evaluate(t_all)
+    g_end = n_grid + 1
+    area, moment = integral[..., n_grid : n_grid + 1], double[..., n_grid : n_grid + 1]  # at t_f: (P, K, 1)
     m = np.concatenate([np.swapaxes(moment * dirs, 1, 2), np.swapaxes(area * dirs, 1, 2)], axis=1)
     rhs = np.concatenate(
         [
@@ -440,26 +449,18 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flig
     levels = _solve_levels(m, rhs, fixed_levels(enc, genes, p))
     lev = levels[..., None]
 
-    # One evaluation at every time that matters: the grid (states), every corner (the force is piecewise
-    # linear, so its magnitude and tilt peak at corners), mid-ramp (where the thrust axis turns) and the
-    # midpoint of the plan's last sample (the touchdown attitude, last so that the terminal check sees it).
-    grid = t_f * np.linspace(0.0, 1.0, n_grid + 1)  # (P, 1, N + 1)
-    mids = p.ramp_points()[:, None, :]
-    t_all = np.concatenate([grid, mids, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
-    value, integral = p.value(t_all), p.integral(t_all)
     force = _to_force(problem, _specific_force(problem, dirs, levels, value, integral))
-    k = n_grid + 1 + mids.shape[-1]  # grid and mid-ramp points: where the turn rate is taken
-    slope = p.slope(t_all[..., :k])
+    k = g_end + turns.shape[-1]  # grid and ramp points: where the turn rate is taken
     df = problem.vehicle.mass_kg * (
-        _combine(lev * slope, dirs) + decay_rates(problem.vehicle) * _combine(lev * value[..., :k], dirs)
+        _combine(lev * slope[..., :k], dirs) + decay_rates(problem.vehicle) * _combine(lev * value[..., :k], dirs)
     )
     f_turn = force[:, :k]
     thrust = np.linalg.norm(f_turn, axis=-1, keepdims=True)
     n = f_turn / thrust
     turn = np.linalg.norm(df - np.sum(df * n, axis=-1, keepdims=True) * n, axis=-1) / thrust[..., 0]
 
-    vel = problem.v0 + _combine(lev * integral[..., : n_grid + 1], dirs)
-    pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + _combine(lev * p.double_integral(grid), dirs)
+    vel = problem.v0 + _combine(lev * integral[..., :g_end], dirs)
+    pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + _combine(lev * double[..., :g_end], dirs)
     return Flight(t_f=p.t_f, force_n=force, turn_rate_radps=turn, position_m=pos, velocity_mps=vel)
 
 
@@ -558,7 +559,7 @@ def finalize(problem: Problem, enc: Encoding, genes: FloatArray) -> Trajectory:
     p = pulses(enc, x, t_final=n * dt)
     dirs = directions(enc, x)
     t_mid = ((np.arange(n, dtype=np.float64) + 0.5) * dt)[None, None, :]
-    value, integral = p.value(t_mid), p.integral(t_mid)
+    value, integral, _, _ = p.evaluate(t_mid)
     decay = decay_rates(problem.vehicle)
     pf, vf, wp, wv = terminal_map(problem.p0[None], problem.v0[None], np.array([dt]), n, decay)
     # held force per unit level (P, N, K, 3), and the terminal state it causes (the held forces' map is exact)

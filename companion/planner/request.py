@@ -120,14 +120,14 @@ class HorizonConfig:
     """Whole-descent search: population, generations, and the grid and margins used while searching."""
 
     population: int = 32
-    max_generations: int = 12
-    stall_generations: int = 4  # stop after this many generations without improvement
+    max_generations: int = 6
+    stall_generations: int = 3  # stop after this many generations without improvement
     search_steps: int = 32  # grid intervals per individual on which the search checks states
     search_margin: float = 0.997  # bounds are tightened by this factor while searching, so the fine plan holds
     speed_margin: float = 0.998  # speed bounds are tightened by this factor (resampling barely changes speeds)
     rate_margin: float = 0.95  # the thrust axis' turn rate is held below this * body-rate limit (yaw spin adds)
     ramp_s: float = 0.2  # rise time of a thrust pulse; keeps the tilt rate well inside the body-rate limit
-    polish_rounds: int = 8  # batched compass-search rounds on the best individual after the GA/PSO
+    polish_rounds: int = 4  # batched compass-search rounds on the best individual after the GA/PSO
     ga: GAParams = field(
         default_factory=lambda: GAParams(selection_pressure=4.0, crossover_extension=0.3, mutation_scale=0.2)
     )

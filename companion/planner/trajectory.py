@@ -102,6 +102,22 @@ def _tilt_rotation(direction: FloatArray) -> FloatArray:
     )
 
 
+def spin_rates(yaw_moment_nm: FloatArray, rate0_radps: float, dt_s: float, vehicle: Vehicle) -> FloatArray:
+    """Yaw rates (N,) of a level spin under held yaw moments (N,), Euler steps of eq. (7) with eq. (13)'s drag.
+
+    Sequential (the rate feeds back through the drag), so it runs on Python floats: with p = q = 0 the model's
+    :func:`companion.model.angular_acceleration` reduces to ``(M - k r |r| - c r) / I_z`` (tested equal).
+    """
+    iz = float(vehicle.inertia_kgm2[2])
+    kq, kl = float(vehicle.rot_drag_quad[2]), float(vehicle.rot_damping_lin[2])
+    out = np.empty(yaw_moment_nm.shape[0])
+    r = rate0_radps
+    for k, moment in enumerate(yaw_moment_nm.tolist()):
+        out[k] = r
+        r += dt_s * (moment - kq * r * abs(r) - kl * r) / iz
+    return out
+
+
 def _spin_attitude(
     direction: FloatArray, yaw_moment: FloatArray, yaw0: float, rate0: float, dt_s: float, vehicle: Vehicle
 ) -> FloatArray:
@@ -110,15 +126,8 @@ def _spin_attitude(
     The attitude is the tilt onto ``direction`` followed by the spin angle about the thrust axis; the spin rate
     follows the rotational model (eqs. 7, 13) under the yaw moment, and the start yaw is ``yaw0``.
     """
-    n = direction.shape[0]
-    rates = np.zeros((n, 3))
-    r = rate0
-    moments = np.zeros(3)
-    for k in range(n):  # sequential: the spin rate feeds back through the rotational drag
-        rates[k, 2] = r
-        moments[2] = yaw_moment[k]
-        r += dt_s * float(angular_acceleration(rates[k], moments, vehicle)[2])
-    spin = np.concatenate([[0.0], np.cumsum(rates[:-1, 2]) * dt_s])
+    rates = spin_rates(yaw_moment, rate0, dt_s, vehicle)
+    spin = np.concatenate([[0.0], np.cumsum(rates[:-1]) * dt_s])
     tilt = _tilt_rotation(direction)
     offset = yaw0
     for _ in range(3):  # the start yaw of a tilted attitude is not exactly its spin angle: correct it

@@ -83,3 +83,16 @@ def test_sample_period_and_equal_lengths(s500: Vehicle) -> None:
         assert arr.shape[0] == n
     assert tr.thrust_n.shape == (n,)
     assert not tr.position_m.flags.writeable
+
+
+def test_spin_rates_follow_the_rotational_model(s500: Vehicle) -> None:
+    from companion.model import angular_acceleration
+    from companion.planner.trajectory import spin_rates
+
+    moments = np.random.default_rng(3).uniform(-0.3, 0.3, size=40)
+    got = spin_rates(moments, 1.5, 0.05, s500)
+    r, expected = 1.5, []
+    for m in moments:
+        expected.append(r)
+        r += 0.05 * float(angular_acceleration(np.array([0.0, 0.0, r]), np.array([0.0, 0.0, m]), s500)[2])
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from companion.planner import Plan, PlanRequest, plan_landing
+from companion.planner import HorizonConfig, Plan, PlannerTuning, PlanRequest, plan_landing
 from companion.profile import Vehicle
 
 HEADLINE = PlanRequest(start_m=(100.0, 100.0, 20.0), target_m=(0.0, 0.0, 0.0), seed=7)
@@ -49,12 +49,14 @@ def test_different_seeds_search_differently(s500: Vehicle) -> None:
 
 @pytest.mark.parametrize("algorithm", ["mga", "mpso"])
 def test_deadline_stops_the_search_and_returns_the_best_feasible_so_far(s500: Vehicle, algorithm: str) -> None:
-    free = plan_landing(s500, dataclasses.replace(HEADLINE, algorithm=algorithm), clock=FakeClock(0.001))
+    # a search that would run its 20 generations without a deadline
+    long = PlannerTuning(horizon=dataclasses.replace(HorizonConfig(), max_generations=20, stall_generations=20))
+    free = plan_landing(s500, dataclasses.replace(HEADLINE, algorithm=algorithm), long, clock=FakeClock(0.001))
     clock = FakeClock(0.01)
     req = dataclasses.replace(HEADLINE, algorithm=algorithm, deadline_s=0.035)
-    plan = plan_landing(s500, req, clock=clock)
+    plan = plan_landing(s500, req, long, clock=clock)
+    assert free.stats.generations == 20
     assert plan.stats.stopped_by_deadline
-    assert plan.stats.generations < free.stats.generations
     assert plan.stats.generations <= 3  # one clock read per generation: the budget allowed three
     if plan.feasible:
         assert plan.report.violations == ()
