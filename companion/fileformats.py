@@ -112,11 +112,12 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def check_writable(path: str | Path, field: str) -> Path:
+def check_writable(path: str | Path, field: str, create_parents: bool = False) -> Path:
     """Refuse an output path that cannot be written, before any work is done (nothing is created here).
 
-    ``field`` names the option or configuration key in the message. Missing parent folders are fine when the
-    nearest existing one is a writable folder (writers create the rest).
+    ``field`` names the option or configuration key in the message. With ``create_parents`` (a writer that makes
+    its folders) missing folders are fine when the nearest existing one is writable; otherwise the folder must
+    exist.
     """
     p = Path(path)
     if p.is_dir():
@@ -126,8 +127,10 @@ def check_writable(path: str | Path, field: str) -> Path:
             raise InputError(f"{field} {p}: the file is not writable")
         return p
     parent = p.parent
-    while not parent.exists() and parent != parent.parent:
+    while create_parents and not parent.exists() and parent != parent.parent:
         parent = parent.parent
+    if not parent.exists():
+        raise InputError(f"{field} {p}: no such directory {parent}")
     if not parent.is_dir():
         raise InputError(f"{field} {p}: {parent} is not a directory")
     if not os.access(parent, os.W_OK | os.X_OK):

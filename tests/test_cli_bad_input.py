@@ -103,6 +103,8 @@ def test_output_paths_are_checked_before_any_work(tmp_path: Path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("")
     _bad("demo", "--json", str(blocker / "out.json"), names="--json")
+    _bad("demo", "--plot", str(tmp_path / "no" / "demo.png"), names="--plot")  # savefig makes no folders
+    _bad("detect", str(config), "--json", str(tmp_path / "no" / "d.json"), names="no such directory")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml", "file"]  # nothing written
 
 

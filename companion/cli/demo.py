@@ -92,7 +92,7 @@ def demo(
         check_seed(seed)
         check_plot(plot)
         check_output(json_out, "--json")
-        check_output(record, "--record")
+        check_output(record, "--record", create_parents=True)
         with tempfile.TemporaryDirectory(prefix="companion-demo-") as tmp:
             # the plot shows the flown setpoints, which only the flight record has
             record_path = record if record is not None or plot is None else Path(tmp) / "flight.jsonl"

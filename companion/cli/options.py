@@ -120,11 +120,12 @@ def check_number(value: float, name: str, unit: str, *, minimum: float = 0.0, po
     return value
 
 
-def check_output(path: str | Path | None, name: str) -> Path | None:
-    """An output file's path (``--json FILE``, ``--record FILE``) is writable; ``-`` and None pass."""
+def check_output(path: str | Path | None, name: str, create_parents: bool = False) -> Path | None:
+    """An output file's path (``--json FILE``) is writable; ``-`` and None pass. ``create_parents``: the writer
+    makes missing folders (the flight record does)."""
     if path is None or str(path) == "-":
         return None
-    return check_writable(path, name)
+    return check_writable(path, name, create_parents)
 
 
 def check_plot(path: Path | None, name: str = "--plot") -> Path | None:

@@ -73,7 +73,7 @@ def run(
             },
         )
         record_field = "--record" if record else "record.path"
-        check_output(cfg.record.path, record_field)
+        check_output(cfg.record.path, record_field, create_parents=True)
         load_profile(cfg.profile)  # a bad profile is bad input, before any connection is tried
         result = asyncio.run(run_service(cfg, record_field=record_field))
     except LinkError as e:  # the autopilot cannot be reached: a failure to restart from, not bad input

@@ -86,7 +86,7 @@ def sim(
             check_number(duration, "--duration", "s", positive=True)
         check_number(rate, "--rate", "Hz", positive=True)
         check_seed(seed)
-        check_output(record, "--record")
+        check_output(record, "--record", create_parents=True)
         faults: tuple[ScheduledFault, ...] = ()
         if fault_at is None:
             motor_limits = limits

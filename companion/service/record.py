@@ -40,7 +40,7 @@ class FlightRecord:
 
     def __enter__(self) -> FlightRecord:
         if self._path is not None:
-            check_writable(self._path, self._field)
+            check_writable(self._path, self._field, create_parents=True)
             try:
                 self._path.parent.mkdir(parents=True, exist_ok=True)
                 f = self._path.open("a", encoding="utf-8")
