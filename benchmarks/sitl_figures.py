@@ -21,15 +21,19 @@ import itertools
 import json
 import logging
 import math
+import random
 import shlex
 import statistics
 import sys
+import threading
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from companion.errors import CompanionError
+from companion.frames import quat_from_euler
 from companion.profile import Vehicle, load_profile
 from companion.sitl import analysis
 from companion.sitl.gcs import GcsLink
@@ -61,10 +65,18 @@ AFTER_CONTACT_S = 8.0  # wait for ON_GROUND / disarm after a crash
 YAW_ZERO_LEAD_S = 1.0
 STREAM_WINDOW_S = 6.0
 STREAM_RATE_HZ = 50.0
-MODE_REPEATS = 3
-MODE_DWELL_S = 3.0
+MODE_REPEATS = 4
+MODE_DWELL_S = 2.5  # plus a random fraction of a second: commands land at a random phase of the 1 Hz heartbeat
 LAND_TIMEOUT_S = 60.0
-MSG_HEARTBEAT = 0
+MODE_PHASE_SEED = 1
+OFFBOARD_RATE_HZ = 50.0
+OFFBOARD_PRESTREAM_S = 1.0
+OFFBOARD_VZ_GAIN = 0.08  # normalized thrust per m/s of vertical-speed error
+OFFBOARD_DESCENT_MPS = 1.0
+OFFBOARD_FINAL_HEIGHT_M = 2.0
+OFFBOARD_FINAL_MPS = 0.3
+OFFBOARD_GROUND_HOVER_S = 15.0
+OFFBOARD_IDLE_WAIT_S = 10.0
 FAULTS: dict[str, Fault] = {
     "cap 0.6": Fault(WEAK_MOTOR, 0.6),
     "cap 0.5": Fault(WEAK_MOTOR, 0.5),
@@ -208,11 +220,12 @@ def healthy(session: SitlSession, vehicle: Vehicle, instance: int) -> dict[str, 
         time.sleep(STREAM_WINDOW_S)
         out["onboard_50hz"] = _streams(onboard, t0, time.time())
     latencies: dict[str, list[dict[str, float | None]]] = {"land_default_hb": [], "hold_default_hb": []}
+    rng = random.Random(MODE_PHASE_SEED)
     for _ in range(MODE_REPEATS):
         latencies["land_default_hb"].append(_mode_latency(session, Px4Mode.LAND))
-        time.sleep(MODE_DWELL_S)
+        time.sleep(MODE_DWELL_S + rng.random())
         latencies["hold_default_hb"].append(_mode_latency(session, Px4Mode.HOLD))
-        time.sleep(MODE_DWELL_S)
+        time.sleep(MODE_DWELL_S + rng.random())
     out["mode_switch"] = latencies
     t_land = session.set_mode(Px4Mode.LAND)
     session.wait_truth(lambda s: analysis.height_m(s) <= analysis.CONTACT_HEIGHT_M, LAND_TIMEOUT_S, "LAND")
@@ -229,13 +242,83 @@ def healthy(session: SitlSession, vehicle: Vehicle, instance: int) -> dict[str, 
     return out
 
 
+class _AttitudeStream(threading.Thread):
+    """Level-attitude setpoints at 50 Hz with a thrust from ``thrust_fn`` (re-read every cycle)."""
+
+    def __init__(self, link: GcsLink, yaw_rad: float, thrust_fn: Callable[[], float]) -> None:
+        super().__init__(name="offboard-setpoints", daemon=True)
+        q = quat_from_euler([0.0, 0.0, yaw_rad])
+        self._q = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        self._link = link
+        self.thrust_fn = thrust_fn
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        while not self._halt.wait(1.0 / OFFBOARD_RATE_HZ):
+            self._link.send_attitude_target(self._q, min(max(self.thrust_fn(), 0.0), 1.0))
+
+    def stop(self) -> None:
+        self._halt.set()
+        self.join(2.0)
+
+
+def offboard(session: SitlSession, vehicle: Vehicle) -> dict[str, Any]:
+    """Offboard attitude setpoints from a GCS-link script: engage latency, a slow descent on the truth, and what
+    PX4's land detector does on the ground with hover thrust, then with zero thrust."""
+    _airborne_in_hold(session, vehicle)
+    rec = session.link.recording
+    hover = session.link.get_param("MPC_THR_HOVER")
+    target = {"vd": 0.0}
+
+    def thrust() -> float:  # vertical-speed P loop on the truth (lab only: the service flies on PX4's estimate)
+        s = rec.truth.latest()
+        return hover if s is None else hover + OFFBOARD_VZ_GAIN * (s.velocity_ned_mps[2] - target["vd"])
+
+    stream = _AttitudeStream(session.link, session.truth().euler_rad[2], thrust)
+    stream.start()
+    out: dict[str, Any] = {}
+    try:
+        time.sleep(OFFBOARD_PRESTREAM_S)
+        t_sent = session.set_mode(Px4Mode.OFFBOARD)
+        ack = session.link.ack_time(176)
+        seen = session.wait_mode(Px4Mode.OFFBOARD, 5.0)
+        out["engage_ack_s"] = None if ack is None else _r(ack - t_sent, 3)
+        out["engage_heartbeat_s"] = _r(seen - t_sent, 3)
+        t_descent = time.time()
+        target["vd"] = OFFBOARD_DESCENT_MPS
+        session.wait_truth(lambda s: analysis.height_m(s) < OFFBOARD_FINAL_HEIGHT_M, LAND_TIMEOUT_S, "descent")
+        target["vd"] = OFFBOARD_FINAL_MPS
+        session.wait_truth(lambda s: analysis.height_m(s) <= analysis.CONTACT_HEIGHT_M, LAND_TIMEOUT_S, "contact")
+        contact = analysis.first_contact(rec.truth.snapshot(), t_descent)
+        assert contact is not None
+        out["touchdown_vertical_mps"] = _r(contact.vertical_mps, 2)
+        out["px4_altitude_error_at_contact_m"] = _r(analysis.altitude_error_at(rec, contact.t_s - 0.05), 2)
+        stream.thrust_fn = lambda: hover
+        time.sleep(OFFBOARD_GROUND_HOVER_S)
+        landed = analysis.first_landed(rec.landed.snapshot(), contact.t_s)
+        out["hover_thrust_on_ground_s"] = OFFBOARD_GROUND_HOVER_S
+        out["hover_thrust_on_ground_to_on_ground_s"] = None if landed is None else _r(landed - contact.t_s, 2)
+        t_idle = time.time()
+        stream.thrust_fn = lambda: 0.0
+        deadline = time.time() + OFFBOARD_IDLE_WAIT_S
+        while time.time() < deadline and analysis.first_landed(rec.landed.snapshot(), t_idle) is None:
+            time.sleep(0.05)
+        landed = analysis.first_landed(rec.landed.snapshot(), t_idle)
+        out["zero_thrust_to_on_ground_s"] = None if landed is None else _r(landed - t_idle, 2)
+        disarmed = analysis.first_disarmed(rec.status.snapshot(), t_idle)
+        out["zero_thrust_to_disarm_s"] = None if disarmed is None else _r(disarmed - t_idle, 2)
+    finally:
+        stream.stop()
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--instance", type=int, default=1)
     parser.add_argument("--profile", type=Path, default=Path(__file__).resolve().parent.parent / "profiles/s500.toml")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "data" / "sitl_figures.json")
     parser.add_argument("--merge", action="store_true", help="update the experiments of an existing --out file")
-    parser.add_argument("--only", choices=["healthy", *FAULTS, *(f"{k} yaw zeroed" for k in YAW_ZEROED)],
+    parser.add_argument("--only", choices=["healthy", "offboard", *FAULTS, *(f"{k} yaw zeroed" for k in YAW_ZEROED)],
                         action="append", help="run only these experiments")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -266,6 +349,7 @@ def main() -> int:
         doc = old
     experiments: list[tuple[str, Any]] = [("healthy", lambda s: healthy(s, vehicle, args.instance))]
     experiments += [(name, lambda s, f=f: weak_motor(s, vehicle, f, False)) for name, f in FAULTS.items()]
+    experiments += [("offboard", lambda s: offboard(s, vehicle))]
     experiments += [(f"{name} yaw zeroed", lambda s, f=FAULTS[name]: weak_motor(s, vehicle, f, True))
                     for name in YAW_ZEROED]
     for name, run in experiments:
