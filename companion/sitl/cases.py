@@ -2,9 +2,9 @@
 
 Per case: start PX4 SITL, set SIH to the vehicle profile, take off to 20 m, fly to (100 N, 100 E) (141 m from
 home), Hold 10 s, start ``companion run`` as its own process (landing site at home, its flight record in the
-run folder), wait until it monitors, weaken a motor through SIH's parameters, follow the truth until PX4
-disarms (or a time limit), stop the service with SIGINT, and measure. Cases without the service measure what
-PX4 does alone.
+run folder), wait until it monitors and let it watch 5 s of healthy flight, weaken a motor through SIH's
+parameters, follow the truth until PX4 disarms (or a time limit), stop the service with SIGINT, and measure.
+Cases without the service measure what PX4 does alone.
 """
 
 from __future__ import annotations
@@ -38,6 +38,9 @@ START_EAST_M = 100.0
 HOLD_BEFORE_SERVICE_S = 10.0
 MONITOR_WAIT_S = 15.0  # the service's record shows "preflight" when it starts monitoring; give up after this
 MONITOR_GRACE_S = 5.0  # without that record, assume it monitors after this long
+# healthy flight the service watches before the fault: a fault in its first second meets a detector without
+# history (the first baseline injected at the "preflight" record and detected 0.8-1.0 s late)
+MONITOR_SETTLE_S = 5.0
 FOLLOW_S = 90.0  # after the fault: until disarm or this long
 AFTER_CONTACT_S = 15.0  # PX4 alone: stop following this long after the truth contact
 SERVICE_STOP_S = 20.0  # SIGINT, then SIGKILL after this
@@ -55,6 +58,7 @@ class Case:
     instance: int | None = None  # None: the instance the runner was given
     hover_s: float = 0.0  # healthy: how long to watch the service over a hovering vehicle
     site_required: bool = True  # the landing must be within SITE_TOLERANCE_M of the site
+    monitor_settle_s: float = MONITOR_SETTLE_S  # healthy monitoring before the fault
 
 
 @dataclass
@@ -300,6 +304,7 @@ def run_case(case: Case, build: Px4Build, vehicle: Vehicle, profile_path: Path, 
                     svc = ServiceProcess(config_path, run_dir / "companion.log")
                     svc.start()
                     _wait_monitoring(svc, record_path)
+                    time.sleep(case.monitor_settle_s)
                 if case.fault is None:
                     t_fault = time.time()
                     time.sleep(case.hover_s)

@@ -56,6 +56,7 @@ MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_IN_PROGRESS = 5
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+ATTITUDE_IGNORE_RATES = 7  # SET_ATTITUDE_TARGET type_mask: roll, pitch and yaw rates ignored
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_FRAME_GLOBAL = 0
@@ -375,6 +376,12 @@ class GcsLink:
                 raise LinkError(f"command {command} rejected by PX4 (MAV_RESULT {result})")
             return
         raise LinkError(f"no COMMAND_ACK for command {command} after {COMMAND_RETRIES} tries")
+
+    def send_attitude_target(self, q_wxyz: tuple[float, float, float, float], thrust: float) -> None:
+        """SET_ATTITUDE_TARGET with body rates ignored (type_mask 7) and normalized collective thrust."""
+        boot_ms = int(time.monotonic() * 1e3) & 0xFFFFFFFF
+        self._send("set_attitude_target", boot_ms, self.sysid, AUTOPILOT_COMPONENT_ID, ATTITUDE_IGNORE_RATES,
+                   list(q_wxyz), 0.0, 0.0, 0.0, thrust)
 
     def set_message_rate(self, message_id: int, rate_hz: float) -> None:
         self.command_ok(MAV_CMD_SET_MESSAGE_INTERVAL, message_id, 1e6 / rate_hz)
