@@ -118,6 +118,7 @@ def measure(
     velocity_mps: FloatArray,
     terminal: bool = True,
     keep_out_slack_m: FloatArray | None = None,
+    keep_out_position_m: FloatArray | None = None,
 ) -> list[Measure]:
     """Every constraint's values over a batch of trajectories.
 
@@ -125,7 +126,8 @@ def measure(
     (or a bound on it) and |r|. States per sample (..., N + 1, 3). The last sample is the touchdown: it is
     checked by the terminal constraints (unless ``terminal`` is False: one step of the stepwise search), not by
     the ground constraint (the stepwise plan ends on the first sample at or below the ground). Every sample,
-    the last included, keeps each zone's clearance, plus ``keep_out_slack_m`` (...,) when given.
+    the last included, keeps each zone's clearance, plus ``keep_out_slack_m`` (...,) when given; zones are checked
+    on ``keep_out_position_m`` (..., M, 3) instead of the states when given (a grid of their own).
     """
     b = bounds
     vh = np.hypot(velocity_mps[..., 0], velocity_mps[..., 1])
@@ -143,7 +145,7 @@ def measure(
     ]
     for zone, need in zip(b.keep_out, b.keep_out_clearance_m, strict=True):
         check = Check(f"keep_out({zone.name})", "m clearance", -need, max(zone.margin_m, 1.0), lower=True)
-        clear = clearance_m(zone, position_m)
+        clear = clearance_m(zone, position_m if keep_out_position_m is None else keep_out_position_m)
         if keep_out_slack_m is not None:
             clear = clear - keep_out_slack_m[..., None]
         out.append(Measure(check, -clear))

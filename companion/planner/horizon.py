@@ -61,7 +61,7 @@ _DETOUR = np.array([1.0, -1.0, -1.0, 1.0])  # the detour's four pulses: out, sto
 _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle)
 _BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin) gets the detour genes
 _DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
-_ZONE_GRID_S = 0.2  # with zones, the search grid is at least this fine
+_ZONE_GRID_S = 0.4  # with zones, positions are checked at least this often (plus half a step's travel of room)
 _RAMP_POINTS = (0.02, 0.98)  # fractions of a ramp where the turn rate is checked (it peaks at an end)
 _RAMP_ROOM = 1.05  # horizontal pulses ramp this much slower than the turn-rate bound allows at their knot
 _DESIGN_MARGIN = 0.999  # knots at 1 design a hair inside the bounds: the sampled pulses overshoot the design slightly
@@ -239,8 +239,7 @@ def _leg(
     extra: FloatArray | float = 0.0
     if boost1 is not None and boost2 is not None:
         (dv1, wb1), (dv2, wb2) = boost1, boost2
-        w1 = np.maximum(w1 - dv1 / a1, ramp1)
-        w2 = np.maximum(w2 - dv2 / a2, ramp2)
+        w1, w2 = np.maximum(w1 - dv1 / a1, ramp1), np.maximum(w2 - dv2 / a2, ramp2)
         extra = 0.5 * (dv1 * np.maximum(w1 - wb1, 0.0) + dv2 * np.maximum(w2 - wb2, 0.0))
     coast = np.maximum(dist - 0.5 * (v_start + v_cruise) * w1 - 0.5 * (v_cruise + v_end) * w2 - extra, 0.0) / v_cruise
     return w1, w2, w1 + coast + w2
@@ -289,7 +288,13 @@ class Pulses:
         return v, i, d, sl
 
     def double_integral(self, t: FloatArray) -> FloatArray:
-        return self.evaluate(t)[2]
+        """The double integral alone (P, K, E), as in :meth:`evaluate`."""
+        k = self.start.shape[1]
+        ramp = np.concatenate([self.ramp, self.ramp], axis=1)
+        a = np.maximum(t - np.concatenate([self.start, self.fall], axis=1), 0.0)
+        b = np.maximum(a - ramp, 0.0)
+        d: FloatArray = (a * a * a - b * b * b) / (6.0 * ramp)
+        return d[:, :k] - d[:, k:]
 
 
 def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pulses:
@@ -420,9 +425,10 @@ class Flight:
     turn_rate_radps: FloatArray  # (P, K) of the thrust axis, on the grid and mid-ramp
     position_m: FloatArray  # (P, N + 1, 3) on the grid
     velocity_mps: FloatArray  # (P, N + 1, 3)
+    zone_position_m: FloatArray | None = None  # (P, Z + 1, 3) on the zone grid, with keep-out zones
 
 
-def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flight:
+def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone: int = 0) -> Flight:
     """Every individual's flight, levels solved in closed form from the terminal conditions (drag-free kinematics)."""
     pop = genes.shape[0]
     p = pulses(enc, genes)
@@ -461,7 +467,14 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int) -> Flig
 
     vel = problem.v0 + _combine(lev * integral[..., :g_end], dirs)
     pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + _combine(lev * double[..., :g_end], dirs)
-    return Flight(t_f=p.t_f, force_n=force, turn_rate_radps=turn, position_m=pos, velocity_mps=vel)
+    zone_pos = None
+    if n_zone:
+        zone_grid = t_f * np.linspace(0.0, 1.0, n_zone + 1)
+        zone_pos = problem.p0 + problem.v0 * zone_grid[:, 0, :, None]
+        zone_pos = zone_pos + _combine(lev * p.double_integral(zone_grid), dirs)
+    return Flight(
+        t_f=p.t_f, force_n=force, turn_rate_radps=turn, position_m=pos, velocity_mps=vel, zone_position_m=zone_pos
+    )
 
 
 def score(problem: Problem, flight: Flight, bounds: PlanBounds) -> tuple[FloatArray, FloatArray]:
@@ -469,10 +482,10 @@ def score(problem: Problem, flight: Flight, bounds: PlanBounds) -> tuple[FloatAr
     f = flight.force_n
     n = flight.position_m.shape[1] - 1
     slack = None
-    if bounds.keep_out:
+    if flight.zone_position_m is not None:
         # between grid points the vehicle is within half a step of one of them: zones need that much more room
         speed = np.max(np.linalg.norm(flight.velocity_mps, axis=-1), axis=-1)
-        slack = 0.5 * speed * flight.t_f / n
+        slack = 0.5 * speed * flight.t_f / (flight.zone_position_m.shape[1] - 1)
     measures = measure(
         bounds,
         thrust_n=np.linalg.norm(f, axis=-1),
@@ -482,6 +495,7 @@ def score(problem: Problem, flight: Flight, bounds: PlanBounds) -> tuple[FloatAr
         position_m=flight.position_m,
         velocity_mps=flight.velocity_mps,
         keep_out_slack_m=slack,
+        keep_out_position_m=flight.zone_position_m,
     )
     if problem.request.cost == "min-time":
         cost = flight.t_f
@@ -507,12 +521,13 @@ class Evaluator:
     bounds: PlanBounds
     weight: float
     n_grid: int
+    n_zone: int
     evaluations: int = 0
     best_x: FloatArray | None = None
     best_cost: float = math.inf
 
     def __call__(self, genes: FloatArray) -> FloatArray:
-        flight = fly(self.problem, self.enc, genes, self.n_grid)
+        flight = fly(self.problem, self.enc, genes, self.n_grid, self.n_zone)
         cost, pen = score(self.problem, flight, self.bounds)
         self.evaluations += genes.shape[0]
         ok = np.flatnonzero(pen == 0.0)
@@ -528,11 +543,11 @@ def prepare(problem: Problem) -> tuple[Encoding, Evaluator]:
     bounds = search_bounds(problem)
     enc = encoding(problem, bounds)
     scale = cost_scale(problem, enc)
-    n_grid = problem.tuning.horizon.search_steps
-    if problem.request.keep_out:  # a finer grid keeps the zones' extra room (half a grid step) small
+    n_zone = 0
+    if problem.request.keep_out:  # a zone grid fine enough that the extra room (half a step's travel) stays small
         t_ref = float(pulses(enc, np.minimum(enc.hi, 1.0)[None]).t_f[0])
-        n_grid = max(n_grid, math.ceil(t_ref * (1.0 + _HI[_STRETCH]) / _ZONE_GRID_S))
-    return enc, Evaluator(problem, enc, bounds, _PENALTY_WEIGHT * scale, n_grid)
+        n_zone = math.ceil(t_ref * (1.0 + _HI[_STRETCH]) / _ZONE_GRID_S)
+    return enc, Evaluator(problem, enc, bounds, _PENALTY_WEIGHT * scale, problem.tuning.horizon.search_steps, n_zone)
 
 
 def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, rounds: int) -> None:
@@ -609,18 +624,22 @@ def search(problem: Problem, deadline: Deadline, rng: np.random.Generator, progr
     enc, evaluate = prepare(problem)
     opt = make_optimizer(problem.request.algorithm, enc.lo, enc.hi, cfg.population, cfg.ga, cfg.pso, rng, enc.seeds)
     best, stall, stopped = math.inf, 0, False
-    for gen in range(cfg.max_generations + 1):
+    # a detour around zones is a real search (the seeds only guess its side and place): it gets more generations
+    generations, stall_limit = cfg.max_generations, cfg.stall_generations
+    if enc.detour:
+        generations, stall_limit = cfg.detour_generations, cfg.detour_stall_generations
+    for gen in range(generations + 1):
         opt.tell(evaluate(opt.ask()))
         if opt.best_cost < best - 1e-3 * min(abs(best), 1e9):
             best, stall = opt.best_cost, 0
         else:
             stall += 1
         if progress is not None:
-            progress(min(1.0, (gen + 1) / (cfg.max_generations + 1)))
+            progress(min(1.0, (gen + 1) / (generations + 1)))
         if deadline.expired():
             stopped = True
             break
-        if stall >= cfg.stall_generations:
+        if stall >= stall_limit:
             break
     if not stopped:
         _polish(evaluate, enc, evaluate.best_x if evaluate.best_x is not None else opt.best_x, cfg.polish_rounds)

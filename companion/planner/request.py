@@ -122,6 +122,8 @@ class HorizonConfig:
     population: int = 32
     max_generations: int = 6
     stall_generations: int = 3  # stop after this many generations without improvement
+    detour_generations: int = 20  # the same two with keep-out zones in the way (a detour to find)
+    detour_stall_generations: int = 5
     search_steps: int = 32  # grid intervals per individual on which the search checks states
     search_margin: float = 0.997  # bounds are tightened by this factor while searching, so the fine plan holds
     speed_margin: float = 0.998  # speed bounds are tightened by this factor (resampling barely changes speeds)
