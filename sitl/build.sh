@@ -44,11 +44,11 @@ while [[ $# -gt 0 ]]; do
 	*) die "unknown argument '$1' (see --help)" ;;
 	esac
 done
+[[ -z $mirrors || -d $mirrors ]] || die "--mirrors: '$mirrors' is not a folder"
+[[ -f $PATCH ]] || die "$PATCH is missing"
 for tool in git cmake ninja c++ python3; do
 	command -v "$tool" >/dev/null || die "'$tool' not found; install it first (see sitl/README.md)"
 done
-[[ -f $PATCH ]] || die "$PATCH is missing"
-[[ -z $mirrors || -d $mirrors ]] || die "--mirrors: '$mirrors' is not a folder"
 mkdir -p "$dir"
 dir=$(cd "$dir" && pwd)
 src=$dir/PX4-Autopilot
