@@ -5,7 +5,7 @@
 #
 # --dir DIR       what sitl/build.sh built (DIR/PX4-Autopilot); default $PX4_SITL_DIR, else ~/px4-sitl
 # --instance N    PX4 instance 0-9 (default 0): API link PX4 <- 14580+N, PX4 -> 14540+N; GCS link 18570+N
-# --profile P     vehicle profile, a TOML file (default: profiles/s500.toml of this repository)
+# --profile P     vehicle profile: a TOML file or a bundled name (default: profiles/s500.toml of this repository)
 # --law cap|scale how SIH_MOT_EFFn acts: cap = speed limit (default), scale = weaker motor
 # --no-esc        no ESC telemetry (SIH_ESC_EN 0): actuator outputs only, like stock SIH
 # --daemon        no pxh shell; send commands with  DIR/PX4-Autopilot/build/px4_sitl_default/bin/px4-<cmd> --instance N
@@ -30,7 +30,7 @@ while [[ $# -gt 0 ]]; do
 	case $1 in
 	--dir) [[ $# -ge 2 ]] || die "--dir needs a folder"; dir=$2; shift 2 ;;
 	-i | --instance) [[ $# -ge 2 ]] || die "--instance needs a number"; instance=$2; shift 2 ;;
-	--profile) [[ $# -ge 2 ]] || die "--profile needs a file"; profile=$2; shift 2 ;;
+	--profile) [[ $# -ge 2 ]] || die "--profile needs a file or name"; profile=$2; shift 2 ;;
 	--law) [[ $# -ge 2 ]] || die "--law needs cap or scale"; law=$2; shift 2 ;;
 	--no-esc) esc=0; shift ;;
 	--daemon) daemon=1; shift ;;

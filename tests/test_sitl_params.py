@@ -183,3 +183,9 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
     code, out, err = _cli(str(tmp_path / "missing.toml"))
     assert (code, out) == (2, "")
     assert err.startswith("error: ") and "missing.toml" in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_takes_a_bundled_profile_name() -> None:
+    by_name = _cli("s500")
+    assert by_name[0] == 0
+    assert by_name == _cli(S500)
