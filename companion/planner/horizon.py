@@ -62,6 +62,7 @@ _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g
 _BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin) gets the detour genes
 _DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
 _ZONE_GRID_S = 0.4  # with zones, positions are checked at least this often (plus half a step's travel of room)
+_HORIZONTAL_LEAD = 1.25  # couplings are searched only when the horizontal leg is this much longer than the descent
 _RAMP_POINTS = (0.02, 0.98)  # fractions of a ramp where the turn rate is checked (it peaks at an end)
 _RAMP_ROOM = 1.05  # horizontal pulses ramp this much slower than the turn-rate bound allows at their knot
 _DESIGN_MARGIN = 0.999  # knots at 1 design a hair inside the bounds: the sampled pulses overshoot the design slightly
@@ -173,6 +174,20 @@ def _seeds(
     return analytic + boosted + corners
 
 
+def _descent_critical(problem: Problem, bounds: PlanBounds, frame: FloatArray, accel_h: float) -> bool:
+    """Whether the descent takes nearly as long as the horizontal leg or longer, both flown all out."""
+    d, v0 = problem.target - problem.p0, frame @ problem.v0
+    m, g = problem.vehicle.mass_kg, problem.vehicle.gravity_mps2
+    ramp = np.asarray(problem.tuning.horizon.ramp_s)
+    accel, down = np.asarray(accel_h), np.asarray(max(min(_MAX_DOWN_G * g, g - bounds.thrust_min_n / m), 0.2))
+    up = np.asarray(max((bounds.thrust_max_n - m * g) / m, 0.2))
+    speed_h, speed_down = np.asarray(bounds.horizontal_speed_max_mps), np.asarray(bounds.descent_speed_max_mps)
+    t_h = _leg(np.asarray(float(frame[0] @ d)), float(v0[0]), speed_h, 0.0, accel, accel, ramp, ramp)[2]
+    touchdown = float(-problem.touchdown_velocity_mps[2])
+    t_v = _leg(np.asarray(-float(d[2])), -float(v0[2]), speed_down, touchdown, down, up, ramp, ramp)[2]
+    return bool(t_v * _HORIZONTAL_LEAD >= t_h)
+
+
 def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     frame = _path_frame(problem)
     d = problem.target - problem.p0
@@ -185,9 +200,13 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     accel_h = max(g * math.tan(tilt) - drag_h, 0.2)
     climb_ratio = bounds.climb_speed_max_mps / max(bounds.horizontal_speed_max_mps, 1e-6)
     corners = _seeds(bounds, weight, g, accel_h, climb_ratio, float(-problem.touchdown_velocity_mps[2]))
-    lo, hi = _LO, _HI
+    lo, hi = _LO, _HI.copy()
+    if _descent_critical(problem, bounds, frame, accel_h):
+        # Climbing, lifting and boosting trade descent for horizontal acceleration: unless the horizontal leg is
+        # clearly the longer one they only cost time (and mislead the search), so they are switched off.
+        hi[_CLIMB : _BOOST_END + 1] = 0.0
     if room > 0.0:
-        lo, hi = np.concatenate([_LO, _DETOUR_LO]), np.concatenate([_HI, _DETOUR_HI])
+        lo, hi = np.concatenate([_LO, _DETOUR_LO]), np.concatenate([hi, _DETOUR_HI])
         corners = [[*c, off / room, centre, 1.0] for off, centre in detours for c in corners[:4]]
     return Encoding(
         directions=np.repeat(frame, 2, axis=0),
@@ -622,20 +641,29 @@ def _first_feasible(problem: Problem, enc: Encoding, genes: list[FloatArray]) ->
 def search(problem: Problem, deadline: Deadline, rng: np.random.Generator, progress: Progress | None) -> SearchResult:
     cfg = problem.tuning.horizon
     enc, evaluate = prepare(problem)
-    opt = make_optimizer(problem.request.algorithm, enc.lo, enc.hi, cfg.population, cfg.ga, cfg.pso, rng, enc.seeds)
-    best, stall, stopped = math.inf, 0, False
+    # Scouting: the seeds and many random members in one batched call (cheaper per member than generations);
+    # the best of them are the optimizer's initial population, told their known costs.
+    scouts = np.concatenate([enc.seeds, rng.uniform(enc.lo, enc.hi, size=(cfg.scouts, enc.lo.shape[0]))])
+    scout_cost = evaluate(scouts)
+    first = np.argsort(scout_cost, kind="stable")[: cfg.population]
+    opt = make_optimizer(
+        problem.request.algorithm, enc.lo, enc.hi, cfg.population, cfg.ga, cfg.pso, rng, scouts[first]
+    )
+    opt.ask()
+    opt.tell(scout_cost[first])
+    best, stall, stopped = opt.best_cost, 0, deadline.expired()
     # a detour around zones is a real search (the seeds only guess its side and place): it gets more generations
     generations, stall_limit = cfg.max_generations, cfg.stall_generations
     if enc.detour:
         generations, stall_limit = cfg.detour_generations, cfg.detour_stall_generations
-    for gen in range(generations + 1):
+    for gen in range(0 if stopped else generations):
         opt.tell(evaluate(opt.ask()))
         if opt.best_cost < best - 1e-3 * min(abs(best), 1e9):
             best, stall = opt.best_cost, 0
         else:
             stall += 1
         if progress is not None:
-            progress(min(1.0, (gen + 1) / (generations + 1)))
+            progress(min(1.0, (gen + 1) / generations))
         if deadline.expired():
             stopped = True
             break
