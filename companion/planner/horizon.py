@@ -641,9 +641,10 @@ def _first_feasible(problem: Problem, enc: Encoding, genes: list[FloatArray]) ->
 def search(problem: Problem, deadline: Deadline, rng: np.random.Generator, progress: Progress | None) -> SearchResult:
     cfg = problem.tuning.horizon
     enc, evaluate = prepare(problem)
-    # Scouting: the seeds and many random members in one batched call (cheaper per member than generations);
-    # the best of them are the optimizer's initial population, told their known costs.
-    scouts = np.concatenate([enc.seeds, rng.uniform(enc.lo, enc.hi, size=(cfg.scouts, enc.lo.shape[0]))])
+    # The seeds and random members (enough to fill the population, plus ``scouts`` more) in one batched call; the
+    # best of them are the optimizer's initial population, told their known costs.
+    n_random = max(cfg.population - enc.seeds.shape[0], 0) + cfg.scouts
+    scouts = np.concatenate([enc.seeds, rng.uniform(enc.lo, enc.hi, size=(n_random, enc.lo.shape[0]))])
     scout_cost = evaluate(scouts)
     first = np.argsort(scout_cost, kind="stable")[: cfg.population]
     opt = make_optimizer(

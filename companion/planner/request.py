@@ -120,7 +120,7 @@ class HorizonConfig:
     """Whole-descent search: population, generations, and the grid and margins used while searching."""
 
     population: int = 32
-    scouts: int = 96  # random members scored with the seeds before the search; the best start it
+    scouts: int = 0  # random members scored with the seeds beyond those that fill the population; the best start
     max_generations: int = 40
     stall_generations: int = 3  # stop after this many generations without improvement
     detour_generations: int = 20  # the same two with keep-out zones in the way (a detour to find)

@@ -87,3 +87,11 @@ def test_progress_is_reported_up_to_one(s500: Vehicle) -> None:
     seen: list[float] = []
     plan_landing(s500, HEADLINE, progress=seen.append)
     assert seen and seen[-1] == 1.0 and all(0.0 <= f <= 1.0 for f in seen)
+
+
+@pytest.mark.parametrize("algorithm", ["mga", "mpso"])
+def test_scouting_more_members_first_keeps_the_population(s500: Vehicle, algorithm: str) -> None:
+    # more members scored before the search than the population holds: both optimizers start from the best 32
+    tuning = PlannerTuning(horizon=dataclasses.replace(HorizonConfig(), scouts=40))
+    plan = plan_landing(s500, dataclasses.replace(HEADLINE, algorithm=algorithm), tuning)
+    assert plan.feasible, plan.report.violations
