@@ -11,7 +11,7 @@
 #                folder holding one in repo/), e.g. DIR/mavlink+mavlink; default $PX4_MIRRORS. Submodules
 #                without a mirror are cloned from their public address.
 #
-# Needs git, cmake, ninja, a C++ compiler and python3 with venv. About 20-30 min on 2 cores.
+# Needs git, cmake, ninja, a C++ compiler and python3 with venv. 10-30 min (9 min on 2 cores here).
 set -euo pipefail
 
 PX4_TAG=v1.16.0

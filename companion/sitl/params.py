@@ -81,12 +81,12 @@ def px4_params(vehicle: Vehicle) -> dict[str, float]:
         # SIH_L_ROLL multiplies the rotors' thrust into the roll moment: the lateral (y) offset; pitch: x.
         "SIH_L_ROLL": _arm_m(vehicle, 1, "y_m"),
         "SIH_L_PITCH": _arm_m(vehicle, 0, "x_m"),
-        # One isotropic linear drag: the mean of the profile's three axes (the paper's quadratic rotational
-        # drag, eq. 13, has no SIH counterpart and is negligible at the rates flown).
+        # One isotropic linear drag (world frame): the mean of the profile's three axes.
         "SIH_KDV": float(vehicle.drag_lin_ns_per_m.mean()),
         # One linear damping for all three body rates: the profile's yaw damping, the one that sets the spin
         # rate with a weak motor and yaw relaxed. Roll/pitch damping are left to PX4's rate loop (the
-        # profiles have none, and SIH cannot give them a different value).
+        # profiles have none, and SIH cannot give them a different value); the paper's quadratic rotational
+        # drag (eq. 13) has no SIH counterpart.
         "SIH_KDW": float(vehicle.rot_damping_lin[2]),
         "SIH_T_TAU": vehicle.motor_time_constant_s,
         "SIH_ESC_MAXRPM": vehicle.max_rpm,
