@@ -62,6 +62,7 @@ _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g
 _BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin) gets the detour genes
 _DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
 _ZONE_GRID_S = 0.4  # with zones, positions are checked at least this often (plus half a step's travel of room)
+_VERTICAL_VARIANTS = ((1.0, 1.0), (0.8, 0.25), (0.25, 0.2))  # (down, up) knots of the seeds: all out to gentle
 _HORIZONTAL_LEAD = 1.25  # couplings are searched only when the horizontal leg is this much longer than the descent
 _RAMP_POINTS = (0.02, 0.98)  # fractions of a ramp where the turn rate is checked (it peaks at an end)
 _RAMP_ROOM = 1.05  # horizontal pulses ramp this much slower than the turn-rate bound allows at their knot
@@ -165,7 +166,7 @@ def _seeds(
     analytic = [
         [accel * f, brake * f, 1.0, 1.0, 1.0, down, up, 0.5, 0.0, 0.0, climb * f, lift * f, 0.0, 0.0]
         for f in (1.0, 0.95, 0.9)
-        for down, up in ((1.0, 1.0), (0.9, 0.5), (0.8, 0.25))
+        for down, up in _VERTICAL_VARIANTS
     ]
     boosted = [[*([1.0] * 7), delay, 0.0, 0.0, 0.0, 0.0, f, f] for f in (1.0, 0.9) for delay in (0.5, 0.25)]
     corners = [
