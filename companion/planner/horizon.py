@@ -63,6 +63,8 @@ _BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin)
 _DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
 _ZONE_GRID_S = 0.4  # with zones, positions are checked at least this often (plus half a step's travel of room)
 _VERTICAL_VARIANTS = ((1.0, 1.0), (0.8, 0.25), (0.25, 0.2))  # (down, up) knots of the seeds: all out to gentle
+_DETOUR_CRUISE = (1.0, 0.9, 0.8)  # cruise knots of the detour seeds ...
+_DETOUR_SLOWER = (0, 2)  # ... all of them for these seeds (all out, gentle vertical), the first for the others
 _HORIZONTAL_LEAD = 1.25  # couplings are searched only when the horizontal leg is this much longer than the descent
 _RAMP_POINTS = (0.02, 0.98)  # fractions of a ramp where the turn rate is checked (it peaks at an end)
 _RAMP_ROOM = 1.05  # horizontal pulses ramp this much slower than the turn-rate bound allows at their knot
@@ -208,7 +210,13 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         hi[_CLIMB : _BOOST_END + 1] = 0.0
     if room > 0.0:
         lo, hi = np.concatenate([_LO, _DETOUR_LO]), np.concatenate([hi, _DETOUR_HI])
-        corners = [[*c, off / room, centre, 1.0] for off, centre in detours for c in corners[:4]]
+        # going around: the lateral speed adds to the along-track speed, so slower cruises are seeded too
+        corners = [
+            [*c[:2], cruise, *c[3:], off / room, centre, 1.0]
+            for off, centre in detours
+            for k, c in enumerate(corners[:4])
+            for cruise in (_DETOUR_CRUISE if k in _DETOUR_SLOWER else _DETOUR_CRUISE[:1])
+        ]
     return Encoding(
         directions=np.repeat(frame, 2, axis=0),
         along_m=float(frame[0] @ d),
