@@ -140,9 +140,13 @@ def test_missing_profile_exits_2(tmp_path: Path) -> None:
     assert result.exit_code == 2 and "none.toml" in result.stderr and "Traceback" not in result.output
 
 
-def test_keep_out_cylinder_is_avoided_and_reported() -> None:
-    code, out, err = run("--start", "100,100,20", "--keep-out-cylinder", "50,50,10,40", "--json", "-")
+def test_keep_out_cylinder_is_avoided_reported_and_drawn(tmp_path: Path) -> None:
+    png = tmp_path / "zones.png"
+    code, out, err = run(
+        "--start", "100,100,20", "--keep-out-cylinder", "50,50,10,40", "--json", "-", "--plot", str(png)
+    )  # fmt: skip
     assert code == 0, err
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     doc = json.loads(out)
     (zone,) = doc["keep_out"]
     assert zone["shape"] == "cylinder" and zone["center_m"] == [50.0, 50.0] and zone["radius_m"] == 10.0
