@@ -66,7 +66,7 @@ class ContactDetector:
         self, t_s: float, velocity_ned_mps: tuple[float, float, float], tilt_rad: float, height_est_m: float,
         descending: bool, descent_speed_mps: float, thrust: float, hover_thrust: float,
     ) -> Contact | None:
-        """One tick: ``descending`` = the tracker is in its final descent at ``descent_speed_mps``."""
+        """One sample: ``descending`` = the tracker is asking to descend at ``descent_speed_mps`` right now."""
         if self.contact is not None:
             return None
         down = velocity_ned_mps[2]
@@ -91,7 +91,9 @@ class ContactDetector:
             decel = (previous[1] - down) / dt - braking
             if previous[1] >= IMPACT_MIN_SPEED_MPS and decel > IMPACT_DECEL_MPS2 and down < 0.5 * previous[1]:
                 cue = "impact"
-        if cue is None and descending:
+        if cue is None and not descending:
+            self._stall_since = None  # holding (e.g. for the sideways motion to die out) is no stall
+        elif cue is None:
             if down >= ESTABLISHED_FRACTION * descent_speed_mps:
                 self._established = True
             stalled = down < STALL_SPEED_FRACTION * descent_speed_mps and thrust <= HOVER_SLACK * hover_thrust

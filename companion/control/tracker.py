@@ -105,6 +105,7 @@ class TrackingStatus:
     hover_thrust: float
     final_descent: bool
     reference_m: tuple[float, float, float]
+    descent_speed_mps: float = 0.0  # what the final descent asks for now (0 while it waits for sideways motion)
 
 
 class Tracker:
@@ -206,6 +207,7 @@ class Tracker:
             hover_thrust=self._hover,
             final_descent=descending,
             reference_m=(float(p_ref[0]), float(p_ref[1]), float(p_ref[2])),
+            descent_speed_mps=float(-v_ref[2]) if descending else 0.0,
         )
         return sp, status
 

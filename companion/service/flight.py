@@ -128,8 +128,8 @@ class ActiveFlight:
         if self.contact is None:
             height = -kin.position_ned_m[2] - self.ground_z_m
             self._contact.update(
-                stamped.t_s, kin.velocity_ned_mps, tilt, height, self.status.final_descent,
-                self._spec.gains.final_descent_speed_mps, self.last_thrust, self.status.hover_thrust,
+                stamped.t_s, kin.velocity_ned_mps, tilt, height, self.status.descent_speed_mps > 0.0,
+                self.status.descent_speed_mps, self.last_thrust, self.status.hover_thrust,
             )
             self.contact = self._contact.contact
         if self.contact is not None:

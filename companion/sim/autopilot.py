@@ -38,7 +38,7 @@ from companion.sim.commander import (
 )
 from companion.sim.config import FakeConfig, ScheduledFault, parse_hostport
 from companion.sim.controller import AttitudeTarget, Cascade, NedState, PositionTarget, RateTarget, gains_from_params
-from companion.sim.endpoint import COMPONENT_ID, SYSTEM_ID, Address, UdpEndpoint
+from companion.sim.endpoint import COMPONENT_ID, Address, UdpEndpoint
 from companion.sim.modes import FlightMode
 from companion.sim.params import ParamStore, ParamType, decode_value, encode_value
 from companion.sim.record import Event, Recorder
@@ -78,6 +78,7 @@ POS_IGNORE_YAW = 0x400
 FRAME_LOCAL_NED = 1
 FRAME_BODY_NED = 8
 
+STEP_TIME_SLACK = 1e-6  # of a step: float error must not hold a due step back (a spin in simulated time)
 PX4_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0, FIRMWARE_VERSION_TYPE_OFFICIAL
 
 
@@ -99,6 +100,7 @@ class FakeAutopilot:
         for i, (e, law) in enumerate(zip(cfg.motor_limits, cfg.motor_laws, strict=True), start=1):
             self.params.set(f"SIM_MOT{i}_EFF", e)
             self.params.set(f"SIM_MOT{i}_LAW", 0 if law == "cap" else 1)
+        self.params.set("SIH_ESC_EN", 1 if cfg.esc_telemetry else 0)
         for name, value in cfg.params.items():  # explicit parameters win over motor_limits
             self.params.set(name, value)
 
@@ -127,7 +129,7 @@ class FakeAutopilot:
             math.radians(cfg.crash_tilt_deg),
         )
         remote = parse_hostport(cfg.remote) if cfg.remote else None
-        self.endpoint = UdpEndpoint(self._on_message, remote)
+        self.endpoint = UdpEndpoint(self._on_message, remote, cfg.system_id)
         self.mavlink = self.endpoint.mavlink
         rates = dict(cfg.stream_rates_hz)
         self.telemetry = Telemetry(self.mavlink, vehicle, self.home, cfg.noise, self._rng, rates, cfg.esc_telemetry)
@@ -158,8 +160,8 @@ class FakeAutopilot:
 
     # -- lifecycle -----------------------------------------------------------------------------------------
 
-    async def start(self) -> FakeAutopilot:
-        """Bind the socket, open the record and start the real-time loop (once)."""
+    async def start(self, udp: bool = True) -> FakeAutopilot:
+        """Bind the socket (unless ``udp`` is False: an in-process peer), open the record and start the loop."""
         if self._task is not None:
             raise InputError("this fake autopilot is already running")
         cfg = self.config
@@ -167,11 +169,12 @@ class FakeAutopilot:
             self._recorder = Recorder(Path(cfg.record_path), self._header())
             for ev in self.events:
                 self._recorder.event(ev)
-        try:
-            self.port = await self.endpoint.start(cfg.host, cfg.port)
-        except BaseException:
-            self._close()
-            raise
+        if udp:
+            try:
+                self.port = await self.endpoint.start(cfg.host, cfg.port)
+            except BaseException:
+                self._close()
+                raise
         self._emit(0.0, "started", {"port": self.port})
         self._task = asyncio.get_running_loop().create_task(self._run(), name=f"fake-px4-{self.port}")
         self._send_heartbeat()
@@ -322,6 +325,17 @@ class FakeAutopilot:
         return "scale" if self.params.get_int(f"SIM_MOT{index + 1}_LAW") == 1 else "cap"
 
     def _on_param(self, name: str, value: float) -> None:
+        if name.startswith("SIH_MOT_EFF"):
+            self.params.set(f"SIM_MOT{name[-1]}_EFF", value)
+            return
+        if name == "SIH_MOT_MODE":
+            for i in range(1, self.airframe.n_motors + 1):
+                self.params.set(f"SIM_MOT{i}_LAW", 1 if round(value) == 1 else 0)
+            return
+        if name == "SIH_ESC_EN":
+            self.telemetry.esc_telemetry = round(value) != 0
+            self._emit(self.sim_time_s, "param", {"name": name, "value": value})
+            return
         if name.startswith("SIM_MOT") and (name.endswith("_EFF") or name.endswith("_LAW")):
             i = int(name[7]) - 1
             e = min(max(self.params.get(f"SIM_MOT{i + 1}_EFF"), 0.0), 1.0)
@@ -360,7 +374,7 @@ class FakeAutopilot:
         self.wall_start_s = time.perf_counter()
         while True:
             now = loop.time()
-            target = int((now - t0) / dt) + 1
+            target = int((now - t0) / dt + STEP_TIME_SLACK) + 1  # slack: a step due "now" is due
             behind = target - self.steps
             if behind > max_behind:
                 # the loop was blocked: drop the lost time rather than run the physics in a burst
@@ -448,6 +462,7 @@ class FakeAutopilot:
             battery_current_a=self.battery.current_a,
             battery_consumed_mah=self.battery.consumed_mah,
             battery_remaining=self.battery.remaining,
+            truth=self.airframe.ned_state(),
         )
 
     def _record_state(self, t: float) -> None:
@@ -483,6 +498,17 @@ class FakeAutopilot:
 
     # -- internals: MAVLink handling -----------------------------------------------------------------------
 
+    def deliver(self, msg: Any, addr: Address) -> None:
+        """A message from an in-process peer, handled as if it had arrived on the socket."""
+        if not self.endpoint.link_up:
+            return
+        self.endpoint.rx_packets += 1
+        try:
+            self._on_message(msg, addr)
+        except Exception:
+            self.endpoint.handler_errors += 1
+            log.exception("error handling %s from %s", msg.get_type(), addr)
+
     def _on_message(self, msg: Any, addr: Address) -> None:
         t_busy = time.perf_counter()
         try:
@@ -495,9 +521,8 @@ class FakeAutopilot:
         finally:
             self.busy_s += time.perf_counter() - t_busy
 
-    @staticmethod
-    def _for_us(target_system: int, target_component: int) -> bool:
-        return target_system in (0, SYSTEM_ID) and target_component in (0, COMPONENT_ID)
+    def _for_us(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.config.system_id) and target_component in (0, COMPONENT_ID)
 
     def _ack(self, msg: Any, command: int, result: int) -> None:
         self._send(
@@ -632,7 +657,7 @@ class FakeAutopilot:
         return ACCEPTED
 
     def _handle_set_mode(self, msg: Any) -> None:
-        if msg.target_system not in (0, SYSTEM_ID):
+        if msg.target_system not in (0, self.config.system_id):
             return
         custom = int(msg.custom_mode)
         self._set_mode_request(float(msg.base_mode), float((custom >> 16) & 0xFF), float((custom >> 24) & 0xFF))

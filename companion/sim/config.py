@@ -58,6 +58,7 @@ def faults_from_limits(at_s: float, motor_limits: tuple[float, ...], law: Degrad
 
 
 # Default stream rates [Hz] on the onboard link (0 = off until requested, like PX4's ACTUATOR_OUTPUT_STATUS)
+MIN_SYSTEM_ID, MAX_SYSTEM_ID = 1, 254  # MAVLink system ids (0 broadcast, 255 ground stations)
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = MappingProxyType(
     {
         "HEARTBEAT": 1.0,
@@ -74,6 +75,7 @@ DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = MappingProxyType(
         "ACTUATOR_OUTPUT_STATUS": 0.0,
         "ESC_STATUS": 10.0,
         "ESC_INFO": 10.0,
+        "HIL_STATE_QUATERNION": 0.0,  # ground truth, on request (like PX4's SIH)
     }
 )
 
@@ -103,6 +105,7 @@ class FakeConfig:
     stream_rates_hz: Mapping[str, float] = field(default_factory=lambda: _frozen({}))
     params: Mapping[str, float] = field(default_factory=lambda: _frozen({}))
     seed: int = 0
+    system_id: int = 1  # MAV_SYS_ID; PX4 SITL instance N is system N + 1
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     gust: GustConfig = field(default_factory=GustConfig)
     crash_speed_mps: float = 1.0
@@ -137,6 +140,8 @@ class FakeConfig:
             raise InputError("crash_speed_mps and record_rate_hz must be positive")
         if self.remote is not None:
             parse_hostport(self.remote)
+        if not MIN_SYSTEM_ID <= self.system_id <= MAX_SYSTEM_ID:
+            raise InputError(f"system_id must be {MIN_SYSTEM_ID}..{MAX_SYSTEM_ID}, got {self.system_id}")
 
     @property
     def dt_s(self) -> float:

@@ -49,16 +49,19 @@ class _Protocol(asyncio.DatagramProtocol):
 class UdpEndpoint:
     """The socket, the peers and the MAVLink codec (tx: sequence numbers; rx: a robust per-datagram parser)."""
 
-    def __init__(self, on_message: MessageHandler, remote: Address | None = None) -> None:
+    def __init__(self, on_message: MessageHandler, remote: Address | None = None, system_id: int = SYSTEM_ID) -> None:
         self.mavlink = load_dialect()
         self._on_message = on_message
         self.remote = remote
         self.peer: Address | None = None
         self._transport: asyncio.DatagramTransport | None = None
-        self.tx = self.mavlink.MAVLink(_Writer(self), srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-        self._rx = self.mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self.system_id = system_id
+        self.tx = self.mavlink.MAVLink(_Writer(self), srcSystem=system_id, srcComponent=COMPONENT_ID)
+        self._rx = self.mavlink.MAVLink(None, srcSystem=system_id, srcComponent=COMPONENT_ID)
         self._rx.robust_parsing = True
         self.link_up = True  # False: every datagram in and out is lost (a cut radio or cable)
+        # in-process peer (companion.sim.inprocess): packed message objects go here instead of a socket
+        self.local_sink: Callable[[Any], None] | None = None
         self.rx_packets = 0
         self.rx_errors = 0
         self.handler_errors = 0
@@ -98,6 +101,14 @@ class UdpEndpoint:
 
     def send(self, msg: Any) -> None:
         """Pack (with the next sequence number) and send a pymavlink message to every destination."""
+        sink = self.local_sink
+        if sink is not None:
+            if self.link_up:
+                msg.pack(self.tx)  # sets the header (sequence, system and component ids) as on the wire
+                self.tx.seq = (self.tx.seq + 1) % 256
+                self.tx_packets += 1
+                sink(msg)
+            return
         if self._transport is None or not self.destinations:
             return
         self.tx.send(msg)

@@ -121,6 +121,10 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     # simulation (fake only)
     *(_f(f"SIM_MOT{i}_EFF", 1.0, f"motor {i} effectiveness: fraction of max rotor speed") for i in range(1, 5)),
     *(_i(f"SIM_MOT{i}_LAW", 0, f"motor {i} degradation law: 0 cap, 1 scale") for i in range(1, 5)),
+    # the same controls under the names of the project's SIH patch for PX4 SITL (sitl/), so one script drives both
+    *(_f(f"SIH_MOT_EFF{i}", 1.0, f"motor {i} rotor-speed efficiency (alias of SIM_MOT{i}_EFF)") for i in range(1, 5)),
+    _i("SIH_MOT_MODE", 0, "degradation law of every motor: 0 cap, 1 scale (sets SIM_MOTn_LAW)"),
+    _i("SIH_ESC_EN", 1, "1: ESC_STATUS/ESC_INFO telemetry; 0: actuator outputs only, like stock SIH"),
     _f("SIM_MOT_SLOW_EFF", 0.6, "effectiveness applied by MAV_CMD_INJECT_FAILURE motor 'slow'"),
     _i("SIM_OFFB_REJECT", 0, "1: refuse every switch to OFFBOARD (DENIED), to test a companion's fallback"),
 )

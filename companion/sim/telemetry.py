@@ -18,6 +18,7 @@ import numpy as np
 
 from companion.profile import Vehicle
 from companion.sim.config import DEFAULT_STREAM_RATES_HZ, NoiseConfig
+from companion.sim.controller import NedState
 from companion.sim.modes import FlightMode
 from companion.sim.vehicle import MotorState
 
@@ -91,6 +92,7 @@ class Snapshot:
     battery_current_a: float
     battery_consumed_mah: float
     battery_remaining: float
+    truth: NedState | None = None  # the true state (ground truth for HIL_STATE_QUATERNION); None = the estimate
 
 
 @dataclass
@@ -143,6 +145,7 @@ class Telemetry:
             "ACTUATOR_OUTPUT_STATUS": self._actuator_outputs,
             "ESC_STATUS": self._esc_status,
             "ESC_INFO": self._esc_info,
+            "HIL_STATE_QUATERNION": self._hil_state_quaternion,
         }
         self._ids = {int(getattr(mavlink, f"MAVLINK_MSG_ID_{name}")): name for name in self._builders}
         self._streams: dict[str, _Stream] = {}
@@ -292,6 +295,18 @@ class Telemetry:
     def _local_position(self, snap: Snapshot) -> Any:
         p, v = self._pos_vel(snap)
         return self._mav.local_position_ned_encode(self._ms(snap), p[0], p[1], p[2], v[0], v[1], v[2])
+
+    def _hil_state_quaternion(self, snap: Snapshot) -> Any:
+        """Ground truth as PX4's SIH sends it (v1.16: time_usec 0, altitude AMSL in mm, velocities in cm/s)."""
+        t = snap.truth
+        pos, vel, q, rates = (snap.pos_ned, snap.vel_ned, snap.q, snap.rates_frd) if t is None else (
+            t.pos, t.vel, t.q, t.rates)
+        lat, lon = self._latlon(pos[0], pos[1])
+        alt_mm = round((self.home.alt_m - pos[2]) * 1000.0)
+        cm = [max(-32767, min(32767, round(v * 100.0))) for v in vel]
+        return self._mav.hil_state_quaternion_encode(
+            0, list(q), rates[0], rates[1], rates[2], lat, lon, alt_mm, cm[0], cm[1], cm[2], 0, 0, 0, 0, 0
+        )
 
     def _global_position(self, snap: Snapshot) -> Any:
         p, v = self._pos_vel(snap)
