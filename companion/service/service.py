@@ -352,6 +352,10 @@ class CompanionService:
         except LinkError as e:
             log.warning("could not read PX4 parameters (%s); using %s", e, "defaults" if first else "the last values")
             return
+        try:  # the values to restore, read now so that relaxing yaw after a fault costs writes only
+            await self.params.prefetch(param_changes(YawLevel.TORQUE))
+        except LinkError as e:
+            log.warning("could not read PX4's yaw parameters (%s); they will be read when needed", e)
         changed = first or hover != self._hover_thrust
         self._hover_thrust = hover
         if first or changed:
@@ -502,12 +506,14 @@ class CompanionService:
         stream_stop = asyncio.Event()
         stream = asyncio.create_task(streamer.run(flight.setpoint, stream_stop))
         replan: asyncio.Task[Landing] | None = None
+        relax = asyncio.create_task(self._relax_yaw(decision))  # parameters and setpoints in the same instant
         try:
             self.result.yaw_level = decision.level.value
-            await asyncio.gather(self._relax_yaw(decision), self._engage(stream, streamer))
+            await self._engage(stream, streamer)
             self.result.engaged_s = self.now()
             self.machine.go(State.ENGAGE, f"holding at the envelope's limits ({decision.reason})")
             report = await self._settled_report(report)
+            await relax
             new_limits = tuple(min(a, b) for a, b in zip(planning_limits(report), limits, strict=True))
             if new_limits != limits:
                 limits = new_limits
@@ -535,8 +541,9 @@ class CompanionService:
                                              f"{', crash' if contact.crash else ''})")
             await asyncio.sleep(CONTACT_IDLE_S)  # idle setpoints: PX4's land detector sees low thrust
         finally:
-            if replan is not None:
-                replan.cancel()
+            for task in (relax, replan):
+                if task is not None and not task.done():
+                    task.cancel()
             stream_stop.set()
             ended = await asyncio.gather(stream, return_exceptions=True)
             self.result.setpoints_sent = streamer.stats.sent
