@@ -295,6 +295,9 @@ def run_case(case: Case, build: Px4Build, vehicle: Vehicle, profile_path: Path, 
                     result.skipped = STOCK_SIH
                     return result
                 session.configure(vehicle)
+                if case.fault is not None and not case.fault.esc_telemetry:
+                    # a vehicle without ESC telemetry never had it: off before the service starts watching
+                    session.link.set_param("SIH_ESC_EN", 0)
                 yaw_before = session.read_params(YAW_PARAMS)
                 session.flying(START_ALTITUDE_M, START_NORTH_M, START_EAST_M)
                 time.sleep(HOLD_BEFORE_SERVICE_S)
