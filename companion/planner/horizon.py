@@ -293,36 +293,38 @@ class Pulses:
         ramp = np.tile(self.ramp[..., 0], 2)
         return np.concatenate([begin + f * ramp for f in _RAMP_POINTS], axis=1)
 
-    def evaluate(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Value, integral, double integral and slope (P, K, E) of every pulse at times t (P, 1, E), in one pass.
-
-        A trapezoid is a unit ramp rising at ``start`` minus one rising at ``fall``; with ``a = max(x, 0)`` and
-        ``b = max(x - ramp, 0)`` (x the time since the ramp starts) a ramp is ``(a - b) / ramp``, its integral
-        ``(a^2 - b^2) / (2 ramp)`` and its double integral ``(a^3 - b^3) / (6 ramp)``.
-        """
-        k = self.start.shape[1]
-        edges = np.concatenate([self.start, self.fall], axis=1)  # (P, 2K, 1)
-        ramp = np.concatenate([self.ramp, self.ramp], axis=1)
-        a = np.maximum(t - edges, 0.0)
-        b = np.maximum(a - ramp, 0.0)
-        a2, b2 = a * a, b * b
-        ramps = (
-            (a - b) / ramp,
-            (a2 - b2) / (2.0 * ramp),
-            (a2 * a - b2 * b) / (6.0 * ramp),
-            ((a > 0.0) & (b <= 0.0)) / ramp,
-        )
-        v, i, d, sl = (r[:, :k] - r[:, k:] for r in ramps)
-        return v, i, d, sl
-
-    def double_integral(self, t: FloatArray) -> FloatArray:
-        """The double integral alone (P, K, E), as in :meth:`evaluate`."""
-        k = self.start.shape[1]
+    def _ramps(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``a = max(t - edge, 0)`` and ``b = max(a - ramp, 0)`` (P, 2K, E) for every rising edge (starts, then
+        falls) and the ramps (P, 2K, 1): a trapezoid is a unit ramp rising at ``start`` minus one rising at
+        ``fall``, and a ramp is ``(a - b) / ramp``, its integral ``(a^2 - b^2) / (2 ramp)``, its double integral
+        ``(a^3 - b^3) / (6 ramp)``."""
         ramp = np.concatenate([self.ramp, self.ramp], axis=1)
         a = np.maximum(t - np.concatenate([self.start, self.fall], axis=1), 0.0)
-        b = np.maximum(a - ramp, 0.0)
-        d: FloatArray = (a * a * a - b * b * b) / (6.0 * ramp)
-        return d[:, :k] - d[:, k:]
+        return a, np.maximum(a - ramp, 0.0), ramp
+
+    def _pulse(self, ramps: FloatArray) -> FloatArray:
+        k = self.start.shape[1]
+        out: FloatArray = ramps[:, :k] - ramps[:, k:]
+        return out
+
+    def forces(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Value, integral and slope (P, K, E) of every pulse at times t (P, 1, E): the force and its change."""
+        a, b, ramp = self._ramps(t)
+        value = self._pulse((a - b) / ramp)
+        integral = self._pulse((a * a - b * b) / (2.0 * ramp))
+        slope = self._pulse(((a > 0.0) & (b <= 0.0)) / ramp)
+        return value, integral, slope
+
+    def states(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Integral and double integral (P, K, E) of every pulse at times t: velocity and position per level."""
+        a, b, ramp = self._ramps(t)
+        a2, b2 = a * a, b * b
+        return self._pulse((a2 - b2) / (2.0 * ramp)), self._pulse((a2 * a - b2 * b) / (6.0 * ramp))
+
+    def double_integral(self, t: FloatArray) -> FloatArray:
+        """The double integral alone (P, K, E)."""
+        a, b, ramp = self._ramps(t)
+        return self._pulse((a * a * a - b * b * b) / (6.0 * ramp))
 
 
 def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pulses:
@@ -449,8 +451,8 @@ class Flight:
     """A population's flights in continuous time, sampled where the constraints can peak."""
 
     t_f: FloatArray  # (P,)
-    force_n: FloatArray  # (P, E, 3) on the grid, mid-ramp, at every corner, and (last) over the plan's last sample
-    turn_rate_radps: FloatArray  # (P, K) of the thrust axis, on the grid and mid-ramp
+    force_n: FloatArray  # (P, E, 3) at both ends of every ramp, every corner, and (last) over the plan's last sample
+    turn_rate_radps: FloatArray  # (P, R) of the thrust axis at both ends of every ramp
     position_m: FloatArray  # (P, N + 1, 3) on the grid
     velocity_mps: FloatArray  # (P, N + 1, 3)
     zone_position_m: FloatArray | None = None  # (P, Z + 1, 3) on the zone grid, with keep-out zones
@@ -462,16 +464,16 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     p = pulses(enc, genes)
     dirs = directions(enc, genes)
     t_f = p.t_f[:, None, None]
-    # One evaluation at every time that matters: the grid (states; its last point is t_f), every corner (the force
-    # is piecewise linear, so its magnitude and tilt peak at corners), both ends of every ramp (where the thrust
-    # axis turns) and the midpoint of the plan's last sample (the touchdown attitude, last so that the terminal
-    # check sees it).
+    # States on the grid (its last point is t_f: the terminal map); forces where they can peak: both ends of every
+    # ramp (where the thrust axis turns fastest), every corner (the force is piecewise linear, so its magnitude
+    # and tilt peak at corners) and the midpoint of the plan's last sample (the touchdown attitude, last so that
+    # the terminal check sees it).
     grid = t_f * np.linspace(0.0, 1.0, n_grid + 1)  # (P, 1, N + 1)
     turns = p.ramp_points()[:, None, :]
-    t_all = np.concatenate([grid, turns, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
-    value, integral, double, slope = p.evaluate(t_all)
-    g_end = n_grid + 1
-    area, moment = integral[..., n_grid : n_grid + 1], double[..., n_grid : n_grid + 1]  # at t_f: (P, K, 1)
+    t_force = np.concatenate([turns, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
+    integral_g, double_g = p.states(grid)
+    value, integral, slope = p.forces(t_force)
+    area, moment = integral_g[..., n_grid : n_grid + 1], double_g[..., n_grid : n_grid + 1]  # at t_f: (P, K, 1)
     m = np.concatenate([np.swapaxes(moment * dirs, 1, 2), np.swapaxes(area * dirs, 1, 2)], axis=1)
     rhs = np.concatenate(
         [
@@ -484,7 +486,7 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     lev = levels[..., None]
 
     force = _to_force(problem, _specific_force(problem, dirs, levels, value, integral))
-    k = g_end + turns.shape[-1]  # grid and ramp points: where the turn rate is taken
+    k = turns.shape[-1]  # the ramp points: where the turn rate is taken
     df = problem.vehicle.mass_kg * (
         _combine(lev * slope[..., :k], dirs) + decay_rates(problem.vehicle) * _combine(lev * value[..., :k], dirs)
     )
@@ -493,8 +495,8 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     n = f_turn / thrust
     turn = np.linalg.norm(df - np.sum(df * n, axis=-1, keepdims=True) * n, axis=-1) / thrust[..., 0]
 
-    vel = problem.v0 + _combine(lev * integral[..., :g_end], dirs)
-    pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + _combine(lev * double[..., :g_end], dirs)
+    vel = problem.v0 + _combine(lev * integral_g, dirs)
+    pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + _combine(lev * double_g, dirs)
     zone_pos = None
     if n_zone:
         zone_grid = t_f * np.linspace(0.0, 1.0, n_zone + 1)
@@ -602,7 +604,7 @@ def finalize(problem: Problem, enc: Encoding, genes: FloatArray) -> Trajectory:
     p = pulses(enc, x, t_final=n * dt)
     dirs = directions(enc, x)
     t_mid = ((np.arange(n, dtype=np.float64) + 0.5) * dt)[None, None, :]
-    value, integral, _, _ = p.evaluate(t_mid)
+    value, integral, _ = p.forces(t_mid)
     decay = decay_rates(problem.vehicle)
     pf, vf, wp, wv = terminal_map(problem.p0[None], problem.v0[None], np.array([dt]), n, decay)
     # held force per unit level (P, N, K, 3), and the terminal state it causes (the held forces' map is exact)
