@@ -92,7 +92,10 @@ class ContactDetector:
             if previous[1] >= IMPACT_MIN_SPEED_MPS and decel > IMPACT_DECEL_MPS2 and down < 0.5 * previous[1]:
                 cue = "impact"
         if cue is None and not descending:
-            self._stall_since = None  # holding (e.g. for the sideways motion to die out) is no stall
+            # holding (e.g. for the sideways motion to die out) is no stall, and a descent that resumes must
+            # be established again before its stopping can mean the ground
+            self._stall_since = None
+            self._established = False
         elif cue is None:
             if down >= ESTABLISHED_FRACTION * descent_speed_mps:
                 self._established = True

@@ -33,6 +33,7 @@ from companion.model import translational_acceleration
 from companion.profile import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
+HORIZONTAL_PAUSE_FACTOR = 2.0  # a final descent pauses only when sideways motion exceeds twice its limit
 HOLD_HORIZON_S = 1e6  # a hold reference never "ends" (which would start the final descent)
 
 
@@ -132,6 +133,7 @@ class Tracker:
         self._descent_z: float | None = None  # final-descent reference altitude (ENU z)
         self._last_t: float | None = None
         self._horizontal_speed = 0.0
+        self._going_down = False
 
     @property
     def hover_thrust(self) -> float:
@@ -159,7 +161,10 @@ class Tracker:
             return p, v, a, False
         # straight down only once the sideways motion has died out; then keep pressing gently below the site
         # (by the estimate's possible error) until the service sees the contact
-        speed = g.final_descent_speed_mps if self._horizontal_speed <= g.final_horizontal_speed_mps else 0.0
+        # hysteresis: start down below the limit, pause only well above it (no toggling around the limit)
+        limit = g.final_horizontal_speed_mps * (HORIZONTAL_PAUSE_FACTOR if self._going_down else 1.0)
+        self._going_down = self._horizontal_speed <= limit
+        speed = g.final_descent_speed_mps if self._going_down else 0.0
         floor = self._ground_z - g.altitude_error_m - g.final_descent_height_m
         self._descent_z = max(floor, self._descent_z - speed * dt_s)
         return (

@@ -61,6 +61,8 @@ class DetectionConfig(_Strict):
     act_below_e: Fraction = 0.9  # act when a motor's estimated limit falls below this
     min_confidence: Fraction = 0.6
     settle_s: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] = 0.4  # max wait for a sharp estimate
+    # ... and while the hold setpoints keep the vehicle (sinking slower than 0.5 m/s), up to this long
+    settle_held_s: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 1.5
     max_interval: Fraction = 0.08  # an estimate interval narrower than this is sharp enough to plan with
 
 

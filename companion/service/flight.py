@@ -94,10 +94,14 @@ class ActiveFlight:
         self._plan_t0 = landing.sampled_at_s
         self.planned = True
 
-    def weaken(self, limits: tuple[float, ...], decision: YawDecision, envelope: Envelope) -> None:
-        """A motor got weaker and no new plan exists (yet): clamp to the new envelope, resize the yaw torque."""
+    def retune(self, limits: tuple[float, ...], decision: YawDecision) -> None:
+        """New limits and yaw level (the next :meth:`switch` builds the tracker for them)."""
         self.limits = limits
         self.decision = decision
+
+    def weaken(self, limits: tuple[float, ...], decision: YawDecision, envelope: Envelope) -> None:
+        """A motor got weaker and no new plan exists (yet): clamp to the new envelope, resize the yaw torque."""
+        self.retune(limits, decision)
         self._envelope = envelope
         self._tracker.set_envelope(envelope)
         self._sizer = None

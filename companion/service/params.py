@@ -80,6 +80,21 @@ class ParamGuard:
             if isinstance(r, BaseException):
                 raise r
 
+    async def revert(self, names: Iterable[str]) -> None:
+        """Write back the original value of the named parameters the service changed (a lower yaw level)."""
+        for name in [n for n in names if n in self._original]:
+            old = self._original[name]
+            await self._link.set_param(name, old)
+            self._record.write("param", self._now(), name=name, old=self._written.get(name), new=old, reverted=True)
+            log.info("reverted %s to %g", name, old)
+            del self._original[name]
+            self._written.pop(name, None)
+            self._known[name] = (old, self._now())
+
+    @property
+    def changed_names(self) -> frozenset[str]:
+        return frozenset(self._original)
+
     async def restore(self) -> bool:
         """Write back every original value and confirm it by reading it; True when all are confirmed."""
         self.restore_failures = []

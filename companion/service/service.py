@@ -72,6 +72,7 @@ SETTLE_POLL_S = 0.025
 SAFE_OFFBOARD_LOSS_ACTIONS = {4: "Land", 5: "Hold", 3: "Return"}
 HOVER_THRUST_BOUNDS = (0.1, 0.8)  # PX4's own range for MPC_THR_HOVER
 DEFAULT_HOVER_THRUST = 0.5
+HOLDING_SINK_MPS = 0.5  # the hold keeps the vehicle: waiting for a sharper estimate costs no height
 PARAM_REFRESH_S = 30.0  # re-read the PX4 parameters the service relies on this often while monitoring
 ENGAGE_MIN_SETPOINTS = 2  # PX4 wants setpoints streaming before OFFBOARD
 ENGAGE_STREAM_TIMEOUT_S = 0.5
@@ -416,26 +417,41 @@ class CompanionService:
         return choose_level(self.vehicle, limits, self.cfg.yaw_relaxation.min_margin)
 
     async def _relax_yaw(self, decision: YawDecision) -> None:
+        """Set PX4's yaw parameters for the decision's level; a lower level than before reverts the extras."""
         changes = param_changes(decision.level)
+        extra = self.params.changed_names - set(changes)
+        if extra:
+            await self.params.revert(extra)
         if changes:
             # No waiting for PX4's rate controller to pick the change up (~1 s on PX4): every second in PX4's own
             # mode costs metres of sink with a weak motor; the tracker's feedback covers the transition.
             self.result.params_restored = False
             await self.params.apply(changes)
+        elif not self.params.changed:
+            self.result.params_restored = True
 
     def _px4_can_hold(self, limits: tuple[float, ...]) -> bool:
         """Whether PX4's own LAND (yaw held) could hold this vehicle up: then handing over is a sane end."""
         return compute_envelope(self.vehicle, limits, "held").thrust_margin >= PX4_HOLD_MARGIN
 
-    async def _settled_report(self, report: DetectionReport) -> DetectionReport:
+    def _holding(self) -> bool:
+        kin = self.hub.kinematics.value
+        return kin is not None and abs(kin.velocity_ned_mps[2]) < HOLDING_SINK_MPS
+
+    async def _settled_report(self, report: DetectionReport, held: bool = False) -> DetectionReport:
         """Give the estimate a moment to narrow: at the trip a slowing rotor fits several hypotheses.
 
         Waits at most ``detection.settle_s`` for every weak motor's interval to be narrower than
-        ``detection.max_interval``; the conservative end of the latest interval is planned with. The vehicle is
-        already held by then (except in a dry run), so the wait costs no height.
+        ``detection.max_interval``, and up to ``detection.settle_held_s`` while the hold setpoints keep the vehicle
+        (``held``): a wide interval's conservative end would have the service spin a vehicle that did not need it.
+        The conservative end of the latest interval is planned with.
         """
-        deadline = self._clock() + self.cfg.detection.settle_s
-        while not sharp(report, self.cfg.detection.max_interval) and self._clock() < deadline:
+        c = self.cfg.detection
+        start = self._clock()
+        while not sharp(report, c.max_interval):
+            waited = self._clock() - start
+            if waited >= c.settle_s and not (held and waited < c.settle_held_s and self._holding()):
+                break
             await asyncio.sleep(SETTLE_POLL_S)
             report = self._detector.report(self.now())
         self.result.report = report
@@ -512,14 +528,16 @@ class CompanionService:
             await self._engage(stream, streamer)
             self.result.engaged_s = self.now()
             self.machine.go(State.ENGAGE, f"holding at the envelope's limits ({decision.reason})")
-            report = await self._settled_report(report)
+            report = await self._settled_report(report, held=True)
             await relax
-            new_limits = tuple(min(a, b) for a, b in zip(planning_limits(report), limits, strict=True))
-            if new_limits != limits:
-                limits = new_limits
+            # the settled estimate decides, weaker or stronger than the first one: a benign fault must not be
+            # flown spinning because the first, wide interval's conservative end said so
+            settled = planning_limits(report)
+            if settled != limits:
+                limits = settled
                 decision = self._yaw_decision(limits)
                 await self._relax_yaw(decision)
-                flight.weaken(limits, decision, compute_envelope(self.vehicle, limits, decision.yaw_mode))
+                flight.retune(limits, decision)
                 self.result.yaw_level = decision.level.value
             self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
             landing = await self._plan(limits, decision)
