@@ -60,6 +60,11 @@ class PlannerConfig(_Strict):
 class DetectionConfig(_Strict):
     act_below_e: Fraction = 0.9  # act when a motor's estimated limit falls below this
     min_confidence: Fraction = 0.6
+    # outputs-only evidence (no ESC rpm) acts at this lower confidence when the vehicle's own motion corroborates
+    # it: an unexplained sink that is growing (PX4 alone loses height within a second of a weak motor)
+    corroborated_confidence: Fraction = 0.35
+    corroborating_sink_mps: Positive = 0.6
+    corroborating_accel_mps2: Positive = 1.0
     settle_s: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] = 0.4  # max wait for a sharp estimate
     # ... and while the hold setpoints keep the vehicle (sinking slower than 0.5 m/s), up to this long
     settle_held_s: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 1.5

@@ -24,6 +24,7 @@ import concurrent.futures
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
@@ -34,7 +35,7 @@ import numpy as np
 from companion.control.touchdown import ContactConfig
 from companion.control.tracker import TrackerGains
 from companion.control.yaw import YawDecision, YawLevel, choose_level, param_changes
-from companion.detect import DetectionReport, DetectorConfig, MotorDetector, TelemetryAdapter
+from companion.detect import DetectionReport, DetectorConfig, MotorDetector, MotorReport, TelemetryAdapter
 from companion.envelope import compute_envelope
 from companion.errors import LinkError
 from companion.planner import Plan, plan_to_dict
@@ -73,6 +74,7 @@ SAFE_OFFBOARD_LOSS_ACTIONS = {4: "Land", 5: "Hold", 3: "Return"}
 HOVER_THRUST_BOUNDS = (0.1, 0.8)  # PX4's own range for MPC_THR_HOVER
 DEFAULT_HOVER_THRUST = 0.5
 HOLDING_SINK_MPS = 0.5  # the hold keeps the vehicle: waiting for a sharper estimate costs no height
+SINK_WINDOW_S = 0.3  # the vertical motion that corroborates outputs-only evidence
 PARAM_REFRESH_S = 30.0  # re-read the PX4 parameters the service relies on this often while monitoring
 ENGAGE_MIN_SETPOINTS = 2  # PX4 wants setpoints streaming before OFFBOARD
 ENGAGE_STREAM_TIMEOUT_S = 0.5
@@ -173,6 +175,7 @@ class CompanionService:
         self._home_lat_lon: tuple[float, float] | None = None
         self._stop_requested_at: float | None = None
         self._feed_errors = 0
+        self._sink_history: deque[tuple[float, float]] = deque()  # (t, down speed) over SINK_WINDOW_S
         self._last_feed_error_log = -math.inf
 
     # ----------------------------------------------------------------------------------------- plumbing
@@ -306,6 +309,10 @@ class CompanionService:
         self._home_lat_lon = (home.lat_deg, home.lon_deg)
 
     def _on_kinematics(self, k: Kinematics, t_s: float) -> None:
+        h = self._sink_history
+        h.append((t_s, k.velocity_ned_mps[2]))
+        while h and h[0][0] < t_s - SINK_WINDOW_S:
+            h.popleft()
         att = self.hub.attitude.value
         self._record.write(
             "telemetry", t_s, position_ned_m=list(k.position_ned_m), velocity_ned_mps=list(k.velocity_ned_mps),
@@ -376,12 +383,27 @@ class CompanionService:
             return False
         return -kin.position_ned_m[2] >= self.cfg.safety.min_altitude_to_act_m
 
+    def _sinking(self) -> bool:
+        """The vehicle sinks faster and faster: the corroboration outputs-only evidence needs (see config)."""
+        c = self.cfg.detection
+        h = self._sink_history
+        if len(h) < 2 or h[-1][0] - h[0][0] < SINK_WINDOW_S / 2:
+            return False
+        (t0, v0), (t1, v1) = h[0], h[-1]
+        return v1 >= c.corroborating_sink_mps and (v1 - v0) / (t1 - t0) >= c.corroborating_accel_mps2
+
     def _acting_report(self) -> DetectionReport | None:
         report = self._detector.report(self.now())
         c = self.cfg.detection
-        weak = [m for m in report.motors if m.kind in ("degraded", "failed")
-                and m.limit_estimate < c.act_below_e and m.confidence >= c.min_confidence]
-        return report if weak else None
+        sinking = self._sinking()
+
+        def acts(m: MotorReport) -> bool:
+            if m.kind not in ("degraded", "failed") or m.limit_estimate >= c.act_below_e:
+                return False
+            corroborated = sinking and "rpm" not in m.evidence and m.confidence >= c.corroborated_confidence
+            return m.confidence >= c.min_confidence or corroborated
+
+        return report if any(acts(m) for m in report.motors) else None
 
     async def _monitor(self, stop: asyncio.Event, handled: tuple[float, ...]) -> DetectionReport | None:
         """Wait for an airborne vehicle with a fault worth acting on (worse than one already handled)."""
