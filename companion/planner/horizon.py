@@ -170,7 +170,12 @@ def _seeds(
         for f in (1.0, 0.95, 0.9)
         for down, up in _VERTICAL_VARIANTS
     ]
-    boosted = [[*([1.0] * 7), delay, 0.0, 0.0, 0.0, 0.0, f, f] for f in (1.0, 0.9) for delay in (0.5, 0.25)]
+    # the speed-up's climb front-loaded as a boost (full thrust first, level flight after), braking as above
+    boosted = [
+        [1.0, a[1] * f, *a[2:10], 0.0, a[11], 1.0, 0.0]
+        for f in (1.0, 0.95)
+        for a in analytic[: len(_VERTICAL_VARIANTS)]
+    ]
     corners = [
         [*([1.0] * 7), delay, early, 0.0, 0.0, 0.0, 0.0, 0.0] for delay in (0.5, 0.0, 1.0) for early in (0.0, 1.0)
     ]
@@ -202,7 +207,8 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     room, detours = _detour_room(problem, frame)
     accel_h = max(g * math.tan(tilt) - drag_h, 0.2)
     climb_ratio = bounds.climb_speed_max_mps / max(bounds.horizontal_speed_max_mps, 1e-6)
-    corners = _seeds(bounds, weight, g, accel_h, climb_ratio, float(-problem.touchdown_velocity_mps[2]))
+    touchdown = float(-problem.touchdown_velocity_mps[2])
+    corners = _seeds(bounds, weight, g, accel_h, climb_ratio, touchdown)
     lo, hi = _LO, _HI.copy()
     if _descent_critical(problem, bounds, frame, accel_h):
         # Climbing, lifting and boosting trade descent for horizontal acceleration: unless the horizontal leg is
@@ -224,7 +230,7 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         across_v0_mps=float(v0[1]),
         descent_m=-float(d[2]),
         descent_v0_mps=-float(v0[2]),
-        touchdown_mps=float(-problem.touchdown_velocity_mps[2]),
+        touchdown_mps=touchdown,
         accel_h_mps2=accel_h,
         accel_down_mps2=max(min(_MAX_DOWN_G * g, g - bounds.thrust_min_n / m), 0.2),
         accel_up_mps2=max((bounds.thrust_max_n - weight) / m, 0.2),
@@ -233,8 +239,8 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         climb_ratio=climb_ratio,
         boost_mps2=max(bounds.thrust_max_n - weight / math.cos(tilt), 0.0) * math.sin(tilt) / m,
         boost_slope=1.0 / math.tan(max(tilt, 1e-3)),
-        climb_budget_mps=max(bounds.climb_speed_max_mps - float(v0[2]), 0.0),
-        stop_budget_mps=max(bounds.descent_speed_max_mps - float(-problem.touchdown_velocity_mps[2]), 0.0),
+        climb_budget_mps=max(_DESIGN_MARGIN * bounds.climb_speed_max_mps - float(v0[2]), 0.0),
+        stop_budget_mps=max(_DESIGN_MARGIN * bounds.descent_speed_max_mps - touchdown, 0.0),
         ramp_s=problem.tuning.horizon.ramp_s,
         gravity_mps2=g,
         turn_rate_radps=bounds.body_rate_max_radps,
