@@ -78,10 +78,11 @@ SINK_WINDOW_S = 0.3  # the vertical motion that corroborates outputs-only eviden
 PARAM_REFRESH_S = 30.0  # re-read the PX4 parameters the service relies on this often while monitoring
 ENGAGE_MIN_SETPOINTS = 2  # PX4 wants setpoints streaming before OFFBOARD
 ENGAGE_STREAM_TIMEOUT_S = 0.5
-OFFBOARD_CONFIRM_S = 2.0  # PX4 must report OFFBOARD within this after accepting the mode change
+OFFBOARD_CONFIRM_S = 2.5  # PX4 must report OFFBOARD within this after accepting it (its heartbeat is 1 Hz)
 CONTACT_IDLE_S = 0.3  # idle setpoints after contact before LAND (PX4's land detector sees low thrust)
 DISARM_AFTER_TOUCHDOWN_S = 15.0
 FALLBACK_DISARM_WAIT_S = 120.0
+REENGAGE_RETRY_S = 1.5  # a re-engage request not yet shown by a heartbeat is not repeated sooner
 REENGAGE_WINDOW_S = 3.0  # a mode change seen this soon after the link came back was PX4's offboard-loss failsafe
 FEED_ERROR_LOG_S = 5.0
 WORSE_BY = 0.05  # a motor estimate must drop this much below the handled one to count as a new fault
@@ -175,6 +176,7 @@ class CompanionService:
         self._home_lat_lon: tuple[float, float] | None = None
         self._stop_requested_at: float | None = None
         self._feed_errors = 0
+        self._reengage_requested_at = -math.inf
         self._sink_history: deque[tuple[float, float]] = deque()  # (t, down speed) over SINK_WINDOW_S
         self._last_feed_error_log = -math.inf
 
@@ -605,13 +607,11 @@ class CompanionService:
         await self._request_offboard()
 
     async def _request_offboard(self) -> None:
+        """OFFBOARD is in force from PX4's ACK on; its heartbeat (1 Hz on PX4) confirms it later (:meth:`_track`)."""
         try:
             await self.link.start_offboard()
         except LinkError as e:
             raise FallbackError(f"offboard rejected: {e}") from None
-        ok = await self.hub.status.wait_for(lambda s: s.flight_mode == "OFFBOARD", OFFBOARD_CONFIRM_S)
-        if ok is None:
-            raise FallbackError("offboard accepted but PX4 never reported OFFBOARD")
 
     def _new_fault(self, limits: tuple[float, ...]) -> tuple[float, ...] | None:
         """Limits worse than those flown with, once the estimate behind them is sharp; else None."""
@@ -646,8 +646,14 @@ class CompanionService:
         replan: asyncio.Task[Landing] | None = None
         link_lost_since: float | None = None
         link_back_at: float | None = None
-        offboard_seen = True  # _engage confirmed it
+        offboard_seen = False
+        confirm_by = (self.result.engaged_s or self.now()) + OFFBOARD_CONFIRM_S
         while True:
+            status = self.hub.status.value
+            if not offboard_seen:
+                offboard_seen = status is not None and status.flight_mode == "OFFBOARD"
+                if not offboard_seen and self.now() > confirm_by:
+                    raise FallbackError("offboard accepted but PX4 never reported OFFBOARD")
             if stop.is_set() and self._stop_requested_at is None:
                 self._stop_requested_at = self.now()
             stop_now = stop.is_set() and not self._stop_allows_landing(flight)
@@ -686,7 +692,7 @@ class CompanionService:
                 self._record.write("event", self.now(), what="link_back")
             if recovering:
                 replan = await self._recover_after_link_loss(flight, replan)
-                if self.hub.status.value is not None and self.hub.status.value.flight_mode == "OFFBOARD":
+                if status is not None and status.flight_mode == "OFFBOARD":
                     link_back_at = None
             if v.action == "replan" and replan is None:
                 limits = new_fault or flight.limits
@@ -707,7 +713,10 @@ class CompanionService:
         status = self.hub.status.value
         if status is None or status.flight_mode == "OFFBOARD" or not self._airborne():
             return replan
+        if self.now() - self._reengage_requested_at < REENGAGE_RETRY_S:
+            return replan  # asked already; PX4's next heartbeat will show it
         log.warning("PX4 switched to %s while the link was down: taking the vehicle back", status.flight_mode)
+        self._reengage_requested_at = self.now()
         await self._request_offboard()
         self.result.reengaged += 1
         self._record.write("event", self.now(), what="reengaged", mode=status.flight_mode)
