@@ -36,7 +36,8 @@ log = logging.getLogger(__name__)
 # offboard-loss action a companion without RC needs).
 DEFAULT_PARAMS: Mapping[str, float] = types.MappingProxyType({
     "MPC_THR_HOVER": 0.5, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4.0, "COM_ACT_FAIL_ACT": 0.0,
-    "MC_YAWRATE_P": 0.2, "MC_YAWRATE_I": 0.1, "MC_YAWRATE_D": 0.0, "MC_YAW_P": 2.8, "MC_YR_INT_LIM": 0.3, "MC_YAWRATE_FF": 0.0,
+    "MC_YAWRATE_P": 0.2, "MC_YAWRATE_I": 0.1, "MC_YAWRATE_D": 0.0, "MC_YAW_P": 2.8, "MC_YR_INT_LIM": 0.3,
+    "MC_YAWRATE_FF": 0.0,
 })
 DEFAULT_RATE_HZ = 50.0  # the standalone telemetry rate until the service asks for one
 DEFAULT_DISARM_AFTER_LAND_S = 2.0

@@ -1,0 +1,444 @@
+"""Every escape from the landing sequence ends in a defined, recorded landing: fast tests in simulated time.
+
+Two drivers: the :class:`~companion.service.scripted_link.ScriptedLink` on its own (a PX4 that answers what the
+test scripts; the fault comes from scripted actuator outputs: the weak motor saturated, its partner low) where a
+link failure must be forced at an exact call, and the in-process fake autopilot (real physics) where the outcome
+depends on the flight.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import gc
+import json
+import logging
+from collections.abc import Callable, Coroutine
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+from test_e2e_simtime import SimFlight, fly_virtual
+
+from companion.errors import LinkError
+from companion.model.motor import pwm_from_command
+from companion.profile import Vehicle
+from companion.service.config import LandingSite, ServiceConfig, with_overrides
+from companion.service.landing import LandingPlanner
+from companion.service.machine import State
+from companion.service.scripted_link import DEFAULT_PARAMS, ScriptedLink, scripted_connector
+from companion.service.service import CompanionService, ServiceResult
+from companion.service.telemetry import Kinematics, RawMessage
+from companion.sim.config import ScheduledFault
+from companion.sim.vehicle import hover_command
+from companion.sim.virtual_time import InlineExecutor, run_virtual
+
+FAULT_AT_S = 3.0  # the outputs' trim is learned in the healthy hover before
+ALTITUDE_M = 20.0
+WEAK, PARTNER = 1, 0  # 0-based: motor 2 saturated, its diagonal partner 1 commanded down
+PARTNER_COMMAND = 0.36  # what PX4 SIH shows for the partner of a motor capped at 0.6
+YAW_PARAMS = ("MC_YAWRATE_P", "MC_YAWRATE_I", "MC_YAW_P", "MC_YR_INT_LIM", "MC_YAWRATE_FF")
+During = Callable[[ScriptedLink, CompanionService, asyncio.Event], Coroutine[Any, Any, None]]
+
+
+def outputs_pwm(vehicle: Vehicle, faulty: bool) -> tuple[float, ...]:
+    commands = np.full(4, hover_command(vehicle))
+    if faulty:
+        commands[WEAK], commands[PARTNER] = 1.0, PARTNER_COMMAND
+    return tuple(float(p) for p in pwm_from_command(commands, vehicle))
+
+
+@dataclass
+class Scripted:
+    result: ServiceResult
+    link: ScriptedLink
+    leftover_tasks: list[asyncio.Task[Any]]
+
+    def states(self) -> list[State]:
+        return [t.new for t in self.result.transitions]
+
+    def methods(self) -> list[str]:
+        return [c.method for c in self.link.calls if c.method != "send_setpoint"]
+
+    def first(self, method: str) -> float:
+        return next(c.t_s for c in self.link.calls if c.method == method)
+
+
+def run_scripted(
+    vehicle: Vehicle, script: Callable[[ScriptedLink], None] = lambda link: None, *, during: During | None = None,
+    pool: Callable[[asyncio.AbstractEventLoop], concurrent.futures.Executor] | None = None,
+    overrides: dict[str, Any] | None = None, timeout_s: float = 120.0,
+) -> Scripted:
+    """The service against a standalone scripted PX4 hovering at 20 m; motor 2 fails at 3 s."""
+
+    async def scenario() -> Scripted:
+        loop = asyncio.get_running_loop()
+        link = ScriptedLink(loop.time)
+        link.airborne(ALTITUDE_M)
+        link.outputs(outputs_pwm(vehicle, faulty=False))
+        script(link)
+        cfg = with_overrides(ServiceConfig(landing_sites=[LandingSite(name="home", north_m=0.0, east_m=0.0)]),
+                             overrides or {})
+        svc = CompanionService(cfg, vehicle, clock=loop.time, connect=scripted_connector(link),
+                               planner_pool=(pool or InlineExecutor)(loop))
+
+        async def fault() -> None:
+            await asyncio.sleep(FAULT_AT_S)
+            link.outputs(outputs_pwm(vehicle, faulty=True))
+
+        stop = asyncio.Event()
+        sides = [asyncio.create_task(fault())]
+        if during is not None:
+            sides.append(asyncio.create_task(during(link, svc, stop)))
+        result = await asyncio.wait_for(svc.run(stop), timeout_s)
+        leftover = [t for t in asyncio.all_tasks() if t is not asyncio.current_task() and t not in sides]
+        for t in sides:
+            t.cancel()
+        await asyncio.gather(*sides, return_exceptions=True)
+        return Scripted(result, link, leftover)
+
+    out = run_virtual(scenario())
+    gc.collect()  # a task or future dropped with an unretrieved exception reports it now (caplog sees it)
+    return out
+
+
+def assert_fell_back_to_land(s: Scripted, caplog: pytest.LogCaptureFixture) -> None:
+    assert s.result.outcome == "fallback", (s.result.reason, s.states())
+    assert s.states()[-2:] == [State.FALLBACK, State.DONE]
+    assert s.methods().count("land") == 1
+    t_land = s.first("land")
+    # nothing commands the vehicle after the hand-over: no OFFBOARD request, no setpoint beyond the one in flight
+    assert [c for c in s.link.calls if c.method == "start_offboard" and c.t_s > t_land] == []
+    assert [t for t, _ in s.link.setpoints if t > t_land + 0.05] == []
+    assert s.leftover_tasks == []
+    logged = caplog.text
+    for leak in ("never retrieved", "destroyed but it is pending", "ExceptionGroup"):
+        assert leak not in logged
+
+
+def assert_params_confirmed(s: Scripted) -> None:
+    """True restore: every changed parameter written back and read back at its original value."""
+    assert s.result.params_restored
+    for name in YAW_PARAMS:
+        assert s.link.params[name] == pytest.approx(DEFAULT_PARAMS[name]), name
+        writes = [c for c in s.link.calls if c.method == "set_param" and c.args[0] == name and c.error is None]
+        reads = [c for c in s.link.calls if c.method == "get_param" and c.args[0] == name]
+        assert writes and reads[-1].t_s >= writes[-1].t_s, name
+
+
+# ---------------------------------------------------------------------------------------- the scripted PX4
+
+
+async def stop_after_dry_run(link: ScriptedLink, svc: CompanionService, stop: asyncio.Event) -> None:
+    while State.PLAN not in [t.new for t in svc.result.transitions] or svc.machine.state is not State.MONITOR:
+        await asyncio.sleep(0.05)
+    stop.set()
+
+
+def test_the_scripted_fault_is_detected(s500: Vehicle) -> None:
+    """The harness itself: the scripted outputs trip the detector on motor 2, soon after the fault."""
+    s = run_scripted(s500, during=stop_after_dry_run, overrides={"dry_run": True}, timeout_s=10.0)
+    assert s.result.outcome == "dry_run"
+    assert s.result.report is not None and s.result.report.degraded_motors == (WEAK + 1,)
+    assert s.result.detected_s is not None and FAULT_AT_S < s.result.detected_s < FAULT_AT_S + 1.0
+    assert s.link.setpoints == [] and "start_offboard" not in s.methods()
+
+
+def test_param_write_error_while_relaxing_yaw_lands(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    s = run_scripted(s500, lambda link: link.fail("set_param", "MC_YAWRATE_P", times=1))
+    assert_fell_back_to_land(s, caplog)
+    assert s.result.reason.startswith("link error")
+    assert s.result.error is None  # handled, not an escape
+    assert_params_confirmed(s)  # the failed write counts as a change (PX4 may have applied it): undone too
+
+
+def test_failed_restore_write_is_reported(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    def script(link: ScriptedLink) -> None:
+        link.fail("set_param", "MC_YAWRATE_I", times=1)  # the fallback
+        link.fail("set_param", "MC_YAW_P", skip=1)  # the relaxation goes through, every restore fails
+
+    s = run_scripted(s500, script)
+    assert_fell_back_to_land(s, caplog)
+    assert s.link.params["MC_YAW_P"] == 0.0
+    assert not s.result.params_restored
+
+
+def test_restore_read_back_disagreeing_is_reported(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    def script(link: ScriptedLink) -> None:
+        link.fail("start_offboard", error=LinkError("offboard rejected by the scripted PX4"))
+        real_set = link.set_param
+
+        async def sticky(name: str, value: float) -> None:  # PX4 acknowledges, but keeps the relaxed MC_YAW_P
+            await real_set(name, value)
+            if name == "MC_YAW_P":
+                link.params[name] = 0.0
+
+        link.set_param = sticky  # type: ignore[method-assign]
+
+    s = run_scripted(s500, script)
+    assert_fell_back_to_land(s, caplog)
+    assert s.result.reason.startswith("offboard rejected")
+    assert not s.result.params_restored
+
+
+def test_offboard_refused_lands(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    s = run_scripted(s500, lambda link: link.fail("start_offboard"))
+    assert_fell_back_to_land(s, caplog)
+    assert s.result.reason.startswith("offboard rejected")
+    assert_params_confirmed(s)
+
+
+def test_offboard_accepted_but_never_reported_lands(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    def script(link: ScriptedLink) -> None:
+        link.offboard_switches_mode = False
+
+    s = run_scripted(s500, script)
+    assert_fell_back_to_land(s, caplog)
+    assert "never reported OFFBOARD" in s.result.reason
+
+
+def test_land_command_failing_still_ends_done(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    def script(link: ScriptedLink) -> None:
+        link.fail("start_offboard")
+        link.fail("land")
+
+    async def failsafe(link: ScriptedLink, svc: CompanionService, stop: asyncio.Event) -> None:
+        while not link.calls_of("land"):
+            await asyncio.sleep(0.05)
+        link.set_mode("LAND")  # PX4's offboard-loss failsafe: no setpoints any more
+        await asyncio.sleep(10.0)
+        link.on_ground()
+
+    s = run_scripted(s500, script, during=failsafe)
+    assert s.result.outcome == "fallback"
+    assert s.states()[-2:] == [State.FALLBACK, State.DONE]
+    assert [c.error is not None for c in s.link.calls_of("land")] == [True]
+    assert "offboard-loss failsafe will act" in caplog.text
+    assert s.leftover_tasks == []
+    assert_params_confirmed(s)
+
+
+def test_setpoint_send_error_mid_flight_lands(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    # 50 Hz: the 80th setpoint is ~1.6 s after the detection, in TRACK
+    s = run_scripted(s500, lambda link: link.fail("send_setpoint", skip=80))
+    assert_fell_back_to_land(s, caplog)
+    assert State.TRACK in s.states()
+    assert s.result.reason.startswith("setpoint stream stopped")
+    assert_params_confirmed(s)
+
+
+class BrokenAfterWarmUp(concurrent.futures.Executor):
+    """A planner pool whose worker process dies after the warm-up plan."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._inline = InlineExecutor(loop)
+        self.submitted = 0
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> concurrent.futures.Future[Any]:
+        self.submitted += 1
+        if self.submitted == 1:
+            return self._inline.submit(fn, *args, **kwargs)
+        fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
+        fut.set_exception(BrokenProcessPool("A child process terminated abruptly"))
+        return fut
+
+
+def test_dead_planner_worker_lands(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    s = run_scripted(s500, pool=BrokenAfterWarmUp)
+    assert_fell_back_to_land(s, caplog)
+    assert s.result.reason.startswith("planner worker died")
+    assert State.PLAN in s.states()
+    assert_params_confirmed(s)
+
+
+def test_a_bug_in_a_detector_feed_is_logged_and_counted(
+    s500: Vehicle, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def broken(*args: Any) -> None:
+        raise ZeroDivisionError("a detector bug")
+
+    monkeypatch.setattr("companion.detect.adapters.TelemetryAdapter.esc_status_fields", broken)
+    esc = json.dumps({"message_name": "ESC_STATUS", "index": 0, "time_usec": 1, "rpm": [5000] * 4})
+
+    async def esc_stream(link: ScriptedLink, svc: CompanionService, stop: asyncio.Event) -> None:
+        for _ in range(200):
+            await asyncio.sleep(0.02)
+            svc.hub.esc_status.publish(RawMessage(esc))
+        await stop_after_dry_run(link, svc, stop)
+
+    s = run_scripted(s500, during=esc_stream, overrides={"dry_run": True}, timeout_s=10.0)
+    assert s.result.outcome == "dry_run"  # alive: it still detected the fault on the outputs and planned
+    failures = [r for r in caplog.records if "handling a sample failed" in r.getMessage()]
+    assert 1 <= len(failures) <= 2  # logged, rate-limited
+    assert "ZeroDivisionError" in caplog.text
+    assert "(1 so far)" in failures[0].getMessage()
+
+
+def test_a_bug_in_the_sequence_lands_with_internal_error(
+    s500: Vehicle, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    async def broken(*args: Any, **kwargs: Any) -> Any:
+        raise KeyError("a planner bug")
+
+    monkeypatch.setattr(LandingPlanner, "plan", broken)
+    s = run_scripted(s500)
+    assert_fell_back_to_land(s, caplog)
+    assert s.result.reason.startswith("internal error")
+    assert s.result.error is not None and "a planner bug" in s.result.error
+    assert_params_confirmed(s)
+
+
+class SlowReplans(concurrent.futures.Executor):
+    """Warm-up and first plan at once; every later plan never finishes (a worker stuck on a replan)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._inline = InlineExecutor(loop)
+        self.served = 0
+        self.pending: list[concurrent.futures.Future[Any]] = []
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> concurrent.futures.Future[Any]:
+        if self.served < 2:
+            self.served += 1
+            return self._inline.submit(fn, *args, **kwargs)
+        fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
+        self.pending.append(fut)
+        return fut
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "service.py _track: a replan task lives in _track's local `replan`; when _track raises FallbackError the task "
+    "is never cancelled (_fly's finally only sees the replan _track returns on contact): it outlives service.run"))
+def test_pending_replan_is_cancelled_on_fallback(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    # the scripted vehicle never moves: the tracking error grows past replan_error_m (a replan, stuck in the
+    # worker) and then past abort_error_m (the fallback) while the replan is pending
+    pools: list[SlowReplans] = []
+
+    def pool(loop: asyncio.AbstractEventLoop) -> SlowReplans:
+        pools.append(SlowReplans(loop))
+        return pools[-1]
+
+    s = run_scripted(s500, pool=pool, overrides={"planner.deadline_s": 30.0})
+    assert_fell_back_to_land(s, caplog)
+    assert s.result.reason.startswith("tracking diverged")
+    assert "replanning" in caplog.text
+    assert pools[0].pending and all(f.cancelled() for f in pools[0].pending)
+
+
+def test_pilot_mode_change_stands_down_without_a_command(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    switched: list[float] = []
+
+    async def pilot(link: ScriptedLink, svc: CompanionService, stop: asyncio.Event) -> None:
+        while svc.machine.state is not State.TRACK:
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.5)
+        switched.append(asyncio.get_running_loop().time())
+        link.set_mode("POSCTL")
+        await asyncio.sleep(5.0)
+        link.on_ground()
+
+    s = run_scripted(s500, during=pilot)
+    assert s.result.outcome == "stood_down"
+    assert "POSCTL" in s.result.reason
+    assert s.states()[-2:] == [State.FALLBACK, State.DONE]
+    assert "land" not in s.methods() and "hold" not in s.methods()
+    assert [t for t, _ in s.link.setpoints if t > switched[0] + 0.05] == []
+    assert s.leftover_tasks == []
+    assert_params_confirmed(s)
+
+
+# ---------------------------------------------------------------------------------------- real physics
+
+
+CAP_0_6 = (ScheduledFault(2.0, 2, 0.6, "cap"),)
+SCALE_0_8 = (ScheduledFault(2.0, 3, 0.8, "scale"),)
+
+
+def assert_soft_landing(f: SimFlight, vehicle: Vehicle) -> None:
+    assert f.fake.events_of("crash") == []
+    assert f.touchdown_speed() <= vehicle.limits.touchdown_speed_mps
+    assert not f.fake.armed
+
+
+def test_absurd_position_mid_landing_is_dropped(s500: Vehicle) -> None:
+    async def spoof(f: SimFlight) -> None:
+        await f.in_state(State.TRACK)
+        for _ in range(20):
+            await asyncio.sleep(0.5)
+            f.service.hub.kinematics.publish(Kinematics((3e38, 3e38, 3e38), (0.0, 0.0, 0.0)))
+
+    f = fly_virtual(s500, CAP_0_6, during=spoof)
+    assert f.result.outcome == "landed", (f.result.reason, f.states())
+    assert_soft_landing(f, s500)
+    assert f.result.rejected_samples.get("kinematics", 0) >= 20
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "detect/adapters.py TelemetryAdapter._accept: a time_usec more than 1 s behind the last is taken for an "
+    "autopilot reboot and accepted (restart + warning), and hub.esc_status has no gate: every replayed frame "
+    "resets the ordering"))
+def test_spoofed_old_esc_frames_do_not_reset_the_adapters(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="companion.detect.adapters")
+
+    async def spoof(f: SimFlight) -> None:
+        await asyncio.sleep(1.0)
+        for k in range(300):
+            await asyncio.sleep(0.02)
+            latest = f.service.hub.esc_status.value
+            if latest is None:
+                continue
+            fields = json.loads(latest.fields_json)
+            fields["time_usec"] = 1_000 + k  # a replayed frame from long ago, the right system's
+            f.service.hub.esc_status.publish(RawMessage(json.dumps(fields)))
+        f.stop.set()
+
+    f = fly_virtual(s500, (), during=spoof, timeout_s=30.0)
+    assert f.result.outcome == "idle"
+    resets = [r for r in caplog.records if "jumped back" in r.getMessage()]
+    assert len(resets) <= 5, f"{len(resets)} adapter resets"
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "service.py _track: `recovering` is computed from link_back_at before the verdict of the tick that sees the "
+    "link back sets it, so that tick reads the offboard-loss failsafe's LAND as a pilot's mode change: stood_down"))
+def test_link_stall_mid_landing_is_ridden_out(s500: Vehicle) -> None:
+    async def stall(f: SimFlight) -> None:
+        await f.in_state(State.TRACK)
+        await asyncio.sleep(3.0)
+        f.fake.set_link(False)
+        await asyncio.sleep(3.0)
+        f.fake.set_link(True)
+
+    f = fly_virtual(s500, CAP_0_6, during=stall)
+    assert f.result.outcome == "landed", (f.result.reason, f.states())
+    assert [e.data["action"] for e in f.fake.events_of("failsafe")] == ["land"]  # PX4's offboard-loss failsafe
+    assert f.result.reengaged >= 1
+    assert_soft_landing(f, s500)
+
+
+def stop_in_track(delay_s: float) -> Callable[[SimFlight], Coroutine[Any, Any, None]]:
+    async def stop(f: SimFlight) -> None:
+        await f.in_state(State.TRACK)
+        await asyncio.sleep(delay_s)
+        f.stop.set()
+
+    return stop
+
+
+def test_stop_mid_landing_at_cap_0_6_completes_it(s500: Vehicle) -> None:
+    f = fly_virtual(s500, CAP_0_6, during=stop_in_track(2.0))
+    assert f.result.outcome == "landed", (f.result.reason, f.states())
+    assert_soft_landing(f, s500)
+    assert f.result.params_restored
+
+
+def test_stop_mid_landing_with_a_benign_fault_hands_over_to_land(s500: Vehicle) -> None:
+    f = fly_virtual(s500, SCALE_0_8, during=stop_in_track(2.0))
+    assert f.result.outcome == "fallback"
+    assert f.result.reason == "shutdown requested while flying"
+    modes = [e.data for e in f.fake.events_of("mode")]
+    assert modes[-1]["mode"] == "LAND" and modes[-1]["reason"] == "command"
+    # PX4's LAND touches down at MPC_LAND_SPEED (0.7 m/s), not the profile's limit: no crash is what counts
+    assert f.fake.events_of("crash") == [] and not f.fake.armed
+    assert f.result.params_restored
