@@ -333,4 +333,6 @@ def run_case(case: Case, build: Px4Build, vehicle: Vehicle, profile_path: Path, 
         finally:
             if svc is not None:
                 svc.stop()
+            if keep_dir is not None:
+                (run_dir / "result.json").write_text(json.dumps(result.to_dict(), indent=1) + "\n")
     return result

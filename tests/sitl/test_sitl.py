@@ -32,12 +32,12 @@ def _fly(case: Case, build: Px4Build, vehicle: Vehicle, instance: int, keep: Pat
 
 
 def _assert_landed(result: CaseResult, case: Case, vehicle: Vehicle) -> None:
-    timeline = "\n".join(result.states)
+    timeline = "\n".join([*result.states, f"result: {result.to_dict()}"])
     assert result.detected_s is not None, f"no detection:\n{timeline}"
     assert result.contact_s is not None, f"no ground contact in the truth:\n{timeline}"
-    assert result.soft(vehicle.touchdown_speed_mps), (
+    assert result.soft(vehicle.limits.touchdown_speed_mps), (
         f"touchdown {result.vertical_mps:.2f} m/s down, {result.horizontal_mps:.2f} m/s sideways "
-        f"(limit {vehicle.touchdown_speed_mps} m/s):\n{timeline}")
+        f"(limit {vehicle.limits.touchdown_speed_mps} m/s):\n{timeline}")
     if case.site_required:
         assert result.site_distance_m is not None and result.site_distance_m <= SITE_TOLERANCE_M, (
             f"landed {result.site_distance_m:.1f} m from the site:\n{timeline}")
