@@ -22,9 +22,12 @@ from collections import deque
 from dataclasses import dataclass
 
 STALL_SPEED_FRACTION = 0.3  # descent below this share of the commanded descent speed is a stall ...
+STALL_DROP_FRACTION = 0.5  # ... or below this share of the fastest descent of the last HISTORY_S (PX4's estimate
+# creeps on at 0.1-0.2 m/s on the ground while the vehicle spins: SITL); slowing a descent that much takes thrust
+# above hover, so with at most hover thrust it is the ground
 STALL_TIME_S = 0.15  # ... once it lasted this long
 ESTABLISHED_FRACTION = 0.6  # the descent counts as established once it reached this share of the command
-HOVER_SLACK = 1.05  # "at most hover thrust": the command within 5 % of the hover estimate, or below
+HOVER_SLACK = 1.0  # "at most hover thrust": the command at or below the hover estimate
 IMPACT_DECEL_MPS2 = 9.0  # descent speed lost per second beyond what the thrust explains ...
 IMPACT_WINDOW_S = 0.1  # ... measured over at least this long (one sample's noise over 20 ms is 2-3 m/s^2)
 IMPACT_MIN_SPEED_MPS = 0.6  # an impact needs a descent at least this fast just before
@@ -99,7 +102,9 @@ class ContactDetector:
         elif cue is None:
             if down >= ESTABLISHED_FRACTION * descent_speed_mps:
                 self._established = True
-            stalled = down < STALL_SPEED_FRACTION * descent_speed_mps and thrust <= HOVER_SLACK * hover_thrust
+            peak = max(h[1] for h in self._history)
+            slow = max(STALL_SPEED_FRACTION * descent_speed_mps, STALL_DROP_FRACTION * peak)
+            stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust
             if self._established and stalled:
                 self._stall_since = t_s if self._stall_since is None else self._stall_since
                 if t_s - self._stall_since >= STALL_TIME_S:

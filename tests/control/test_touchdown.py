@@ -80,3 +80,22 @@ def test_repeated_sample_times_are_ignored() -> None:
     assert det.update(1.0, (0.0, 0.0, 2.0), 0.0, 2.0, False, 0.3, HOVER, HOVER) is None
     # the same sample seen again by a late tick must not be read as a sudden stop
     assert det.update(1.0, (0.0, 0.0, 0.0), 0.0, 2.0, False, 0.3, HOVER, HOVER) is None
+
+
+def test_contact_seen_although_the_estimate_creeps_on() -> None:
+    """PX4 SITL, spinning vehicle on the ground: the estimate still reads 0.2 m/s of descent after contact."""
+    rng = np.random.default_rng(6)
+    n_air, n_ground = 100, 40
+    speeds = [0.47] * n_air + [0.2] * n_ground
+    heights = [1.0] * n_air + [0.0] * n_ground
+    thrusts = [0.584] * (n_air + n_ground)  # at or a little below hover (0.598)
+    det = ContactDetector(CFG)
+    seen = None
+    for k in range(n_air + n_ground):
+        t = k / RATE_HZ
+        c = det.update(t, (0.0, 0.0, speeds[k] + rng.normal(0.0, 0.02)), 0.02, heights[k], True, 0.3, thrusts[k], 0.598)
+        if c is not None:
+            seen = (c, t)
+            break
+    assert seen is not None and seen[0].cue == "stall"
+    assert seen[1] - n_air / RATE_HZ <= 0.3
