@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import dataclasses
 import logging
 import multiprocessing
 import signal
@@ -21,6 +22,7 @@ from companion.detect import DetectionReport
 from companion.envelope import Envelope, YawMode, compute_envelope
 from companion.errors import CompanionError
 from companion.planner import Plan, PlannerTuning, PlanRequest, plan_landing
+from companion.planner.zones import KeepOutZone
 from companion.profile import Vehicle
 from companion.service.config import ServiceConfig
 from companion.service.sites import Site, landing_candidates
@@ -30,6 +32,10 @@ log = logging.getLogger(__name__)
 WORKER_GRACE_S = 2.0  # beyond the planner's own deadline: the worker process is wedged
 HOVER_RESERVE = 1.05  # plans leave at least this x weight of thrust to the tracker on a marginal vehicle
 MAX_PLAN_THRUST_FRACTION = 0.95  # the planner never plans with more of the envelope than this
+# A thin envelope (T/W below this) spins the vehicle fast and leaves little authority for feedback: on PX4 SITL a
+# min-time plan at 12 m/s diverged 4 m within 2 s at a cap of 0.5. Transits are flown slower there.
+GENTLE_MARGIN = 1.25
+GENTLE_SPEED_MPS = 6.0
 WARM_UP_START_M = (0.0, 0.0, 5.0)
 WARM_UP_TARGET_M = (2.0, 0.0, 0.0)
 WARM_UP_DEADLINE_S = 0.2
@@ -93,6 +99,16 @@ def sharp(report: DetectionReport, max_interval: float) -> bool:
     )
 
 
+def planning_vehicle(vehicle: Vehicle, envelope: Envelope) -> Vehicle:
+    """The vehicle the planner plans for: the profile, with a lower horizontal speed limit when the envelope is
+    thin (the tracker needs the authority the plan does not use)."""
+    if envelope.thrust_margin >= GENTLE_MARGIN or vehicle.limits.max_horizontal_speed_mps <= GENTLE_SPEED_MPS:
+        return vehicle
+    return dataclasses.replace(
+        vehicle, limits=dataclasses.replace(vehicle.limits, max_horizontal_speed_mps=GENTLE_SPEED_MPS)
+    )
+
+
 def _plan_in_worker(vehicle: Vehicle, request: PlanRequest, tuning: PlannerTuning) -> Plan:
     return plan_landing(vehicle, request, tuning)
 
@@ -139,21 +155,22 @@ class LandingPlanner:
 
     async def plan(
         self, limits: tuple[float, ...], estimate: tuple[float, ...], decision: YawDecision,
-        start: Callable[[], StartState], sites: Sequence[Site],
+        start: Callable[[], StartState], sites: Sequence[Site], keep_out: Sequence[KeepOutZone] = (),
     ) -> Landing:
         """Plan with the conservative limits, else with the point estimates if those differ and can land."""
         estimate = tuple(min(max(a, b), 1.0) for a, b in zip(estimate, limits, strict=True))
+        zones = tuple(keep_out)
         try:
-            return await self._plan_with(limits, decision, estimate, start, sites)
+            return await self._plan_with(limits, decision, estimate, start, sites, zones)
         except FallbackError:
             if estimate == limits:
                 raise
             log.warning("no landing with the conservative limits %s; planning with the estimates %s", limits, estimate)
-            return await self._plan_with(estimate, decision, estimate, start, sites)
+            return await self._plan_with(estimate, decision, estimate, start, sites, zones)
 
     async def _plan_with(
         self, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...],
-        start: Callable[[], StartState], configured: Sequence[Site],
+        start: Callable[[], StartState], configured: Sequence[Site], keep_out: tuple[KeepOutZone, ...],
     ) -> Landing:
         """Plan to the best-ranked sites (at most three) in the worker; keep the cheapest feasible, or land below
         when none is."""
@@ -169,14 +186,14 @@ class LandingPlanner:
             sites = []
         here = start()
         candidates = landing_candidates(sites, frames.enu_to_ned(here.position_m).tolist(), cfg.planner.cost, envelope,
-                                        self._vehicle)
+                                        self._vehicle, keep_out=keep_out)
         best: Landing | None = None
         t_start = self._clock()
         for site in candidates:
             if best is not None and (site is candidates[-1] or self._clock() - t_start > cfg.planner.deadline_s):
                 break
             sampled_at = self._now()
-            plan = await self._plan_to(site, limits, yaw_mode, envelope, start())
+            plan = await self._plan_to(site, limits, yaw_mode, envelope, start(), keep_out)
             if plan.feasible and (best is None or plan.cost < best.plan.cost):
                 best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2], ceiling)
         if best is None:
@@ -184,7 +201,8 @@ class LandingPlanner:
         return best
 
     async def _plan_to(
-        self, site: Site, limits: tuple[float, ...], yaw_mode: YawMode, envelope: Envelope, here: StartState
+        self, site: Site, limits: tuple[float, ...], yaw_mode: YawMode, envelope: Envelope, here: StartState,
+        keep_out: tuple[KeepOutZone, ...],
     ) -> Plan:
         cfg = self._cfg
         target = frames.ned_to_enu(site.position_ned_m)
@@ -198,12 +216,13 @@ class LandingPlanner:
             algorithm=cfg.planner.algorithm, strategy="horizon",
             motor_limits=(limits[0], limits[1], limits[2], limits[3]),
             yaw_mode=yaw_mode,
-            seed=cfg.planner.seed, deadline_s=cfg.planner.deadline_s,
+            seed=cfg.planner.seed, deadline_s=cfg.planner.deadline_s, keep_out=keep_out,
         )
         loop = asyncio.get_running_loop()
         try:
             async with asyncio.timeout(cfg.planner.deadline_s + WORKER_GRACE_S):
-                plan = await loop.run_in_executor(self._pool, _plan_in_worker, self._vehicle, request,
+                plan = await loop.run_in_executor(self._pool, _plan_in_worker,
+                                                  planning_vehicle(self._vehicle, envelope), request,
                                                   self.tuning(envelope))
         except TimeoutError:
             raise FallbackError(f"planner missed its deadline ({cfg.planner.deadline_s} s)") from None

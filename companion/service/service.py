@@ -39,6 +39,7 @@ from companion.detect import DetectionReport, DetectorConfig, MotorDetector, Mot
 from companion.envelope import compute_envelope
 from companion.errors import LinkError
 from companion.planner import Plan, plan_to_dict
+from companion.planner.zones import zones_from_config
 from companion.profile import Vehicle
 from companion.service.config import ServiceConfig
 from companion.service.flight import ActiveFlight, FlightSpec, WatchInputs, verdict
@@ -491,8 +492,9 @@ class CompanionService:
     async def _plan(self, limits: tuple[float, ...], decision: YawDecision) -> Landing:
         estimate = estimated_limits(self.result.report) if self.result.report is not None else limits
         sites = resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
+        zones = zones_from_config(self.cfg.keep_out, self._home_lat_lon)
         t_start = self._clock()
-        landing = await self.planner.plan(limits, estimate, decision, self._start_state, sites)
+        landing = await self.planner.plan(limits, estimate, decision, self._start_state, sites, zones)
         self.result.planning_time_s = self._clock() - t_start
         self.result.plan = landing.plan
         self.result.plan_start_s = landing.sampled_at_s
