@@ -1,5 +1,6 @@
-"""Emergency landing planner (issue 3): M-GA / M-PSO over the whole descent (``horizon``) or the paper's
-step-by-step algorithms (``stepwise``), to a soft touchdown within the degraded-rotor envelope.
+"""Emergency landing planner (issues 3, 15): M-GA / M-PSO over the whole descent (``horizon``) or the paper's
+step-by-step algorithms (``stepwise``), to a soft touchdown within the degraded-rotor envelope, clear of
+keep-out zones.
 
 Entry point: :func:`plan_landing` (pure, synchronous, no asyncio; run it in a worker thread). See
 ``docs/planner.md``.
@@ -23,6 +24,7 @@ from companion.planner.request import (
     Strategy,
 )
 from companion.planner.serialize import CSV_COLUMNS, SCHEMA, plan_to_dict, plan_to_json, write_csv
+from companion.planner.zones import CylinderZone, KeepOutSpec, KeepOutZone, PrismZone, load_keep_out
 
 __all__ = [
     "ALGORITHMS",
@@ -32,18 +34,23 @@ __all__ = [
     "STRATEGIES",
     "Algorithm",
     "CostKind",
+    "CylinderZone",
     "Feasibility",
     "GAParams",
     "HorizonConfig",
+    "KeepOutSpec",
+    "KeepOutZone",
     "PSOParams",
     "Plan",
     "PlanRequest",
     "PlanStats",
     "PlannerTuning",
     "PlotUnavailableError",
+    "PrismZone",
     "StepwiseConfig",
     "Strategy",
     "Trajectory",
+    "load_keep_out",
     "plan_cost",
     "plan_landing",
     "plan_to_dict",

@@ -1,28 +1,31 @@
 """Strategy ``horizon``: M-GA (or M-PSO) over the whole descent, the product's planner.
 
 Encoding. The specific force ``u = F / m - g e_z`` is planned in a path frame (along the horizontal line to the
-target, across it, up) as two trapezoidal pulses per axis, rising in ``ramp_s`` so that the tilt rate stays
-inside the body-rate limit: the bang-coast-bang shape of a minimum-time landing. The chromosome holds the
-pulses' control knots as fractions of what the envelope allows (10 genes): along-track acceleration and braking
-(up to 1.25 of the level-flight value: a descent under way frees thrust for them), cruise speed; across-track
-acceleration; descent speed, downward and upward acceleration; when the descent starts within the slack the
-horizontal leg leaves; how early the horizontal leg ends inside the flare; and a stretch of the final time. The
-knots fix every pulse width and the final time (the shortest the knots allow, times ``1 + stretch``).
+target, across it, up) as trapezoidal pulses: two per axis whose levels are solved (below), two *boosts* (thrust
+beyond level flight along the tilted thrust axis, early in the speed-up and late in the braking: the
+time-optimal shape) and, with keep-out zones near the straight line, a four-pulse lateral *detour* (out, stop,
+back, stop: no net motion). The chromosome holds control knots as fractions of what the envelope allows:
+along-track acceleration and braking, cruise speed; across-track acceleration; descent speed, downward and
+upward acceleration; when the descent starts within the slack the horizontal leg leaves; how early the
+horizontal leg ends inside the flare; a stretch of the final time; the climb while speeding up and the lift
+while braking (vertical thrust that the tilt bound turns into horizontal acceleration); the two boosts; and the
+detour's offset, centre and span. The knots fix every pulse width and the final time (the shortest the knots
+allow, times ``1 + stretch``). Horizontal pulses ramp as fast as the turn-rate bound allows at their level.
 
-The six pulse *levels* are then solved, not searched: with eq. (4)'s drag fed forward the vehicle flies
+The six free pulse *levels* are then solved, not searched: with eq. (4)'s drag fed forward the vehicle flies
 drag-free kinematics, which are linear in the levels, so for every individual they follow in closed form from
-the six terminal conditions (position = target, velocity = straight down at the touchdown speed). Every flight
-ends exactly at the target, pulses end at zero so the touchdown is level at hover thrust, and the GA/PSO
-searches for the fastest (or eq. (23)-cheapest) knots that keep every bound: thrust in [u_min, u_max], tilt,
-tilt rate, speeds, ground. Because the knots are fractions of the limits, the optimum sits near a corner of the
-gene box, which a GA finds in a few dozen generations (the corner itself is seeded into the population).
+the six terminal conditions (position = target, velocity = straight down at the touchdown speed) once the
+fixed-level pulses are taken off. Every flight ends exactly at the target, pulses end at zero so the touchdown
+is level at hover thrust, and the GA/PSO searches for the fastest (or eq. (23)-cheapest) knots that keep every
+bound: thrust in [u_min, u_max], tilt, tilt rate, speeds, ground, keep-out zones. The initial members are the
+full-thrust bang-coast-bang computed from the tilt and thrust limits, its variants and the all-out corners.
 
 The search evaluates the population in continuous time, in one batched call per generation: states on a grid
 of ``search_steps`` intervals, the force at every pulse corner (the force is piecewise linear, so thrust and
-tilt peak there), the turn rate of the thrust axis mid-ramp, all against slightly tightened bounds. The result
-is resampled at the plan's sample period (final time rounded up to a whole sample, forces held over each
-sample, levels re-solved on that grid with the exact zero-order-hold map of :mod:`companion.planner.zoh`) and
-checked against the real bounds.
+tilt peak there) and the turn rate of the thrust axis at both ends of every ramp, all against slightly
+tightened bounds; zones on a position grid of their own. The result is resampled at the plan's sample period
+(final time rounded up to a whole sample, forces held over each sample, levels re-solved on that grid with the
+exact zero-order-hold map of :mod:`companion.planner.zoh`) and checked against the real bounds.
 """
 
 from __future__ import annotations
