@@ -33,9 +33,11 @@ WORKER_GRACE_S = 2.0  # beyond the planner's own deadline: the worker process is
 HOVER_RESERVE = 1.05  # plans leave at least this x weight of thrust to the tracker on a marginal vehicle
 MAX_PLAN_THRUST_FRACTION = 0.95  # the planner never plans with more of the envelope than this
 # A thin envelope (T/W below this) spins the vehicle fast and leaves little authority for feedback: on PX4 SITL a
-# min-time plan at 12 m/s diverged 4 m within 2 s at a cap of 0.5. Transits are flown slower there.
+# min-time plan at 12 m/s diverged 4 m within 2 s at a cap of 0.5, and at a cap of 0.4 a plan that dived at 3 m/s
+# could not be braked (touchdown 6.8 m/s). Transits are flown slower there, and descents much slower.
 GENTLE_MARGIN = 1.25
 GENTLE_SPEED_MPS = 6.0
+GENTLE_DESCENT_MPS = 1.0
 WARM_UP_START_M = (0.0, 0.0, 5.0)
 WARM_UP_TARGET_M = (2.0, 0.0, 0.0)
 WARM_UP_DEADLINE_S = 0.2
@@ -100,13 +102,15 @@ def sharp(report: DetectionReport, max_interval: float) -> bool:
 
 
 def planning_vehicle(vehicle: Vehicle, envelope: Envelope) -> Vehicle:
-    """The vehicle the planner plans for: the profile, with a lower horizontal speed limit when the envelope is
-    thin (the tracker needs the authority the plan does not use)."""
-    if envelope.thrust_margin >= GENTLE_MARGIN or vehicle.limits.max_horizontal_speed_mps <= GENTLE_SPEED_MPS:
+    """The vehicle the planner plans for: the profile, with lower speed limits when the envelope is thin (the
+    tracker needs the authority the plan does not use)."""
+    if envelope.thrust_margin >= GENTLE_MARGIN:
         return vehicle
-    return dataclasses.replace(
-        vehicle, limits=dataclasses.replace(vehicle.limits, max_horizontal_speed_mps=GENTLE_SPEED_MPS)
-    )
+    lim = vehicle.limits
+    return dataclasses.replace(vehicle, limits=dataclasses.replace(
+        lim, max_horizontal_speed_mps=min(lim.max_horizontal_speed_mps, GENTLE_SPEED_MPS),
+        max_descent_speed_mps=min(lim.max_descent_speed_mps, GENTLE_DESCENT_MPS),
+    ))
 
 
 def _plan_in_worker(vehicle: Vehicle, request: PlanRequest, tuning: PlannerTuning) -> Plan:
