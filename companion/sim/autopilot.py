@@ -39,6 +39,7 @@ from companion.sim.commander import (
 from companion.sim.config import FakeConfig, ScheduledFault, parse_hostport
 from companion.sim.controller import AttitudeTarget, Cascade, NedState, PositionTarget, RateTarget, gains_from_params
 from companion.sim.endpoint import COMPONENT_ID, Address, UdpEndpoint
+from companion.sim.estimator import EstimatorModel
 from companion.sim.modes import FlightMode
 from companion.sim.params import ParamStore, ParamType, decode_value, encode_value
 from companion.sim.record import Event, Recorder
@@ -144,6 +145,7 @@ class FakeAutopilot:
 
         self.steps = 0
         self._est: NedState | None = None
+        self._estimator = EstimatorModel(cfg.estimator, self._rng)
         self.port = 0
         self._task: asyncio.Task[None] | None = None
         self._known_peer: Address | None = None
@@ -409,7 +411,8 @@ class FakeAutopilot:
         t = self.steps * self.dt_s
         if not np.all(np.isfinite(self.airframe.x)):
             self._diverged(t)
-        self._est = self.airframe.ned_state()  # shared by telemetry now and the controller next step
+        # PX4's estimate, shared by telemetry now and the controller next step (PX4 flies on its estimate)
+        self._est = self._estimator.step(self.airframe.ned_state(), self.dt_s)
         if touchdown is not None:
             self.commander.on_touchdown(touchdown, t)
         if self.steps % self._battery_every == 0:
@@ -417,7 +420,8 @@ class FakeAutopilot:
             self.battery.step(float(np.sum(currents)), self._battery_every * self.dt_s)
         if self.commander.changed:
             self.commander.changed = False
-            self._send_heartbeat()
+            if self.config.heartbeat_on_change:
+                self._send_heartbeat()
         due = self.telemetry.due(t)
         if due:
             snap = self._snapshot(t)

@@ -42,7 +42,9 @@ FAILED = 4
 EmitFn = Callable[[float, str, dict[str, Any]], None]
 
 OFFBOARD_FRESH_S = 0.5  # a stream of > 2 Hz has a setpoint younger than this
-LANDED_CONFIRM_S = 0.3
+# PX4's land detector (SITL v1.16): ON_GROUND 2.1-3.9 s after contact with low thrust, never while offboard
+# thrust stays near hover; no auto-disarm in OFFBOARD
+LANDED_CONFIRM_S = 3.0
 TAKEOFF_ACCEPT_M = 0.3
 HOLD_BRAKE_S = 0.6  # latch Hold where the vehicle will have stopped, not where it was
 
@@ -304,7 +306,7 @@ class Commander:
             else:
                 self._contact_since = None
 
-        if self.armed and self.landed and self._landed_since is not None:
+        if self.armed and self.landed and self._landed_since is not None and self.mode is not FlightMode.OFFBOARD:
             t_land, t_pre = self._p("COM_DISARM_LAND"), self._p("COM_DISARM_PRFLT")
             if self._took_off and t_land > 0.0 and now - self._landed_since >= t_land:
                 self.disarm(now, force=False, reason="auto_disarm_landed")

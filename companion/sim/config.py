@@ -10,6 +10,7 @@ from types import MappingProxyType
 
 from companion.errors import InputError
 from companion.model.motor import DegradationLaw
+from companion.sim.estimator import EstimatorConfig
 from companion.sim.vehicle import GustConfig
 
 N_MOTORS = 4
@@ -102,12 +103,16 @@ class FakeConfig:
     motor_laws: tuple[DegradationLaw, ...] = ("cap", "cap", "cap", "cap")
     faults: tuple[ScheduledFault, ...] = ()
     esc_telemetry: bool = True  # False: like PX4 SIH, actuator outputs only
+    # PX4 v1.16 sends no extra HEARTBEAT on a mode or arming change: it shows on the next 1 Hz beat (SITL:
+    # 0.04-1.0 s after the ACK). True restores the old, kinder behaviour of this fake.
+    heartbeat_on_change: bool = False
     stream_rates_hz: Mapping[str, float] = field(default_factory=lambda: _frozen({}))
     params: Mapping[str, float] = field(default_factory=lambda: _frozen({}))
     seed: int = 0
     system_id: int = 1  # MAV_SYS_ID; PX4 SITL instance N is system N + 1
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     gust: GustConfig = field(default_factory=GustConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)  # PX4's estimate errors (SITL-measured)
     crash_speed_mps: float = 1.0
     crash_tilt_deg: float = 60.0
     record_path: Path | None = None
