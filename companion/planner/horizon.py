@@ -604,12 +604,19 @@ def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, rounds: int) -> N
             step = 0.5 * step
 
 
-def finalize(problem: Problem, enc: Encoding, genes: FloatArray) -> Trajectory:
-    """Resample one individual at the plan's sample period: final time rounded up to a whole sample, forces held
-    over each sample (taken at its midpoint) and levels re-solved on that grid, so the plan ends exactly."""
+def samples(problem: Problem, enc: Encoding, genes: FloatArray, nearest: bool = False) -> int:
+    """How many samples the individual's final time takes: rounded up, or to the nearest whole sample."""
+    t_f = float(pulses(enc, genes[None]).t_f[0]) / problem.tuning.sample_period_s
+    return max(2, round(t_f) if nearest else math.ceil(t_f - 1e-9))
+
+
+def finalize(problem: Problem, enc: Encoding, genes: FloatArray, n: int | None = None) -> Trajectory:
+    """Resample one individual at the plan's sample period: final time a whole number ``n`` of samples (default:
+    rounded up), forces held over each sample (taken at its midpoint) and levels re-solved on that grid, so the
+    plan ends exactly."""
     dt = problem.tuning.sample_period_s
     x = genes[None]
-    n = max(2, math.ceil(float(pulses(enc, x).t_f[0]) / dt - 1e-9))
+    n = samples(problem, enc, genes) if n is None else n
     p = pulses(enc, x, t_final=n * dt)
     dirs = directions(enc, x)
     t_mid = ((np.arange(n, dtype=np.float64) + 0.5) * dt)[None, None, :]
@@ -647,13 +654,20 @@ def candidates(best: FloatArray, ranked: FloatArray) -> list[FloatArray]:
 
 
 def _first_feasible(problem: Problem, enc: Encoding, genes: list[FloatArray]) -> Trajectory:
-    """The first candidate whose fine resample meets the real bounds, else the first one (reported as is)."""
+    """The first candidate whose fine resample meets the real bounds, else the first one (reported as is).
+
+    The best is first tried with its final time rounded to the nearest sample (a hair faster than the search's
+    design when it rounds down; the bounds' search margins usually absorb it), then rounded up.
+    """
     first: Trajectory | None = None
-    for x in genes:
-        traj = finalize(problem, enc, x)
+    nearest = samples(problem, enc, genes[0], nearest=True)
+    attempts = [(genes[0], nearest)] if nearest < samples(problem, enc, genes[0]) else []
+    for x, n in [*attempts, *((x, None) for x in genes)]:
+        traj = finalize(problem, enc, x, n)
         if check_trajectory(problem.bounds, traj, problem.tuning.active_fraction).feasible:
             return traj
-        first = first or traj
+        if n is None:
+            first = first or traj
     assert first is not None
     return first
 
