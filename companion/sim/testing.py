@@ -25,6 +25,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from companion.profile import Vehicle, bundled_profile_path, load_profile
 from companion.sim.autopilot import FakeAutopilot
 from companion.sim.config import FakeConfig
+from companion.sim.estimator import EstimatorConfig
 from companion.sim.vehicle import hover_command
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,8 @@ async def fake_factory(s500: Vehicle) -> AsyncIterator[FakeFactory]:
     started: list[FakeAutopilot] = []
 
     async def make(vehicle: Vehicle | None = None, **config: Any) -> FakeAutopilot:
+        # the fake's own behaviour is tested on a perfect estimate unless a test asks for PX4's errors
+        config.setdefault("estimator", EstimatorConfig.off())
         fa = FakeAutopilot(vehicle or s500, FakeConfig(**config))
         await fa.start()
         started.append(fa)
