@@ -26,9 +26,10 @@ from companion.envelope import compute_envelope
 from companion.model import S
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
+from companion.service.link import Connector
 from companion.service.machine import State
 from companion.service.record import FlightRecord
-from companion.service.service import CompanionService, ServiceResult
+from companion.service.service import TICK_S, CompanionService, ServiceResult
 from companion.sim import FakeAutopilot, FakeConfig
 from companion.sim.config import NoiseConfig, ScheduledFault
 from companion.sim.inprocess import inprocess_connector
@@ -44,6 +45,7 @@ CONTACT_LATENCY_S = 0.5  # the fake's touchdown to the service noticing it
 GROUND_THRUST = 0.1  # never more than this to a vehicle on the ground ...
 GROUND_GRACE_S = 0.5  # ... this long after the touchdown
 ENGAGE_LATENCY_S = 0.3  # detection to OFFBOARD confirmed
+HEARTBEAT_PERIOD_S = 1.0  # PX4 shows a mode change on its next heartbeat
 CAP_0_6 = (ScheduledFault(2.0, 2, 0.6, "cap"),)
 SCALE_0_8 = (ScheduledFault(2.0, 3, 0.8, "scale"),)
 
@@ -55,9 +57,10 @@ class SimFlight:
     service: CompanionService
     fake: FakeAutopilot
     stop: asyncio.Event
-    fake_offset_s: float  # service time = fake time + this
     result: ServiceResult = field(default_factory=ServiceResult)
     records: list[dict[str, Any]] = field(default_factory=list)
+    record_path: Path | None = None
+    touchdown_seen_s: float | None = None  # the fake's first touchdown, on the service's clock
 
     def states(self) -> list[State]:
         return [t.new for t in self.result.transitions]
@@ -68,9 +71,10 @@ class SimFlight:
     def touchdown_speed(self) -> float:
         return float(self.fake.events_of("touchdown")[0].data["speed_mps"])
 
-    def touchdown_s(self) -> float:
-        """The fake's (first) touchdown, on the service's clock."""
-        return self.fake.events_of("touchdown")[0].t_s + self.fake_offset_s
+    async def watch_touchdown(self) -> None:
+        """Note when the fake touches down, on the service's clock (the fake's own time may lag in real time)."""
+        await self.fake.wait_for_event("touchdown", math.inf)
+        self.touchdown_seen_s = self.service.now()
 
     def setpoints(self) -> list[dict[str, Any]]:
         return [r for r in self.records if r["type"] == "setpoint"]
@@ -85,16 +89,17 @@ def fly_virtual(
     vehicle: Vehicle, faults: tuple[ScheduledFault, ...] = (), *, overrides: dict[str, Any] | None = None,
     during: Callable[[SimFlight], Coroutine[Any, Any, None]] | None = None, timeout_s: float = 120.0,
     fake_params: dict[str, float] | None = None, record_path: Path | None = None,
-    planner_pool: Callable[[asyncio.AbstractEventLoop], concurrent.futures.Executor] | None = None, **fake_kw: Any,
+    planner_pool: Callable[[asyncio.AbstractEventLoop], concurrent.futures.Executor] | None = None,
+    wrap: Callable[[Connector], Connector] | None = None, **fake_kw: Any,
 ) -> SimFlight:
-    """Fly one scenario in simulated time (``timeout_s`` simulated seconds at most, then stop is set)."""
+    """Fly one scenario in simulated time (``timeout_s`` simulated seconds at most, then stop is set); ``wrap``
+    puts a link of the test's between the service and the in-process one."""
 
     async def scenario() -> SimFlight:
         loop = asyncio.get_running_loop()
         fake = FakeAutopilot(vehicle, FakeConfig(
             spawn_enu_m=START, faults=faults, seed=3, params={"COM_OBL_RC_ACT": 4.0, **(fake_params or {})}, **fake_kw
         ))
-        fake_started = loop.time()
         await fake.start(udp=False)
         cfg = with_overrides(ServiceConfig(landing_sites=[LandingSite(name="home", north_m=0.0, east_m=0.0)]),
                              overrides or {})
@@ -102,18 +107,9 @@ def fly_virtual(
             with FlightRecord(record_path) as record:
                 svc = CompanionService(cfg, vehicle, clock=loop.time, record=record,
                                        planner_pool=(planner_pool or InlineExecutor)(loop),
-                                       connect=inprocess_connector(fake, loop.time))
-                f = SimFlight(svc, fake, asyncio.Event(), fake_started - (loop.time() - svc.now()))
-                task = asyncio.create_task(svc.run(f.stop))
-                side = asyncio.create_task(during(f)) if during is not None else None
-                done, _ = await asyncio.wait({task}, timeout=timeout_s)
-                if not done:
-                    f.stop.set()
-                    await task
-                if side is not None:
-                    side.cancel()
-                    await asyncio.gather(side, return_exceptions=True)
-                f.result = task.result()
+                                       connect=(wrap or (lambda c: c))(inprocess_connector(fake, loop.time)))
+                f = SimFlight(svc, fake, asyncio.Event(), record_path=record_path)
+                f.result = await run_flight(f, during, timeout_s)
         finally:
             await fake.stop()
         if record_path is not None:
@@ -121,6 +117,24 @@ def fly_virtual(
         return f
 
     return run_virtual(scenario())
+
+
+async def run_flight(
+    f: SimFlight, during: Callable[[SimFlight], Coroutine[Any, Any, None]] | None, timeout_s: float
+) -> ServiceResult:
+    """Run the service (with ``during`` beside it) until it ends, or set stop after ``timeout_s``."""
+    task = asyncio.create_task(f.service.run(f.stop))
+    sides = [asyncio.create_task(f.watch_touchdown())]
+    if during is not None:
+        sides.append(asyncio.create_task(during(f)))
+    done, _ = await asyncio.wait({task}, timeout=timeout_s)
+    if not done:
+        f.stop.set()
+        await task
+    for side in sides:
+        side.cancel()
+    await asyncio.gather(*sides, return_exceptions=True)
+    return task.result()
 
 
 def assert_landed_at_site(f: SimFlight, vehicle: Vehicle, yaw_levels: tuple[str, ...]) -> None:
@@ -142,7 +156,8 @@ def assert_timely(f: SimFlight) -> None:
     """Engaged soon after the detection; contact noticed soon after the touchdown; idle thrust on the ground."""
     assert f.result.detected_s is not None and f.result.engaged_s is not None
     assert f.result.engaged_s - f.result.detected_s <= ENGAGE_LATENCY_S
-    touchdown = f.touchdown_s()
+    touchdown = f.touchdown_seen_s
+    assert touchdown is not None
     assert 0.0 <= f.transition_s(State.TOUCHDOWN) - touchdown <= CONTACT_LATENCY_S
     if f.records:
         late = [sp for sp in f.setpoints() if sp["t_s"] > touchdown + GROUND_GRACE_S and sp["thrust"] > GROUND_THRUST]
@@ -217,12 +232,6 @@ def test_scale_0_8_weak_motor(s500: Vehicle, tmp_path: Path) -> None:
     assert 0.7 <= f.result.plan.request.motor_limits[2] <= 0.8 + 0.03
 
 
-def test_min_distance_cost(s500: Vehicle, tmp_path: Path) -> None:
-    f = fly_virtual(s500, CAP_0_6, overrides={"planner.cost": "min-distance"}, record_path=tmp_path / "flight.jsonl")
-    assert_landed_at_site(f, s500, ("torque",))
-    assert f.result.plan is not None and f.result.plan.request.cost == "min-distance"
-
-
 def test_second_motor_degrading_during_the_descent(s500: Vehicle, tmp_path: Path) -> None:
     # motor 1 (motor 2's diagonal partner) weakens halfway: a new fault, a new plan, still a soft landing
     faults = (*CAP_0_6, ScheduledFault(8.0, 1, 0.75, "scale"))
@@ -275,18 +284,22 @@ def test_pilot_mode_change_stands_down_at_once(s500: Vehicle, tmp_path: Path) ->
     f = fly_virtual(s500, SCALE_0_8, during=pilot, record_path=tmp_path / "flight.jsonl")
     assert f.result.outcome == "stood_down"
     assert "LAND" in f.result.reason
-    # no setpoint after the switch beyond the one in flight
-    assert [sp for sp in f.setpoints() if sp["t_s"] > switched[0] + 0.15] == []
+    # PX4 reports the mode on its next 1 Hz HEARTBEAT; from then on, no setpoint beyond the one in flight
+    stood_down = f.transition_s(State.FALLBACK)
+    assert 0.0 < stood_down - switched[0] <= HEARTBEAT_PERIOD_S + TICK_S
+    assert [sp for sp in f.setpoints() if sp["t_s"] > stood_down + TICK_S] == []
     assert [e.data["reason"] for e in f.fake.events_of("mode") if e.data["mode"] == "LAND"] == ["pilot"]
     assert f.fake.events_of("crash") == [] and not f.fake.armed
 
 
 def test_dry_run_never_sends_a_setpoint(s500: Vehicle, tmp_path: Path) -> None:
-    f = fly_virtual(s500, SCALE_0_8, overrides={"dry_run": True}, during=stop_after(6.0),
-                    record_path=tmp_path / "flight.jsonl")
+    # the configured cost reaches the planner (a landing with it flies like any other: not flown again here)
+    f = fly_virtual(s500, SCALE_0_8, overrides={"dry_run": True, "planner.cost": "min-distance"},
+                    during=stop_after(6.0), record_path=tmp_path / "flight.jsonl")
     assert f.result.outcome == "dry_run"
     assert f.states() == [State.DEGRADED, State.PLAN, State.MONITOR]
     assert f.result.plan is not None and f.result.plan.feasible
+    assert f.result.plan.request.cost == "min-distance"
     assert f.fake.commander.offboard is None
     assert f.fake.params.get("MC_YAWRATE_P") == pytest.approx(DEFAULTS["MC_YAWRATE_P"])
     assert f.setpoints() == []

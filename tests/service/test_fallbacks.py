@@ -20,13 +20,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_e2e_simtime import SimFlight, fly_virtual
+from test_e2e_simtime import DEFAULTS, SimFlight, fly_virtual
 
 from companion.errors import LinkError
 from companion.model.motor import pwm_from_command
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
 from companion.service.landing import LandingPlanner
+from companion.service.link import Connector
 from companion.service.machine import State
 from companion.service.scripted_link import DEFAULT_PARAMS, ScriptedLink, scripted_connector
 from companion.service.service import CompanionService, ServiceResult
@@ -359,6 +360,27 @@ def assert_soft_landing(f: SimFlight, vehicle: Vehicle) -> None:
     assert f.fake.events_of("crash") == []
     assert f.touchdown_speed() <= vehicle.limits.touchdown_speed_mps
     assert not f.fake.armed
+
+
+def test_setpoint_send_error_mid_landing_hands_the_real_vehicle_to_land(s500: Vehicle) -> None:
+    """The scripted link wrapped around the in-process fake: the 400th setpoint (in TRACK) fails."""
+    links: list[ScriptedLink] = []
+
+    def wrap(inner: Connector) -> Connector:
+        links.append(ScriptedLink(asyncio.get_running_loop().time, inner=inner))
+        links[0].fail("send_setpoint", skip=400)
+        return scripted_connector(links[0])
+
+    f = fly_virtual(s500, SCALE_0_8, wrap=wrap)
+    assert f.result.outcome == "fallback"
+    assert f.result.reason.startswith("setpoint stream stopped")
+    assert f.states()[-3:] == [State.TRACK, State.FALLBACK, State.DONE]
+    assert links[0].calls_of("land") and links[0].calls_of("land")[0].error is None
+    assert [e.data["reason"] for e in f.fake.events_of("mode") if e.data["mode"] == "LAND"] == ["command"]
+    assert f.fake.events_of("crash") == [] and not f.fake.armed
+    assert f.result.params_restored
+    for name in YAW_PARAMS:
+        assert f.fake.params.get(name) == pytest.approx(DEFAULTS[name]), name
 
 
 def test_absurd_position_mid_landing_is_dropped(s500: Vehicle) -> None:
