@@ -26,7 +26,8 @@ STALL_DROP_FRACTION = 0.5  # ... or below this share of the fastest descent of t
 # creeps on at 0.1-0.2 m/s on the ground while the vehicle spins: SITL); slowing a descent that much takes thrust
 # above hover, so with at most hover thrust it is the ground
 STALL_TIME_S = 0.15  # ... once it lasted this long
-ESTABLISHED_FRACTION = 0.6  # the descent counts as established once it reached this share of the command
+ESTABLISHED_FRACTION = 0.6  # the descent counts as established once it reached this share of the command ...
+ESTABLISH_MIN_S = 0.5  # ... after being commanded for this long (what is left of an earlier motion does not count)
 HOVER_SLACK = 1.0  # "at most hover thrust": the command at or below the hover estimate
 IMPACT_DECEL_MPS2 = 9.0  # descent speed lost per second beyond what the thrust explains ...
 IMPACT_WINDOW_S = 0.1  # ... measured over at least this long (one sample's noise over 20 ms is 2-3 m/s^2)
@@ -59,6 +60,7 @@ class ContactDetector:
         self._c = config
         self._history: deque[tuple[float, float, float]] = deque()  # t, descent speed, horizontal speed
         self._established = False
+        self._descending_since: float | None = None
         self._stall_since: float | None = None
         self.contact: Contact | None = None
 
@@ -99,10 +101,14 @@ class ContactDetector:
             # be established again before its stopping can mean the ground
             self._stall_since = None
             self._established = False
+            self._descending_since = None
         elif cue is None:
-            if down >= ESTABLISHED_FRACTION * descent_speed_mps:
+            if self._descending_since is None:
+                self._descending_since = t_s
+            settled_from = self._descending_since + ESTABLISH_MIN_S
+            if t_s >= settled_from and down >= ESTABLISHED_FRACTION * descent_speed_mps:
                 self._established = True
-            peak = max(h[1] for h in self._history)
+            peak = max((h[1] for h in self._history if h[0] >= settled_from), default=0.0)
             slow = max(STALL_SPEED_FRACTION * descent_speed_mps, STALL_DROP_FRACTION * peak)
             stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust
             if self._established and stalled:

@@ -99,3 +99,19 @@ def test_contact_seen_although_the_estimate_creeps_on() -> None:
             break
     assert seen is not None and seen[0].cue == "stall"
     assert seen[1] - n_air / RATE_HZ <= 0.3
+
+
+def test_no_contact_when_a_paused_descent_resumes_slowly() -> None:
+    """PX4 SITL (instance 3): the descent paused for sideways motion, the leftover sink decayed, the descent
+    resumed with thrust just below hover while the vehicle was still slowing: that is no ground contact."""
+    det = ContactDetector(CFG)
+    t = 0.0
+    # paused: the vehicle brakes its 0.44 m/s sink with more than hover thrust
+    for k in range(30):
+        t += 1.0 / RATE_HZ
+        assert det.update(t, (0.3, 0.0, 0.44 - 0.006 * k), 0.1, 3.1, False, 0.0, 0.57, 0.54) is None
+    # resumed: still 0.26 m/s of sink decaying to 0.12 before the new descent builds up
+    for k in range(40):
+        t += 1.0 / RATE_HZ
+        down = max(0.12, 0.26 - 0.01 * k) if k < 25 else 0.12 + 0.02 * (k - 25)
+        assert det.update(t, (0.2, 0.0, down), 0.1, 3.0, True, 0.3, 0.52, 0.54) is None
