@@ -9,7 +9,10 @@ thrust, all of which react within a few samples of the contact:
   and the vertical speed has stalled: in free air less than hover thrust cannot stop a descent;
 - **impact**: the descent speed collapses faster than the commanded thrust could brake it;
 - **upset**: the vehicle tilts beyond anything the tracker commands (it tipped over on the ground, or hit
-  something).
+  something);
+- **floor**: the last resort, when the estimate does not show the stop at all (PX4's SIH holds a vehicle with
+  hover thrust on its ground without a jolt in the velocity estimate): the estimated height went below the site
+  by more than the estimate's possible error (``floor_m``).
 
 The altitude estimate only opens the window (contact is looked for below ``window_height_m`` of estimated
 height), so an error of the estimate inside that window changes nothing.
@@ -39,7 +42,7 @@ HISTORY_S = 0.5  # speed history kept for the contact speeds
 @dataclass(frozen=True)
 class Contact:
     t_s: float
-    cue: str  # stall, impact, upset
+    cue: str  # stall, impact, upset, floor
     vertical_speed_mps: float  # the fastest descent in the last HISTORY_S (positive down)
     horizontal_speed_mps: float
     crash: bool
@@ -48,6 +51,7 @@ class Contact:
 @dataclass(frozen=True)
 class ContactConfig:
     window_height_m: float  # look for contact below this estimated height above the site
+    floor_m: float  # an estimated height this far below the site means the vehicle is on the ground
     touchdown_limit_mps: float  # faster than this (or an upset) is a crash
     gravity_mps2: float
 
@@ -89,6 +93,8 @@ class ContactDetector:
         cue = None
         if tilt_rad > UPSET_TILT_RAD:
             cue = "upset"
+        elif descending and height_est_m < -self._c.floor_m:
+            cue = "floor"
         elif previous is not None:
             dt = t_s - previous[0]
             # braking the thrust can explain: (thrust/hover - 1) g; the rest of a sudden stop is the ground

@@ -524,6 +524,7 @@ class CompanionService:
         t = self.cfg.tracking
         return ContactConfig(
             window_height_m=t.final_descent_height_m + t.altitude_error_m,
+            floor_m=t.altitude_error_m,
             touchdown_limit_mps=self.vehicle.limits.touchdown_speed_mps,
             gravity_mps2=self.vehicle.gravity_mps2,
         )

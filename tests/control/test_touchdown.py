@@ -8,7 +8,7 @@ import numpy as np
 
 from companion.control.touchdown import Contact, ContactConfig, ContactDetector
 
-CFG = ContactConfig(window_height_m=4.0, touchdown_limit_mps=0.5, gravity_mps2=9.81)
+CFG = ContactConfig(window_height_m=4.0, floor_m=1.0, touchdown_limit_mps=0.5, gravity_mps2=9.81)
 HOVER = 0.52
 RATE_HZ = 50.0
 
@@ -115,3 +115,16 @@ def test_no_contact_when_a_paused_descent_resumes_slowly() -> None:
         t += 1.0 / RATE_HZ
         down = max(0.12, 0.26 - 0.01 * k) if k < 25 else 0.12 + 0.02 * (k - 25)
         assert det.update(t, (0.2, 0.0, down), 0.1, 3.0, True, 0.3, 0.52, 0.54) is None
+
+
+def test_an_estimate_below_the_floor_is_the_ground() -> None:
+    """SIH holds a vehicle on its ground at hover thrust and the estimate keeps reading 0.25 m/s of descent."""
+    det = ContactDetector(CFG)
+    t, h = 0.0, 0.5
+    contact = None
+    while contact is None and t < 20.0:
+        t += 1.0 / RATE_HZ
+        h -= 0.25 / RATE_HZ
+        contact = det.update(t, (0.0, 0.0, 0.25), 0.02, h, True, 0.3, 0.53, 0.53)
+    assert contact is not None and contact.cue == "floor"
+    assert h < -CFG.floor_m and h > -CFG.floor_m - 0.05
