@@ -44,6 +44,7 @@ MONITOR_SETTLE_S = 5.0
 FOLLOW_S = 90.0  # after the fault: until disarm or this long
 AFTER_CONTACT_S = 15.0  # PX4 alone: stop following this long after the truth contact
 SERVICE_STOP_S = 20.0  # SIGINT, then SIGKILL after this
+SERVICE_EXIT_WAIT_S = 15.0  # after PX4 disarmed: the service's own exit (restore parameters, print the outcome)
 PARAM_RESTORE_TOL = 1e-4
 CONTACT_LOOKBACK_S = 0.05  # PX4's estimate error is read this long before the truth contact
 DRY_RUN_CONFIG = "dry_run = true\n"
@@ -185,6 +186,16 @@ class ServiceProcess:
     def running(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
 
+    def wait_exit(self, timeout_s: float) -> bool:
+        """Wait for the service to exit on its own; True if it did."""
+        if self._proc is None:
+            return True
+        try:
+            self._proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            return False
+        return True
+
     def stop(self) -> int | None:
         """SIGINT (the service lands a flying vehicle, restores parameters, exits), SIGKILL if it hangs."""
         proc, self._proc = self._proc, None
@@ -315,6 +326,9 @@ def run_case(case: Case, build: Px4Build, vehicle: Vehicle, profile_path: Path, 
                     t_fault = session.inject(case.fault)
                     _follow(session, t_fault)
                 if svc is not None:
+                    # after a landing the service restores PX4's parameters and exits by itself: let it
+                    if analysis.first_disarmed(session.link.recording.status.snapshot(), t_fault) is not None:
+                        svc.wait_exit(SERVICE_EXIT_WAIT_S)
                     result.service_exit = svc.stop()
                     result.service_outcome = svc.outcome()
                 states = state_times(read_record(record_path))
