@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -64,11 +65,31 @@ class DemoOutcome:
     weight_n: float
 
 
-async def _sample_truth(fa: FakeAutopilot, truth: Truth, stop: asyncio.Event) -> None:
+StatusFn = Callable[[str], None]
+STATUS_EVERY_S = 0.5
+
+
+def status_line(fa: FakeAutopilot, service: CompanionService) -> str:
+    """One line for an operator: simulation time, the service's state, altitude, sink rate, the estimate."""
+    x = fa.state_enu
+    report = service.result.report
+    estimate = "-" if report is None else " ".join(
+        "ok" if m.kind == "healthy" else f"{m.limit_estimate:.2f}" for m in report.motors)
+    return (f"t={fa.sim_time_s:6.1f} s  {service.machine.state.value:<9} alt {x[S.Z]:5.1f} m  "
+            f"sink {-x[S.VZ]:5.2f} m/s  motors {estimate}")
+
+
+async def _sample_truth(
+    fa: FakeAutopilot, truth: Truth, stop: asyncio.Event, service: CompanionService, status: StatusFn | None
+) -> None:
+    next_status = 0.0
     while not stop.is_set():
         truth.t_s.append(fa.sim_time_s)
         truth.state.append(fa.state_enu.tolist())
         truth.effectiveness.append(list(fa.motors.effectiveness))
+        if status is not None and fa.sim_time_s >= next_status:
+            next_status = fa.sim_time_s + STATUS_EVERY_S
+            status(status_line(fa, service))
         try:
             async with asyncio.timeout(0.05):
                 await stop.wait()
@@ -76,7 +97,8 @@ async def _sample_truth(fa: FakeAutopilot, truth: Truth, stop: asyncio.Event) ->
             pass
 
 
-async def run_demo(vehicle: Vehicle, spec: DemoSpec) -> DemoOutcome:
+async def run_demo(vehicle: Vehicle, spec: DemoSpec, status: StatusFn | None = None) -> DemoOutcome:
+    """Fly the demo; ``status`` gets a live one-line status twice a second (the CLI prints it on a terminal)."""
     faults = faults_from_limits(spec.fault_at_s, spec.motor_limits, spec.law)
     fake_cfg = FakeConfig(
         spawn_enu_m=spec.start_enu_m, faults=faults, seed=spec.seed, esc_telemetry=spec.esc_telemetry,
@@ -94,7 +116,7 @@ async def run_demo(vehicle: Vehicle, spec: DemoSpec) -> DemoOutcome:
             service = CompanionService(svc_cfg, vehicle, record=record)
             # service clock -> sim clock (the fake runs in real time)
             offset = fa.sim_time_s - service.now()
-            sampler = asyncio.create_task(_sample_truth(fa, truth, sampler_stop))
+            sampler = asyncio.create_task(_sample_truth(fa, truth, sampler_stop, service, status))
             task = asyncio.create_task(service.run(stop))
             done, _ = await asyncio.wait({task}, timeout=spec.timeout_s)
             aborted = not done
@@ -165,6 +187,14 @@ def _summary(
         "replans": result.replans,
         "params_restored": result.params_restored,
         "crash": bool(crashes),
+        # what the service itself saw of the contact (it trusts neither PX4's landed state nor its altitude)
+        "contact_noticed_s": sim(result.touchdown_s),
+        "contact_lag_s": None if result.touchdown_s is None or touchdown is None
+        else round(result.touchdown_s + offset - touchdown, 3),
+        "contact_cue": result.contact_cue,
+        "touchdown_horizontal_speed_mps": float(first_touch.data.get("horizontal_speed_mps", 0.0))
+        if first_touch else None,
+        "reengaged": result.reengaged,
         "states": [
             {"t_s": round(t.t_s + offset, 3), "state": t.new.value, "reason": t.reason} for t in result.transitions
         ],

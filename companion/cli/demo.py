@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import sys
 import tempfile
 from pathlib import Path
 from typing import Annotated, Any
@@ -57,6 +58,11 @@ def _table(s: dict[str, Any]) -> str:
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
 
 
+def _live_status(line: str) -> None:
+    sys.stderr.write("\r" + line)
+    sys.stderr.flush()
+
+
 def demo(
     profile: ProfileOption = DEFAULT_PROFILE,
     motor_limit: Annotated[
@@ -100,7 +106,11 @@ def demo(
                 motor_limits=limits, law=parse_law(law), fault_at_s=fault_at, cost=cost, seed=seed,
                 record_path=record_path, esc_telemetry=not no_esc,
             )
-            outcome = asyncio.run(run_demo(vehicle, spec))
+            # a live status line on a terminal (overwritten in place); nothing when the output is read by a program
+            live = sys.stderr.isatty() and json_out != "-"
+            outcome = asyncio.run(run_demo(vehicle, spec, _live_status if live else None))
+            if live:
+                sys.stderr.write("\n")
             s = outcome.summary
             if json_out == "-":
                 typer.echo(json.dumps(s, indent=2))
