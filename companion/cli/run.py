@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -36,10 +37,27 @@ async def run_service(
     try:
         with FlightRecord(cfg.record.path, field=record_field) as record:
             service = CompanionService(cfg, vehicle, notifier=SystemdNotifier(), record=record)
-            return await service.run(stop)
+            live = asyncio.create_task(_live_status(service)) if sys.stderr.isatty() else None
+            try:
+                return await service.run(stop)
+            finally:
+                if live is not None:
+                    live.cancel()
+                    sys.stderr.write("\n")
     finally:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
+
+
+LIVE_STATUS_S = 0.5
+
+
+async def _live_status(service: CompanionService) -> None:
+    """On a terminal: the service's state in one line, rewritten in place (log lines still scroll above)."""
+    while True:
+        sys.stderr.write("\r" + service.status_line() + "\x1b[K")
+        sys.stderr.flush()
+        await asyncio.sleep(LIVE_STATUS_S)
 
 
 def run(

@@ -191,6 +191,17 @@ class CompanionService:
         self._record.write("state", tr.t_s, old=tr.old.value, new=tr.new.value, reason=tr.reason)
         self._notifier.status(f"{tr.new.value}: {tr.reason}")
 
+    def status_line(self) -> str:
+        """One line for an operator: the state, PX4's altitude and sink estimate, the motor estimates."""
+        hub = self._hub
+        kin = None if hub is None else hub.kinematics.value
+        alt = "    -" if kin is None else f"{-kin.position_ned_m[2]:5.1f}"
+        sink = "    -" if kin is None else f"{kin.velocity_ned_mps[2]:5.2f}"
+        report = self.result.report
+        motors = "-" if report is None else " ".join(
+            "ok" if m.kind == "healthy" else f"{m.limit_estimate:.2f}" for m in report.motors)
+        return f"t={self.now():7.1f} s  {self.machine.state.value:<9} alt {alt} m  sink {sink} m/s  motors {motors}"
+
     @property
     def link(self) -> Link:
         assert self._link is not None, "service not running"
