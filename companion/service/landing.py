@@ -20,8 +20,9 @@ from companion import frames
 from companion.control.yaw import YawDecision
 from companion.detect import DetectionReport
 from companion.envelope import Envelope, YawMode, compute_envelope
-from companion.errors import CompanionError
+from companion.errors import CompanionError, InfeasibleError
 from companion.planner import Plan, PlannerTuning, PlanRequest, plan_landing
+from companion.planner.memory import keep_freed_memory
 from companion.planner.zones import KeepOutZone
 from companion.profile import Vehicle
 from companion.service.config import ServiceConfig
@@ -123,15 +124,16 @@ def _warm_up_worker(vehicle: Vehicle) -> None:
                                       deadline_s=WARM_UP_DEADLINE_S))
 
 
-def _ignore_sigint() -> None:
+def _init_worker() -> None:
     # Ctrl-C reaches the whole process group; the service decides what to do, the worker just keeps quiet
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    keep_freed_memory()  # the planner's many small arrays: ~1.7x faster with freed memory kept for reuse
 
 
 def process_pool() -> concurrent.futures.Executor:
     # "spawn" because forking a process that runs MAVSDK's threads is unsafe
     return concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
-                                                  initializer=_ignore_sigint)
+                                                  initializer=_init_worker)
 
 
 class LandingPlanner:
@@ -189,8 +191,11 @@ class LandingPlanner:
                         envelope.thrust_margin, cfg.safety.min_transit_margin)
             sites = []
         here = start()
-        candidates = landing_candidates(sites, frames.enu_to_ned(here.position_m).tolist(), cfg.planner.cost, envelope,
-                                        self._vehicle, keep_out=keep_out)
+        try:
+            candidates = landing_candidates(sites, frames.enu_to_ned(here.position_m).tolist(), cfg.planner.cost,
+                                            envelope, self._vehicle, keep_out=keep_out)
+        except InfeasibleError as e:
+            raise FallbackError(f"no landing spot clear of the keep-out zones: {e}") from None
         best: Landing | None = None
         t_start = self._clock()
         for site in candidates:
