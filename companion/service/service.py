@@ -37,7 +37,7 @@ from companion.control.tracker import TrackerGains
 from companion.control.yaw import YawDecision, YawLevel, choose_level, param_changes
 from companion.detect import DetectionReport, DetectorConfig, MotorDetector, MotorReport, TelemetryAdapter
 from companion.envelope import compute_envelope
-from companion.errors import LinkError
+from companion.errors import InputError, LinkError
 from companion.planner import Plan, plan_to_dict
 from companion.planner.zones import zones_from_config
 from companion.profile import Vehicle
@@ -503,7 +503,10 @@ class CompanionService:
     async def _plan(self, limits: tuple[float, ...], decision: YawDecision) -> Landing:
         estimate = estimated_limits(self.result.report) if self.result.report is not None else limits
         sites = resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
-        zones = zones_from_config(self.cfg.keep_out, self._home_lat_lon)
+        try:
+            zones = zones_from_config(self.cfg.keep_out, self._home_lat_lon)
+        except InputError as e:  # geodetic zones but no home position yet: no plan may ignore them
+            raise FallbackError(f"keep-out zones unusable: {e}") from None
         t_start = self._clock()
         landing = await self.planner.plan(limits, estimate, decision, self._start_state, sites, zones)
         self.result.planning_time_s = self._clock() - t_start
