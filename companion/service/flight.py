@@ -157,7 +157,7 @@ class ActiveFlight:
 class Verdict:
     """What one watch tick decides: go on, replan, the vehicle is down, or leave (fallback / stand down)."""
 
-    action: str  # continue, replan, contact, fallback, stand_down, ride_out
+    action: str  # continue, replan, replan_below, contact, fallback, stand_down, ride_out
     reason: str = ""
 
 
@@ -198,7 +198,9 @@ def verdict(w: WatchInputs) -> Verdict:
         return Verdict("fallback", "shutdown requested while flying")
     ts = w.tracking
     if ts is not None and ts.position_error_m > w.abort_error_m:
-        return Verdict("fallback", f"tracking diverged: {ts.position_error_m:.1f} m off the plan")
+        reason = f"tracking diverged: {ts.position_error_m:.1f} m off the plan"
+        # PX4's LAND would not hold this vehicle either: land where it is instead, under the service's control
+        return Verdict("fallback", reason) if w.px4_can_hold else Verdict("replan_below", reason)
     if w.new_fault or (ts is not None and ts.position_error_m > w.replan_error_m and not ts.final_descent):
         return Verdict("replan", "new fault" if w.new_fault else "tracking error")
     return CONTINUE

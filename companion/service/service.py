@@ -83,6 +83,7 @@ OFFBOARD_CONFIRM_S = 2.5  # PX4 must report OFFBOARD within this after accepting
 CONTACT_IDLE_S = 0.3  # idle setpoints after contact before LAND (PX4's land detector sees low thrust)
 DISARM_AFTER_TOUCHDOWN_S = 15.0
 FALLBACK_DISARM_WAIT_S = 120.0
+MAX_DIVERGED_REPLANS = 2  # landings below that may diverge in turn before handing over to PX4
 REENGAGE_RETRY_S = 1.5  # a re-engage request not yet shown by a heartbeat is not repeated sooner
 REENGAGE_WINDOW_S = 3.0  # a mode change seen this soon after the link came back was PX4's offboard-loss failsafe
 FEED_ERROR_LOG_S = 5.0
@@ -500,9 +501,9 @@ class CompanionService:
             raise FallbackError("no position or attitude estimate to plan from")
         return StartState.from_ned(kin.position_ned_m, kin.velocity_ned_mps, att.euler_ned_rad)
 
-    async def _plan(self, limits: tuple[float, ...], decision: YawDecision) -> Landing:
+    async def _plan(self, limits: tuple[float, ...], decision: YawDecision, below: bool = False) -> Landing:
         estimate = estimated_limits(self.result.report) if self.result.report is not None else limits
-        sites = resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
+        sites = [] if below else resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
         try:
             zones = zones_from_config(self.cfg.keep_out, self._home_lat_lon)
         except InputError as e:  # geodetic zones but no home position yet: no plan may ignore them
@@ -664,6 +665,7 @@ class CompanionService:
         link_lost_since: float | None = None
         link_back_at: float | None = None
         offboard_seen = False
+        diverged_replans = 0
         confirm_by = (self.result.engaged_s or self.now()) + OFFBOARD_CONFIRM_S
         while True:
             status = self.hub.status.value
@@ -711,13 +713,18 @@ class CompanionService:
                 replan = await self._recover_after_link_loss(flight, replan)
                 if status is not None and status.flight_mode == "OFFBOARD":
                     link_back_at = None
-            if v.action == "replan" and replan is None:
+            if v.action == "replan_below" and replan is None and diverged_replans >= MAX_DIVERGED_REPLANS:
+                raise FallbackError(v.reason)  # landings below diverged in turn: it is PX4's turn now
+            if v.action in ("replan", "replan_below") and replan is None:
                 limits = new_fault or flight.limits
                 decision = self._yaw_decision(limits)
                 await self._relax_yaw(decision)
                 flight.weaken(limits, decision, compute_envelope(self.vehicle, limits, decision.yaw_mode))
-                log.warning("replanning: %s", v.reason)
-                replan = asyncio.create_task(self._plan(limits, decision))
+                below = v.action == "replan_below"
+                log.warning("replanning%s: %s", " to the spot below" if below else "", v.reason)
+                replan = asyncio.create_task(self._plan(limits, decision, below=below))
+                if below:
+                    diverged_replans += 1
             if replan is not None and replan.done():
                 self._take_replan(flight, replan)
                 replan = None
