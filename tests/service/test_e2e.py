@@ -21,6 +21,7 @@ import pytest
 from test_e2e_simtime import (
     CAP_0_6,
     DEFAULTS,
+    LOW_START,
     SCALE_0_8,
     START,
     SimFlight,
@@ -45,10 +46,10 @@ During = Callable[[SimFlight], Coroutine[Any, Any, None]]
 
 async def fly(
     vehicle: Vehicle, tmp_path: Path, faults: tuple[Any, ...], during: During | None = None, timeout_s: float = 60.0,
-    **fake_kw: Any,
+    start: tuple[float, float, float] = START, **fake_kw: Any,
 ) -> SimFlight:
     loop = asyncio.get_running_loop()
-    fake_cfg = FakeConfig(spawn_enu_m=START, faults=faults, seed=3, params={"COM_OBL_RC_ACT": 4.0}, **fake_kw)
+    fake_cfg = FakeConfig(spawn_enu_m=start, faults=faults, seed=3, params={"COM_OBL_RC_ACT": 4.0}, **fake_kw)
     record_path = tmp_path / "flight.jsonl"
     async with FakeAutopilot(vehicle, fake_cfg) as fa:
         cfg = with_overrides(ServiceConfig(landing_sites=[LandingSite(name="home", north_m=0.0, east_m=0.0)]),
@@ -77,11 +78,11 @@ async def link_loss(vehicle: Vehicle, tmp_path: Path) -> SimFlight:
         await asyncio.sleep(4.0)
         f.fake.set_link(True)
 
-    return await fly(vehicle, tmp_path, SCALE_0_8, during=cut, timeout_s=90.0)
+    return await fly(vehicle, tmp_path, SCALE_0_8, during=cut, timeout_s=90.0, start=LOW_START)
 
 
 async def sigterm_while_flying(vehicle: Vehicle, tmp_path: Path) -> Subprocess:
-    fake_cfg = FakeConfig(spawn_enu_m=START, faults=SCALE_0_8, seed=5, params={"COM_OBL_RC_ACT": 4.0})
+    fake_cfg = FakeConfig(spawn_enu_m=LOW_START, faults=SCALE_0_8, seed=5, params={"COM_OBL_RC_ACT": 4.0})
     config = tmp_path / "companion.toml"
     async with FakeAutopilot(vehicle, fake_cfg) as fa:
         config.write_text(f'[connection]\nurl = "{fa.url}"\n\n[[landing_sites]]\nnorth_m = 0.0\neast_m = 0.0\n')

@@ -16,11 +16,19 @@ import logging
 from collections.abc import Callable, Coroutine
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from test_e2e_simtime import DEFAULTS, SimFlight, fly_virtual
+from test_e2e_simtime import (
+    DEFAULTS,
+    LOW_START,
+    SimFlight,
+    assert_landed_at_site,
+    assert_setpoints_in_envelope,
+    fly_virtual,
+)
 
 from companion.errors import LinkError
 from companion.model.motor import pwm_from_command
@@ -371,7 +379,7 @@ def test_setpoint_send_error_mid_landing_hands_the_real_vehicle_to_land(s500: Ve
         links[0].fail("send_setpoint", skip=400)
         return scripted_connector(links[0])
 
-    f = fly_virtual(s500, SCALE_0_8, wrap=wrap)
+    f = fly_virtual(s500, SCALE_0_8, wrap=wrap, start=LOW_START)
     assert f.result.outcome == "fallback"
     assert f.result.reason.startswith("setpoint stream stopped")
     assert f.states()[-3:] == [State.TRACK, State.FALLBACK, State.DONE]
@@ -383,16 +391,18 @@ def test_setpoint_send_error_mid_landing_hands_the_real_vehicle_to_land(s500: Ve
         assert f.fake.params.get(name) == pytest.approx(DEFAULTS[name]), name
 
 
-def test_absurd_position_mid_landing_is_dropped(s500: Vehicle) -> None:
+def test_absurd_position_mid_landing_is_dropped(s500: Vehicle, tmp_path: Path) -> None:
+    """The reference landing (cap 0.6, PX4 cannot survive it) with a valid-CRC 3e38 m position every 0.5 s."""
     async def spoof(f: SimFlight) -> None:
         await f.in_state(State.TRACK)
         for _ in range(20):
             await asyncio.sleep(0.5)
             f.service.hub.kinematics.publish(Kinematics((3e38, 3e38, 3e38), (0.0, 0.0, 0.0)))
 
-    f = fly_virtual(s500, CAP_0_6, during=spoof)
-    assert f.result.outcome == "landed", (f.result.reason, f.states())
-    assert_soft_landing(f, s500)
+    f = fly_virtual(s500, CAP_0_6, during=spoof, record_path=tmp_path / "flight.jsonl")
+    assert_landed_at_site(f, s500, ("torque",))
+    assert_setpoints_in_envelope(f, s500)
+    assert f.result.setpoint_interval_p99_s < 0.1
     assert f.result.rejected_samples.get("kinematics", 0) >= 20
 
 
@@ -456,7 +466,7 @@ def test_stop_mid_landing_at_cap_0_6_completes_it(s500: Vehicle) -> None:
 
 
 def test_stop_mid_landing_with_a_benign_fault_hands_over_to_land(s500: Vehicle) -> None:
-    f = fly_virtual(s500, SCALE_0_8, during=stop_in_track(2.0))
+    f = fly_virtual(s500, SCALE_0_8, during=stop_in_track(2.0), start=LOW_START)
     assert f.result.outcome == "fallback"
     assert f.result.reason == "shutdown requested while flying"
     modes = [e.data for e in f.fake.events_of("mode")]
