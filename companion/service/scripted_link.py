@@ -128,10 +128,6 @@ class ScriptedLink:
         self._outputs = ActuatorOutputs(len(pwm_us), tuple(pwm_us))
         self.hub.actuators.publish(self._outputs)
 
-    @property
-    def status(self) -> FlightStatus:
-        return self._status
-
     def _set_status(self, **change: Any) -> None:
         self._status = dataclasses.replace(self._status, **change)
         self.hub.status.publish(self._status)

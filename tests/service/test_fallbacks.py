@@ -238,6 +238,25 @@ def test_setpoint_send_error_mid_flight_lands(s500: Vehicle, caplog: pytest.LogC
     assert_params_confirmed(s)
 
 
+def test_a_silent_link_is_ridden_out_then_handed_over(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
+    """PX4's LAND could not hold this vehicle: streaming goes on for ride_out_s, then LAND."""
+    went_silent: list[float] = []
+
+    async def silence(link: ScriptedLink, svc: CompanionService, stop: asyncio.Event) -> None:
+        while svc.machine.state is not State.TRACK:
+            await asyncio.sleep(0.01)
+        went_silent.append(asyncio.get_running_loop().time())
+        link.silent = True
+
+    s = run_scripted(s500, during=silence, overrides={"connection.ride_out_s": 3.0})
+    assert_fell_back_to_land(s, caplog)
+    assert s.result.reason.startswith("link lost")
+    t_land = s.first("land")
+    assert 3.0 + 1.5 <= t_land - went_silent[0] <= 3.0 + 1.5 + 0.5  # link_lost_s, then the ride-out
+    assert any(t > t_land - 0.5 for t, _ in s.link.setpoints)  # still streaming while riding it out
+    assert_params_confirmed(s)
+
+
 class BrokenAfterWarmUp(concurrent.futures.Executor):
     """A planner pool whose worker process dies after the warm-up plan."""
 
