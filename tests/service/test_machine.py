@@ -9,19 +9,20 @@ def test_the_landing_path_and_its_record() -> None:
     seen: list[Transition] = []
     clock = iter(range(100))
     sm = StateMachine(lambda: float(next(clock)), seen.append)
-    for state in (State.DEGRADED, State.PLAN, State.ENGAGE, State.TRACK, State.TOUCHDOWN, State.DONE):
+    # held offboard (ENGAGE) before the landing is planned
+    for state in (State.DEGRADED, State.ENGAGE, State.PLAN, State.TRACK, State.TOUCHDOWN, State.DONE):
         sm.go(state, f"to {state.value}")
     assert [t.new for t in seen] == [
-        State.DEGRADED, State.PLAN, State.ENGAGE, State.TRACK, State.TOUCHDOWN, State.DONE
+        State.DEGRADED, State.ENGAGE, State.PLAN, State.TRACK, State.TOUCHDOWN, State.DONE
     ]
     assert [t.t_s for t in seen] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]
-    assert seen[2].reason == "to ENGAGE"
+    assert seen[1].reason == "to ENGAGE"
 
 
-@pytest.mark.parametrize("start", [State.DEGRADED, State.PLAN, State.ENGAGE, State.TRACK, State.TOUCHDOWN])
+@pytest.mark.parametrize("start", [State.DEGRADED, State.ENGAGE, State.PLAN, State.TRACK, State.TOUCHDOWN])
 def test_fallback_is_reachable_from_every_active_state(start: State) -> None:
     sm = StateMachine(lambda: 0.0)
-    path = [State.DEGRADED, State.PLAN, State.ENGAGE, State.TRACK, State.TOUCHDOWN]
+    path = [State.DEGRADED, State.ENGAGE, State.PLAN, State.TRACK, State.TOUCHDOWN]
     for s in path[: path.index(start) + 1]:
         sm.go(s, "")
     sm.go(State.FALLBACK, "link lost")
@@ -39,3 +40,7 @@ def test_illegal_transitions_are_bugs() -> None:
     sm.go(State.PLAN, "")
     sm.go(State.MONITOR, "dry run")  # the dry run returns to monitoring
     assert sm.state is State.MONITOR
+    sm.go(State.DEGRADED, "")
+    sm.go(State.ENGAGE, "")
+    with pytest.raises(TransitionError, match="ENGAGE -> TRACK"):
+        sm.go(State.TRACK, "a landing is planned before it is tracked")
