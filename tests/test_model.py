@@ -120,7 +120,6 @@ def test_euler_kinematics_rates() -> None:
 def test_mixer_round_trip(limits: list[float], thrust: float, roll: float, pitch: float, yaw: float) -> None:
     from companion.profile import bundled_profile_path, load_profile
 
-
     v = load_profile(bundled_profile_path("s500"))
     request = np.array([thrust, roll, pitch, yaw])
     alloc = allocate(request, v, limits)
@@ -130,7 +129,9 @@ def test_mixer_round_trip(limits: list[float], thrust: float, roll: float, pitch
     np.testing.assert_allclose(inputs_from_rotor_speeds(alloc.rotor_rpm, v), alloc.inputs, rtol=1e-9, atol=1e-9)
     exact = np.sqrt(np.linalg.solve(mixer_matrix(v), request).clip(0.0))
     lo, hi = np.minimum(v.idle_rpm, e * v.max_rpm), e * v.max_rpm
-    if np.all((exact > lo + 1e-6) & (exact < hi - 1e-6)):
+    # strictly inside (by more than the allocator's own saturation tolerance): exactly at idle counts as a bound
+    inside = 1e-3 * v.max_rpm
+    if np.all((exact > lo + inside) & (exact < hi - inside)):
         # inside the bounds the allocation is the exact inverse of eqs. (16)-(19)
         assert not alloc.limited
         np.testing.assert_allclose(alloc.rotor_rpm, exact, rtol=1e-9)
