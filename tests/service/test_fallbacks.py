@@ -390,12 +390,12 @@ def assert_soft_landing(f: SimFlight, vehicle: Vehicle) -> None:
 
 
 def test_setpoint_send_error_mid_landing_hands_the_real_vehicle_to_land(s500: Vehicle) -> None:
-    """The scripted link wrapped around the in-process fake: the 400th setpoint (in TRACK) fails."""
+    """The scripted link wrapped around the in-process fake: the 150th setpoint (in TRACK) fails."""
     links: list[ScriptedLink] = []
 
     def wrap(inner: Connector) -> Connector:
         links.append(ScriptedLink(asyncio.get_running_loop().time, inner=inner))
-        links[0].fail("send_setpoint", skip=400)
+        links[0].fail("send_setpoint", skip=150)
         return scripted_connector(links[0])
 
     f = fly_virtual(s500, SCALE_0_8, wrap=wrap, start=LOW_START)
