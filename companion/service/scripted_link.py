@@ -87,6 +87,7 @@ class ScriptedLink:
         self.setpoints: list[tuple[float, AttitudeSetpoint]] = []
         self.silent = False  # standalone: stop publishing (a stalled link)
         self._failures: list[_Failure] = []
+        self._kept: dict[str, float] = {}
         self._rate_hz = DEFAULT_RATE_HZ
         self._kinematics: Kinematics | None = None
         self._attitude: AttitudeState | None = None
@@ -104,6 +105,10 @@ class ScriptedLink:
         default): after ``skip`` matching calls went through, ``times`` times (None: from then on, always)."""
         exc = error if error is not None else LinkError(f"scripted failure of {method}")
         self._failures.append(_Failure(method, key, exc, skip, times))
+
+    def keep(self, name: str, value: float) -> None:
+        """Standalone: acknowledge every later write of ``name`` but keep ``value`` (a read-back shows it)."""
+        self._kept[name] = value
 
     def calls_of(self, method: str) -> list[Call]:
         return [c for c in self.calls if c.method == method]
@@ -213,7 +218,7 @@ class ScriptedLink:
         if self._inner is not None:
             await self._inner.set_param(name, value)
         else:
-            self.params[name] = value
+            self.params[name] = self._kept.get(name, value)
 
     async def land(self) -> None:
         self._enter("land")

@@ -177,14 +177,7 @@ def test_failed_restore_write_is_reported(s500: Vehicle, caplog: pytest.LogCaptu
 def test_restore_read_back_disagreeing_is_reported(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
     def script(link: ScriptedLink) -> None:
         link.fail("start_offboard", error=LinkError("offboard rejected by the scripted PX4"))
-        real_set = link.set_param
-
-        async def sticky(name: str, value: float) -> None:  # PX4 acknowledges, but keeps the relaxed MC_YAW_P
-            await real_set(name, value)
-            if name == "MC_YAW_P":
-                link.params[name] = 0.0
-
-        link.set_param = sticky  # type: ignore[method-assign]
+        link.keep("MC_YAW_P", 0.0)  # PX4 acknowledges the restore but keeps the relaxed value
 
     s = run_scripted(s500, script)
     assert_fell_back_to_land(s, caplog)
