@@ -92,13 +92,13 @@ def estimated_limits(report: DetectionReport) -> tuple[float, ...]:
     return tuple(m.limit_estimate for m in report.motors)
 
 
-def sharp(report: DetectionReport, max_interval: float) -> bool:
-    """Every weak motor's interval is narrower than ``max_interval``, or will not narrow: without rpm evidence
-    it keeps the outputs' own uncertainty, and waiting only lets the vehicle sink."""
+def sharp(report: DetectionReport, max_interval: float, motors: frozenset[int] | None = None) -> bool:
+    """Every weak motor's interval (of ``motors``, 1-based, if given) is narrower than ``max_interval``, or will
+    not narrow: without rpm evidence it keeps the outputs' own uncertainty, and waiting only lets it sink."""
     return all(
         m.e_upper_bound - m.e_lower_bound <= max_interval or "rpm" not in m.evidence
-        for m in report.motors
-        if m.kind != "healthy"
+        for i, m in enumerate(report.motors, start=1)
+        if m.kind != "healthy" and (motors is None or i in motors)
     )
 
 

@@ -634,10 +634,12 @@ class CompanionService:
     def _new_fault(self, limits: tuple[float, ...]) -> tuple[float, ...] | None:
         """Limits worse than those flown with, once the estimate behind them is sharp; else None."""
         report = self._acting_report()
-        if report is None or not sharp(report, self.cfg.detection.max_interval):
+        if report is None:
             return None
         new = planning_limits(report)
-        if worse(new, limits):
+        # only the motors that got worse must be sharp: one already handled may widen again in the descent
+        weaker = frozenset(i for i, (n, o) in enumerate(zip(new, limits, strict=True), start=1) if n < o - WORSE_BY)
+        if weaker and sharp(report, self.cfg.detection.max_interval, weaker):
             self.result.report = report
             self._record.write("report", self.now(), report=report.to_dict())
             return tuple(min(n, old) for n, old in zip(new, limits, strict=True))

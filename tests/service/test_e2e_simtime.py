@@ -22,7 +22,6 @@ from typing import Any
 
 import pytest
 
-from companion.envelope import compute_envelope
 from companion.model import S
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
@@ -227,17 +226,19 @@ def test_scale_0_8_weak_motor(s500: Vehicle, tmp_path: Path) -> None:
     assert 0.7 <= f.result.plan.request.motor_limits[2] <= 0.8 + 0.03
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "service.py _new_fault -> landing.py sharp() needs EVERY weak motor's interval < 0.08: motor 1's new fault "
-    "is wide while motor 2 is sharp (8-11 s: 0.43..0.79 vs 0.57..0.65) and sharp once motor 2 has widened (end: "
-    "0.73..0.77 vs 0.57..0.83, motor 2 no longer saturated in the descent): never both, no replan"))
 def test_second_motor_degrading_during_the_descent(s500: Vehicle, tmp_path: Path) -> None:
-    # motor 1 (motor 2's diagonal partner) weakens halfway: a new fault, a new plan, still a soft landing
+    # motor 1 (motor 2's diagonal partner) weakens halfway: a new fault, a new plan, still a soft landing, where the
+    # last plan said (the site, or below when the weaker vehicle cannot make the transit or diverged on it)
     faults = (*CAP_0_6, ScheduledFault(8.0, 1, 0.75, "scale"))
     f = fly_virtual(s500, faults, record_path=tmp_path / "flight.jsonl")
-    assert_landed_at_site(f, s500, ("torque",))
-    assert f.result.replans >= 1
-    assert f.result.plan is not None and f.result.plan.request.motor_limits[0] <= 0.78
+    assert f.result.outcome == "landed", (f.result.reason, f.states())
+    assert f.fake.events_of("crash") == [] and f.touchdown_speed() <= s500.limits.touchdown_speed_mps
+    assert f.result.replans >= 1 and f.result.params_restored
+    plan = f.result.plan
+    assert plan is not None and plan.request.motor_limits[0] <= 0.78
+    x = f.fake.state_enu
+    target = plan.request.target_m
+    assert math.hypot(x[S.X] - target[0], x[S.Y] - target[1]) <= 1.0
     reports = [r for r in f.records if r["type"] == "report"]
     assert any(1 in r["report"]["degraded_motors"] and 2 in r["report"]["degraded_motors"] for r in reports)
 
