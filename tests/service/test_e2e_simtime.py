@@ -22,6 +22,7 @@ from typing import Any
 
 import pytest
 
+from companion.envelope import compute_envelope
 from companion.model import S
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
