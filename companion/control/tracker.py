@@ -139,6 +139,10 @@ class Tracker:
     def hover_thrust(self) -> float:
         return self._hover
 
+    @property
+    def max_thrust_n(self) -> float:
+        return self._max_thrust_n
+
     def set_envelope(self, envelope: Envelope) -> None:
         """Clamp to a new envelope from now on (a motor got weaker and no new plan exists)."""
         self._env = envelope

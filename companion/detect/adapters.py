@@ -40,6 +40,7 @@ ESC_BATCH = 4  # ESC_STATUS / ESC_INFO carry four ESCs per message
 _MAX_RPM_PLAUSIBLE = 1.0e6
 _INT16_MAX = 32767
 _REBOOT_JUMP_US = 1_000_000
+_REBOOT_CONFIRM_FRAMES = 5  # consecutive in-order frames of a new timeline that confirm a reboot
 
 
 class ActuatorOutputStatusLike(Protocol):
@@ -96,6 +97,7 @@ class TelemetryAdapter:
         self.output_units = output_units
         self.active_is_count = active_is_count
         self._last: dict[tuple[str, int], tuple[int | None, float]] = {}
+        self._reboot: dict[tuple[str, int], tuple[int, int]] = {}  # candidate new timeline: last stamp, frames
         self.dropped: Counter[str] = Counter()  # reason -> count, for the caller's logs
 
     # ---- ordering -------------------------------------------------------------------------------------
@@ -111,12 +113,15 @@ class TelemetryAdapter:
                 if time_usec == last_us:
                     self.dropped[f"{stream}: duplicate"] += 1
                     return False
-                if time_usec < last_us and last_us - time_usec <= _REBOOT_JUMP_US:
+                if time_usec < last_us and (
+                    last_us - time_usec <= _REBOOT_JUMP_US or not self._reboot_confirmed(key, time_usec)
+                ):
+                    # out of order, or one old (replayed, spoofed) frame: a reboot shows as a new timeline
                     self.dropped[f"{stream}: out of order"] += 1
                     return False
                 if time_usec < last_us:
                     logger.warning(
-                        "%s[%d]: time_usec jumped back %.1f s (autopilot reboot?): restarting",
+                        "%s[%d]: time_usec jumped back %.1f s and went on from there (autopilot reboot?): restarting",
                         stream,
                         index,
                         (last_us - time_usec) * 1e-6,
@@ -125,7 +130,15 @@ class TelemetryAdapter:
                 self.dropped[f"{stream}: not newer"] += 1
                 return False
         self._last[key] = (time_usec, t_s)
+        self._reboot.pop(key, None)
         return True
+
+    def _reboot_confirmed(self, key: tuple[str, int], time_usec: int) -> bool:
+        """A backwards jump is a reboot only once ``_REBOOT_CONFIRM_FRAMES`` frames go on from it, in order."""
+        prev = self._reboot.get(key)
+        count = prev[1] + 1 if prev is not None and prev[0] < time_usec <= prev[0] + _REBOOT_JUMP_US else 1
+        self._reboot[key] = (time_usec, count)
+        return count >= _REBOOT_CONFIRM_FRAMES
 
     def parse_fields(self, stream: str, fields_json: str, expected_name: str) -> Mapping[str, object] | None:
         """A MavlinkDirect ``fields_json`` as a mapping, or None (counted in :attr:`dropped`) if unusable."""

@@ -94,6 +94,17 @@ class ActiveFlight:
         self._plan_t0 = landing.sampled_at_s
         self.planned = True
 
+    def hold_here(self) -> None:
+        """Brake and hold at the measured position (after PX4's failsafe had the vehicle: the plan is stale)."""
+        kin = self._hub.kinematics.value
+        if kin is None:
+            return
+        here = frames.ned_to_enu(kin.position_ned_m)
+        self._tracker = self._make_tracker(Reference.hold(here), self._envelope, self._tracker.hover_thrust,
+                                           self.ground_z_m, self._tracker.max_thrust_n)
+        self._plan_t0 = self._now()
+        self.planned = False
+
     def retune(self, limits: tuple[float, ...], decision: YawDecision) -> None:
         """New limits and yaw level (the next :meth:`switch` builds the tracker for them)."""
         self.limits = limits

@@ -127,6 +127,17 @@ class ServiceResult:
     error: str | None = None  # an unexpected exception that ended the run (it still ended in the fallback)
 
 
+@dataclass
+class _Watch:
+    """What the watch loop of a landing remembers from tick to tick."""
+
+    replan: asyncio.Task[Landing] | None = None
+    link_lost_since: float | None = None
+    link_back_at: float | None = None
+    offboard_seen: bool = False
+    diverged_replans: int = 0
+
+
 def mavsdk_connector(cfg: ServiceConfig, clock: Callable[[], float]) -> Connector:
     """The production link: PX4 through MAVSDK at ``cfg.connection.url``."""
 
@@ -601,9 +612,10 @@ class CompanionService:
                                              f"{', crash' if contact.crash else ''})")
             await asyncio.sleep(CONTACT_IDLE_S)  # idle setpoints: PX4's land detector sees low thrust
         finally:
-            for task in (relax, replan):
-                if task is not None and not task.done():
-                    task.cancel()
+            pending = [t for t in (relax, replan) if t is not None and not t.done()]
+            for task in pending:
+                task.cancel()
+            await asyncio.gather(*pending, return_exceptions=True)
             stream_stop.set()
             ended = await asyncio.gather(stream, return_exceptions=True)
             self.result.setpoints_sent = streamer.stats.sent
@@ -661,19 +673,26 @@ class CompanionService:
     async def _track(
         self, flight: ActiveFlight, stream: asyncio.Task[None], streamer: SetpointStreamer, stop: asyncio.Event
     ) -> asyncio.Task[Landing] | None:
-        """Watch the flight until contact; raise FallbackError on anything wrong. Returns a pending replan."""
+        """Watch the flight until contact; raise FallbackError on anything wrong. Returns a pending replan (the
+        caller cancels it); one pending when this raises is cancelled here, never left behind."""
+        w = _Watch()
+        try:
+            await self._watch(flight, stream, stop, w)
+        except BaseException:
+            if w.replan is not None:
+                w.replan.cancel()
+                await asyncio.gather(w.replan, return_exceptions=True)
+            raise
+        return w.replan
+
+    async def _watch(self, flight: ActiveFlight, stream: asyncio.Task[None], stop: asyncio.Event, w: _Watch) -> None:
         cfg = self.cfg
-        replan: asyncio.Task[Landing] | None = None
-        link_lost_since: float | None = None
-        link_back_at: float | None = None
-        offboard_seen = False
-        diverged_replans = 0
         confirm_by = (self.result.engaged_s or self.now()) + OFFBOARD_CONFIRM_S
         while True:
             status = self.hub.status.value
-            if not offboard_seen:
-                offboard_seen = status is not None and status.flight_mode == "OFFBOARD"
-                if not offboard_seen and self.now() > confirm_by:
+            if not w.offboard_seen:
+                w.offboard_seen = status is not None and status.flight_mode == "OFFBOARD"
+                if not w.offboard_seen and self.now() > confirm_by:
                     raise FallbackError("offboard accepted but PX4 never reported OFFBOARD")
             if stop.is_set() and self._stop_requested_at is None:
                 self._stop_requested_at = self.now()
@@ -683,54 +702,60 @@ class CompanionService:
                 exc = stream.exception()
                 stream_error = str(exc) if exc else ""
             age = self.hub.kinematics.age_s()
-            recovering = link_back_at is not None and self.now() - link_back_at < REENGAGE_WINDOW_S
-            new_fault = None if replan is not None else self._new_fault(flight.limits)
+            # the link's state first: the tick that sees it come back must already treat a mode change as PX4's
+            # offboard-loss failsafe, not as a pilot's
+            if age > cfg.connection.link_lost_s:
+                w.link_back_at = None
+            elif w.link_lost_since is not None:
+                w.link_lost_since = None
+                w.link_back_at = self.now()
+                log.warning("link back")
+                self._record.write("event", self.now(), what="link_back")
+            recovering = w.link_back_at is not None and self.now() - w.link_back_at < REENGAGE_WINDOW_S
+            new_fault = None if w.replan is not None else self._new_fault(flight.limits)
             v = verdict(WatchInputs(
-                stop_requested=stop_now, stream_error=stream_error, status=self.hub.status.value,
-                offboard_confirmed=offboard_seen and not recovering, position_age_s=age,
+                stop_requested=stop_now, stream_error=stream_error, status=status,
+                offboard_confirmed=w.offboard_seen and not recovering, position_age_s=age,
                 link_lost_s=cfg.connection.link_lost_s, tracking=flight.status,
                 abort_error_m=cfg.tracking.abort_error_m, replan_error_m=cfg.tracking.replan_error_m,
                 contact=flight.contact, new_fault=new_fault is not None,
                 px4_can_hold=self._px4_can_hold(flight.limits),
             ))
             if v.action == "contact":
-                return replan
+                return
             if v.action == "fallback":
                 raise FallbackError(v.reason)
             if v.action == "stand_down":
                 raise FallbackError(v.reason, stand_down=True)
             if v.action == "ride_out":
-                if link_lost_since is None:
-                    link_lost_since = self.now()
+                if w.link_lost_since is None:
+                    w.link_lost_since = self.now()
                     log.warning("%s: riding it out (PX4's LAND could not hold this vehicle)", v.reason)
                     self._record.write("event", self.now(), what="link_lost")
-                elif self.now() - link_lost_since > cfg.connection.ride_out_s:
-                    raise FallbackError(f"link lost for {self.now() - link_lost_since:.1f} s")
-            elif link_lost_since is not None:
-                link_lost_since = None
-                link_back_at = self.now()
-                log.warning("link back")
-                self._record.write("event", self.now(), what="link_back")
-            if recovering:
-                replan = await self._recover_after_link_loss(flight, replan)
-                if status is not None and status.flight_mode == "OFFBOARD":
-                    link_back_at = None
-            if v.action == "replan_below" and replan is None and diverged_replans >= MAX_DIVERGED_REPLANS:
+                elif self.now() - w.link_lost_since > cfg.connection.ride_out_s:
+                    raise FallbackError(f"link lost for {self.now() - w.link_lost_since:.1f} s")
+            if recovering:  # for the whole window: PX4's heartbeat (1 Hz) shows its failsafe mode late
+                w.replan = await self._recover_after_link_loss(flight, w.replan)
+            if v.action == "replan_below" and w.replan is None and w.diverged_replans >= MAX_DIVERGED_REPLANS:
                 raise FallbackError(v.reason)  # landings below diverged in turn: it is PX4's turn now
-            if v.action in ("replan", "replan_below") and replan is None:
+            if v.action in ("replan", "replan_below") and w.replan is None:
                 limits = new_fault or flight.limits
                 decision = self._yaw_decision(limits)
-                await self._relax_yaw(decision)
                 flight.weaken(limits, decision, compute_envelope(self.vehicle, limits, decision.yaw_mode))
                 below = v.action == "replan_below"
                 log.warning("replanning%s: %s", " to the spot below" if below else "", v.reason)
-                replan = asyncio.create_task(self._plan(limits, decision, below=below))
-                if below:
-                    diverged_replans += 1
-            if replan is not None and replan.done():
-                self._take_replan(flight, replan)
-                replan = None
+                # parameters and plan in the task: a parameter write retrying over a dying link must not hold
+                # up this loop's decisions
+                w.replan = asyncio.create_task(self._replan(limits, decision, below))
+                w.diverged_replans += below
+            if w.replan is not None and w.replan.done():
+                self._take_replan(flight, w.replan)
+                w.replan = None
             await asyncio.sleep(TICK_S)
+
+    async def _replan(self, limits: tuple[float, ...], decision: YawDecision, below: bool) -> Landing:
+        await self._relax_yaw(decision)
+        return await self._plan(limits, decision, below=below)
 
     async def _recover_after_link_loss(
         self, flight: ActiveFlight, replan: asyncio.Task[Landing] | None
@@ -743,6 +768,7 @@ class CompanionService:
             return replan  # asked already; PX4's next heartbeat will show it
         log.warning("PX4 switched to %s while the link was down: taking the vehicle back", status.flight_mode)
         self._reengage_requested_at = self.now()
+        flight.hold_here()  # arrest whatever PX4's LAND left, then plan from there
         await self._request_offboard()
         self.result.reengaged += 1
         self._record.write("event", self.now(), what="reengaged", mode=status.flight_mode)

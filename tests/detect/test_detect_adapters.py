@@ -106,9 +106,11 @@ def test_esc_status_duplicates_out_of_order_reboot_and_batches(s500: Vehicle) ->
     assert ad.esc_status_json(esc_json(index=0, time_usec=5_000_000, rpm=rpm), 5.01) is None  # duplicate
     assert ad.esc_status_json(esc_json(index=0, time_usec=4_990_000, rpm=rpm), 5.02) is None  # out of order
     assert ad.esc_status_json(esc_json(index=0, time_usec=5_020_000, rpm=rpm), 5.02) is not None
-    rebooted = ad.esc_status_json(esc_json(index=0, time_usec=1_000, rpm=rpm), 6.0)  # 5 s back: reboot
-    assert rebooted is not None
-    assert ad.dropped["esc_status: duplicate"] == 1 and ad.dropped["esc_status: out of order"] == 1
+    # 5 s back: a reboot only once the new timeline goes on, in order (one old frame is a replay or a spoof)
+    frames = [ad.esc_status_json(esc_json(index=0, time_usec=1_000 + 20_000 * k, rpm=rpm), 6.0 + 0.02 * k)
+              for k in range(6)]
+    assert frames[:4] == [None] * 4 and frames[4] is not None and frames[5] is not None
+    assert ad.dropped["esc_status: duplicate"] == 1 and ad.dropped["esc_status: out of order"] == 5
 
 
 def test_esc_info_online_bitmask_count_flags_and_temperatures(s500: Vehicle) -> None:
