@@ -1,0 +1,137 @@
+"""How well the fake autopilot predicts PX4 SITL: the same PX4-alone scenarios, metric by metric.
+
+The SITL figures are measured by ``benchmarks/sitl_figures.py`` (stored in ``benchmarks/data/sitl_figures.json``).
+The fake flies each scenario in this process: spawned at 20 m in Hold over home, the weak motor set through its
+Python API after a settle time (PX4's yaw feedback zeroed 1 s before where the scenario says so), the true state
+sampled every 10 ms on the fake's clock. Under :func:`companion.sim.virtual_time.run_virtual` a scenario takes a
+few seconds of CPU; ``benchmarks/fake_vs_sitl.py`` prints the table and a default-run test keeps the fake from
+drifting away from the stored figures.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from typing import Any
+
+from companion.profile import Vehicle
+from companion.sim import FakeAutopilot, FakeConfig
+from companion.sitl import analysis
+from companion.sitl.recording import TruthSample
+from companion.sitl.session import YAW_FEEDBACK_PARAMS
+
+ALTITUDE_M = 20.0
+SETTLE_S = 3.0
+YAW_ZERO_LEAD_S = 1.0
+SAMPLE_S = 0.01
+OBSERVE_S = 15.0
+REL_TARGET = 0.2
+ABS_TARGET = {"s": 0.2, "mps": 0.2, "m": 0.2, "deg": 2.0, "dps": 10.0, "pwm": 20.0, "rpm": 50.0}
+METRICS = (  # (key in the figures, unit)
+    ("sink_mps_at_1s", "mps"),
+    ("sink_mps_at_2s", "mps"),
+    ("time_to_ground_s", "s"),
+    ("impact_vertical_mps", "mps"),
+    ("altitude_change_m", "m"),
+    ("max_tilt_deg", "deg"),
+    ("max_spin_dps", "dps"),
+    ("mean_spin_dps_last_1s", "dps"),
+    ("weak_motor_pwm_at_1s", "pwm"),
+    ("weak_motor_rpm_at_1s", "rpm"),
+    ("healthy_motors_pwm_at_1s", "pwm"),
+)
+
+
+def _truth(t_s: float, fake: FakeAutopilot) -> TruthSample:
+    s = fake.ned_state()
+    return TruthSample(t_s, (s.pos[0], s.pos[1], s.pos[2]), (s.vel[0], s.vel[1], s.vel[2]),
+                       (s.euler[0], s.euler[1], s.euler[2]), (s.rates[0], s.rates[1], s.rates[2]))
+
+
+def _pwm(vehicle: Vehicle, command: float) -> float:
+    return vehicle.pwm_min_us + min(max(command, 0.0), 1.0) * (vehicle.pwm_max_us - vehicle.pwm_min_us)
+
+
+async def fake_scenario(vehicle: Vehicle, motor: int, efficiency: float, law: str, zero_yaw: bool) -> dict[str, Any]:
+    cfg = FakeConfig(spawn_enu_m=(0.0, 0.0, ALTITUDE_M))
+    async with FakeAutopilot(vehicle, cfg) as fake:
+        await asyncio.sleep(SETTLE_S)
+        if zero_yaw:
+            for name in YAW_FEEDBACK_PARAMS:
+                fake.set_param(name, 0.0)
+            await asyncio.sleep(YAW_ZERO_LEAD_S)
+        t0 = fake.sim_time_s
+        fake.set_motor_limit(motor, efficiency, "scale" if law == "scale" else "cap")
+        truth: list[TruthSample] = []
+        motors_at_1s = None
+        while fake.sim_time_s - t0 < OBSERVE_S:
+            t = fake.sim_time_s - t0
+            truth.append(_truth(t, fake))
+            if motors_at_1s is None and t >= 1.0:
+                motors_at_1s = fake.motors
+            if len(truth) > 1 and analysis.height_m(truth[-1]) <= analysis.CONTACT_HEIGHT_M:
+                break
+            await asyncio.sleep(SAMPLE_S)
+    contact = analysis.first_contact(truth, 0.0)
+    end = contact.t_s if contact is not None else truth[-1].t_s
+    at1, at2 = analysis.at(truth, 1.0), analysis.at(truth, 2.0)
+    out: dict[str, Any] = {
+        "sink_mps_at_1s": None if at1 is None else at1.velocity_ned_mps[2],
+        "sink_mps_at_2s": None if at2 is None else at2.velocity_ned_mps[2],
+        "time_to_ground_s": None if contact is None else contact.t_s,
+        "impact_vertical_mps": None if contact is None else contact.vertical_mps,
+        "altitude_change_m": analysis.height_m(analysis.at(truth, end) or truth[-1]) - analysis.height_m(truth[0]),
+        "max_tilt_deg": math.degrees(analysis.max_tilt_rad(truth, 0.0, end)),
+        "max_spin_dps": math.degrees(analysis.max_yaw_rate_radps(truth, 0.0, end)),
+        "mean_spin_dps_last_1s": math.degrees(analysis.mean_yaw_rate_radps(truth, end - 1.0, end)),
+    }
+    if motors_at_1s is not None:
+        i = motor - 1
+        out["weak_motor_pwm_at_1s"] = _pwm(vehicle, motors_at_1s.commands[i])
+        out["weak_motor_rpm_at_1s"] = motors_at_1s.rpm[i]
+        others = [_pwm(vehicle, c) for k, c in enumerate(motors_at_1s.commands) if k != i]
+        out["healthy_motors_pwm_at_1s"] = sum(others) / len(others)
+    return out
+
+
+def sitl_metrics(exp: dict[str, Any]) -> dict[str, Any]:
+    out = dict(exp)
+    i = exp["fault"]["motor"] - 1
+    pwm, rpm = exp.get("outputs_pwm_at_1s"), exp.get("esc_rpm_at_1s")
+    if pwm and pwm[i] is not None:
+        out["weak_motor_pwm_at_1s"] = pwm[i]
+        others = [p for k, p in enumerate(pwm) if k != i and p is not None]
+        out["healthy_motors_pwm_at_1s"] = sum(others) / len(others) if others else None
+    if rpm and rpm[i] is not None:
+        out["weak_motor_rpm_at_1s"] = rpm[i]
+    return out
+
+
+def within(sitl: float, fake: float, unit: str) -> bool:
+    return abs(fake - sitl) <= max(REL_TARGET * abs(sitl), ABS_TARGET[unit])
+
+
+def compare(name: str, sitl: dict[str, Any], fake: dict[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for key, unit in METRICS:
+        s, f = sitl.get(key), fake.get(key)
+        if s is None and f is None:
+            continue
+        ok = s is not None and f is not None and within(s, f, unit)
+        ratio = f / s if s not in (None, 0) and f is not None else None
+        rows.append({"scenario": name, "metric": key, "sitl": s, "fake": f, "ratio": ratio, "within": ok})
+    return rows
+
+
+
+
+async def compare_all(vehicle: Vehicle, figures: dict[str, Any], only: list[str] | None = None) -> list[dict[str, Any]]:
+    """Every fault experiment of the stored figures, flown on the fake and compared metric by metric."""
+    rows: list[dict[str, Any]] = []
+    for name, exp in figures["experiments"].items():
+        if "fault" not in exp or (only and name not in only):
+            continue
+        f = exp["fault"]
+        fake = await fake_scenario(vehicle, f["motor"], f["efficiency"], f["law"], exp["yaw_feedback_zeroed"])
+        rows += compare(name, sitl_metrics(exp), fake)
+    return rows
