@@ -93,7 +93,7 @@ class TrackerGains:
     hover_gain: float = 0.04  # hover-thrust correction per (m/s of vertical speed error) per second
     thrust_margin: float = 0.95  # fraction of the envelope's max thrust the tracker may ask for
     final_descent_height_m: float = 3.0
-    final_descent_speed_mps: float = 0.3
+    final_descent_speed_mps: float = 0.2
     final_horizontal_speed_mps: float = 0.3  # no descending below the plan's end while moving faster sideways
     altitude_error_m: float = 1.0  # how far PX4's altitude estimate may be off near the ground
     max_descent_accel_mps2: float = 6.0  # never ask for more downward acceleration than this

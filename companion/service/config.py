@@ -93,7 +93,8 @@ class TrackingConfig(_Strict):
     replan_error_m: Positive = 4.0
     abort_error_m: Positive = 12.0
     final_descent_height_m: Positive = 3.0  # plans end this high above the site, then straight down ...
-    final_descent_speed_mps: Annotated[float, Field(gt=0.0, le=0.5, allow_inf_nan=False)] = 0.3  # ... this fast
+    # ... this fast (PX4 SITL: its vertical-speed estimate read 0.3 m/s where the truth was 0.6 near the ground)
+    final_descent_speed_mps: Annotated[float, Field(gt=0.0, le=0.5, allow_inf_nan=False)] = 0.2
     final_horizontal_speed_mps: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.3
     altitude_error_m: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 1.0  # PX4's estimate near ground
 
