@@ -173,6 +173,7 @@ class Verdict:
 
 
 CONTINUE = Verdict("continue")
+STALE_FOR_DECISIONS_S = 0.3  # a position older than this (a stalling link) decides no replan and no abort
 
 
 @dataclass(frozen=True)
@@ -203,6 +204,8 @@ def verdict(w: WatchInputs) -> Verdict:
     if w.position_age_s > w.link_lost_s:
         reason = f"link lost: no position for {w.position_age_s:.1f} s"
         return Verdict("fallback" if w.px4_can_hold else "ride_out", reason)
+    if w.position_age_s > STALE_FOR_DECISIONS_S:
+        return CONTINUE  # no decision on an old position: the plan goes on until the link is lost or back
     if w.offboard_confirmed and w.status is not None and w.status.flight_mode != "OFFBOARD":
         return Verdict("stand_down", f"pilot or PX4 switched to {w.status.flight_mode}")
     if w.stop_requested:

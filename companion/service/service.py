@@ -42,6 +42,7 @@ from companion.planner import Plan, plan_to_dict
 from companion.planner.zones import zones_from_config
 from companion.profile import Vehicle
 from companion.service.config import ServiceConfig
+from companion.service.flight import CONTINUE as CONTINUE_VERDICT
 from companion.service.flight import ActiveFlight, FlightSpec, WatchInputs, verdict
 from companion.service.hub import TelemetryHub, Topic
 from companion.service.landing import (
@@ -135,6 +136,7 @@ class _Watch:
     link_lost_since: float | None = None
     link_back_at: float | None = None
     offboard_seen: bool = False
+    replan_below: bool = False  # the pending replan is to the spot below (after a divergence)
     diverged_replans: int = 0
 
 
@@ -736,8 +738,15 @@ class CompanionService:
                     raise FallbackError(f"link lost for {self.now() - w.link_lost_since:.1f} s")
             if recovering:  # for the whole window: PX4's heartbeat (1 Hz) shows its failsafe mode late
                 w.replan = await self._recover_after_link_loss(flight, w.replan)
+                if status is None or status.flight_mode != "OFFBOARD":
+                    v = CONTINUE_VERDICT  # PX4 has the vehicle until it shows OFFBOARD again: nothing to replan
             if v.action == "replan_below" and w.replan is None and w.diverged_replans >= MAX_DIVERGED_REPLANS:
                 raise FallbackError(v.reason)  # landings below diverged in turn: it is PX4's turn now
+            if v.action in ("replan", "replan_below") and w.replan is None and self._in_final_approach(flight):
+                # too low for a plan to help (or to be feasible): straight down from where the vehicle is
+                log.warning("%s in the final approach: descending where the vehicle is", v.reason)
+                flight.hold_here()
+                v = CONTINUE_VERDICT
             if v.action in ("replan", "replan_below") and w.replan is None:
                 limits = new_fault or flight.limits
                 decision = self._yaw_decision(limits)
@@ -747,11 +756,16 @@ class CompanionService:
                 # parameters and plan in the task: a parameter write retrying over a dying link must not hold
                 # up this loop's decisions
                 w.replan = asyncio.create_task(self._replan(limits, decision, below))
-                w.diverged_replans += below
+                w.replan_below = below
             if w.replan is not None and w.replan.done():
-                self._take_replan(flight, w.replan)
+                if self._take_replan(flight, w.replan) and w.replan_below:
+                    w.diverged_replans += 1  # a landing below is flown; if it diverges too, PX4 gets it
                 w.replan = None
             await asyncio.sleep(TICK_S)
+
+    def _in_final_approach(self, flight: ActiveFlight) -> bool:
+        kin = self.hub.kinematics.value
+        return kin is not None and -kin.position_ned_m[2] - flight.ground_z_m < self.cfg.tracking.final_descent_height_m
 
     async def _replan(self, limits: tuple[float, ...], decision: YawDecision, below: bool) -> Landing:
         await self._relax_yaw(decision)
@@ -776,19 +790,21 @@ class CompanionService:
             replan = asyncio.create_task(self._plan(flight.limits, flight.decision))
         return replan
 
-    def _take_replan(self, flight: ActiveFlight, replan: asyncio.Task[Landing]) -> None:
-        """Fly a finished replan, or record why it failed (then the current plan goes on in the new envelope)."""
+    def _take_replan(self, flight: ActiveFlight, replan: asyncio.Task[Landing]) -> bool:
+        """Fly a finished replan (True), or record why it failed (then the current plan goes on in the new
+        envelope)."""
         exc = replan.exception()
         if isinstance(exc, FallbackError):
             # PX4's LAND would do worse with these motors than the current plan inside the new envelope
             log.error("replan failed (%s): continuing the current plan within the new envelope", exc)
             self._record.write("event", self.now(), what="replan_failed", reason=str(exc))
             self.result.replans_failed += 1
-        elif exc is not None:
+            return False
+        if exc is not None:
             raise exc
-        else:
-            flight.switch(replan.result())
-            self.result.replans += 1
+        flight.switch(replan.result())
+        self.result.replans += 1
+        return True
 
     async def _finish_landing(self) -> None:
         """On the ground: PX4 LAND (it disarms on the ground), wait for disarm, restore parameters."""

@@ -380,9 +380,6 @@ CAP_0_6 = (ScheduledFault(2.0, 2, 0.6, "cap"),)
 SCALE_0_8 = (ScheduledFault(2.0, 3, 0.8, "scale"),)
 
 
-RIDE_OUT_TOUCHDOWN_BOUND_MPS = 1.5
-
-
 def assert_soft_landing(f: SimFlight, vehicle: Vehicle) -> None:
     assert f.fake.events_of("crash") == []
     assert f.touchdown_speed() <= vehicle.limits.touchdown_speed_mps
@@ -458,10 +455,7 @@ def test_link_stall_mid_landing_is_ridden_out(s500: Vehicle) -> None:
     assert f.result.outcome == "landed", (f.result.reason, f.states())
     assert [e.data["action"] for e in f.fake.events_of("failsafe")] == ["land"]  # PX4's offboard-loss failsafe
     assert f.result.reengaged >= 1  # taken back from PX4's LAND, which cannot hold this vehicle
-    assert not f.fake.armed
-    # Not yet soft: the 2 s in PX4's LAND leave a sink the hold cannot fully arrest before the ground (1.2 m/s
-    # measured; it was 5.0 m/s when the service handed over for good). The bound keeps the gain from regressing.
-    assert f.touchdown_speed() <= RIDE_OUT_TOUCHDOWN_BOUND_MPS
+    assert_soft_landing(f, s500)
 
 
 def stop_in_track(delay_s: float) -> Callable[[SimFlight], Coroutine[Any, Any, None]]:
