@@ -70,10 +70,11 @@ def test_final_descent_is_slow_and_over_the_target(s500: Vehicle) -> None:
     tracker = Tracker(s500, env, ref, hover_thrust=TRUE_HOVER, ground_z_m=0.0)
     x = hover_state((0.0, 0.0, 4.0))
     x[S.VZ] = -1.0
-    states = _fly(s500, tracker, x, 10.0)
+    # the final descent starts 3 m up (final_descent_height_m) and goes straight down at 0.2 m/s
+    states = _fly(s500, tracker, x, 25.0)
     low = [x for x in states if x[S.Z] < 0.5]
     assert low, "never reached the ground"
-    assert max(abs(x[S.VZ]) for x in low) <= 0.35
+    assert max(abs(x[S.VZ]) for x in low) <= 0.25
     assert all(abs(x[S.X]) < 0.3 and abs(x[S.Y]) < 0.3 for x in low)
 
 
