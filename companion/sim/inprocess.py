@@ -13,7 +13,7 @@ import json
 import math
 from collections.abc import Callable, Coroutine
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 from companion import frames
 from companion.control.setpoint import AttitudeSetpoint
@@ -58,6 +58,25 @@ _MAVSDK_MODE_NAMES = {
 }
 _LANDED_NAMES = {LANDED_ON_GROUND: "ON_GROUND", LANDED_IN_AIR: "IN_AIR", LANDED_TAKEOFF: "TAKING_OFF",
                  LANDED_LANDING: "LANDING"}
+
+
+K = TypeVar("K")
+R = TypeVar("R")
+
+
+async def _reply(pending: dict[K, asyncio.Future[R]], key: K, send: Callable[[], None], timeout_s: float,
+                 timeout_message: str) -> R:
+    """Send a request and wait for the reply the receive side resolves under ``key``."""
+    fut: asyncio.Future[R] = asyncio.get_running_loop().create_future()
+    pending[key] = fut
+    send()
+    try:
+        async with asyncio.timeout(timeout_s):
+            return await fut
+    except TimeoutError:
+        raise LinkError(timeout_message) from None
+    finally:
+        pending.pop(key, None)
 
 
 def mode_name(custom_mode: int) -> str:
@@ -176,16 +195,9 @@ class InProcessLink:
     async def command_long(self, command: int, *params: float) -> int:
         ident = self.identity
         p = [float(params[i]) if i < len(params) else 0.0 for i in range(7)]
-        fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
-        self._acks[command] = fut
-        self._send(self._tx.command_long_encode(ident.system_id, ident.component_id, command, 0, *p))
-        try:
-            async with asyncio.timeout(COMMAND_TIMEOUT_S):
-                return await fut
-        except TimeoutError:
-            raise LinkError(f"command {command} failed: TIMEOUT") from None
-        finally:
-            self._acks.pop(command, None)
+        msg = self._tx.command_long_encode(ident.system_id, ident.component_id, command, 0, *p)
+        return await _reply(self._acks, command, lambda: self._send(msg), COMMAND_TIMEOUT_S,
+                            f"command {command} failed: TIMEOUT")
 
     async def _command_ok(self, what: str, command: int, *params: float) -> None:
         result = await self.command_long(command, *params)
@@ -199,16 +211,7 @@ class InProcessLink:
             await self.command_long(CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     async def _param_request(self, name: str, send: Callable[[], None]) -> float:
-        fut: asyncio.Future[float] = asyncio.get_running_loop().create_future()
-        self._params[name] = fut
-        send()
-        try:
-            async with asyncio.timeout(PARAM_TIMEOUT_S):
-                return await fut
-        except TimeoutError:
-            raise LinkError(f"parameter {name}: TIMEOUT") from None
-        finally:
-            self._params.pop(name, None)
+        return await _reply(self._params, name, send, PARAM_TIMEOUT_S, f"parameter {name}: TIMEOUT")
 
     async def get_param(self, name: str) -> float:
         ident = self.identity
