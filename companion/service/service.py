@@ -84,7 +84,7 @@ OFFBOARD_CONFIRM_S = 2.5  # PX4 must report OFFBOARD within this after accepting
 CONTACT_IDLE_S = 0.3  # idle setpoints after contact before LAND (PX4's land detector sees low thrust)
 DISARM_AFTER_TOUCHDOWN_S = 15.0
 FALLBACK_DISARM_WAIT_S = 120.0
-MAX_DIVERGED_REPLANS = 2  # landings below that may diverge in turn before handing over to PX4
+MAX_DIVERGED_REPLANS = 3  # divergence replans (sites, then below) flown in turn before handing over to PX4
 REENGAGE_RETRY_S = 1.5  # a re-engage request not yet shown by a heartbeat is not repeated sooner
 REENGAGE_WINDOW_S = 3.0  # a mode change seen this soon after the link came back was PX4's offboard-loss failsafe
 FEED_ERROR_LOG_S = 5.0
@@ -136,7 +136,7 @@ class _Watch:
     link_lost_since: float | None = None
     link_back_at: float | None = None
     offboard_seen: bool = False
-    replan_below: bool = False  # the pending replan is to the spot below (after a divergence)
+    after_divergence: bool = False  # the pending replan follows a tracking divergence
     diverged_replans: int = 0
 
 
@@ -751,15 +751,17 @@ class CompanionService:
                 limits = new_fault or flight.limits
                 decision = self._yaw_decision(limits)
                 flight.weaken(limits, decision, compute_envelope(self.vehicle, limits, decision.yaw_mode))
-                below = v.action == "replan_below"
+                # a first divergence replans to the sites again from where the vehicle is, a second one to the spot
+                # below (SITL cap 0.5: the first replan still reached the site)
+                below = v.action == "replan_below" and w.diverged_replans >= 1
                 log.warning("replanning%s: %s", " to the spot below" if below else "", v.reason)
                 # parameters and plan in the task: a parameter write retrying over a dying link must not hold
                 # up this loop's decisions
                 w.replan = asyncio.create_task(self._replan(limits, decision, below))
-                w.replan_below = below
+                w.after_divergence = v.action == "replan_below"
             if w.replan is not None and w.replan.done():
-                if self._take_replan(flight, w.replan) and w.replan_below:
-                    w.diverged_replans += 1  # a landing below is flown; if it diverges too, PX4 gets it
+                if self._take_replan(flight, w.replan) and w.after_divergence:
+                    w.diverged_replans += 1  # flown after a divergence; diverging every time, PX4 gets it
                 w.replan = None
             await asyncio.sleep(TICK_S)
 
