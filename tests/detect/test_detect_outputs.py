@@ -40,7 +40,7 @@ def test_diagonal_partners_and_the_manoeuvre_bound(s500: Vehicle, x500: Vehicle)
 def test_the_generator_reproduces_px4_sih(
     s500: Vehicle, flights: dict[str, SimulatedFlight], case: str, partner_px4_sih: float
 ) -> None:
-    """The weak motor saturates and its partner drops as measured on PX4 v1.16 SIH (../shared/notes/px4.md)."""
+    """The weak motor saturates and its partner drops as measured on PX4 v1.16 SIH (docs/px4.md)."""
     motor, e, onset = FAULTS[case]
     f = flights[case]
     hover = flights["healthy_hover"]
