@@ -162,21 +162,23 @@ class LandingPlanner:
     async def plan(
         self, limits: tuple[float, ...], estimate: tuple[float, ...], decision: YawDecision,
         start: Callable[[], StartState], sites: Sequence[Site], keep_out: Sequence[KeepOutZone] = (),
+        below_allowed: bool = True,
     ) -> Landing:
         """Plan with the conservative limits, else with the point estimates if those differ and can land."""
         estimate = tuple(min(max(a, b), 1.0) for a, b in zip(estimate, limits, strict=True))
         zones = tuple(keep_out)
         try:
-            return await self._plan_with(limits, decision, estimate, start, sites, zones)
+            return await self._plan_with(limits, decision, estimate, start, sites, zones, below_allowed)
         except FallbackError:
             if estimate == limits:
                 raise
             log.warning("no landing with the conservative limits %s; planning with the estimates %s", limits, estimate)
-            return await self._plan_with(estimate, decision, estimate, start, sites, zones)
+            return await self._plan_with(estimate, decision, estimate, start, sites, zones, below_allowed)
 
     async def _plan_with(
         self, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...],
         start: Callable[[], StartState], configured: Sequence[Site], keep_out: tuple[KeepOutZone, ...],
+        below_allowed: bool = True,
     ) -> Landing:
         """Plan to the best-ranked sites (at most three) in the worker; keep the cheapest feasible, or land below
         when none is."""
@@ -196,6 +198,10 @@ class LandingPlanner:
                                             envelope, self._vehicle, keep_out=keep_out)
         except InfeasibleError as e:
             raise FallbackError(f"no landing spot clear of the keep-out zones: {e}") from None
+        if not below_allowed and sites and len(candidates) > 1:
+            # a replan for a tracking error on a vehicle that can make the transit: the sites or nothing (the
+            # current plan goes on); the spot below is for thin envelopes, new faults and divergences
+            candidates = candidates[:-1]
         best: Landing | None = None
         t_start = self._clock()
         for site in candidates:

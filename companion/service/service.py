@@ -514,7 +514,9 @@ class CompanionService:
             raise FallbackError("no position or attitude estimate to plan from")
         return StartState.from_ned(kin.position_ned_m, kin.velocity_ned_mps, att.euler_ned_rad)
 
-    async def _plan(self, limits: tuple[float, ...], decision: YawDecision, below: bool = False) -> Landing:
+    async def _plan(
+        self, limits: tuple[float, ...], decision: YawDecision, below: bool = False, below_allowed: bool = True
+    ) -> Landing:
         estimate = estimated_limits(self.result.report) if self.result.report is not None else limits
         sites = [] if below else resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
         try:
@@ -522,7 +524,7 @@ class CompanionService:
         except InputError as e:  # geodetic zones but no home position yet: no plan may ignore them
             raise FallbackError(f"keep-out zones unusable: {e}") from None
         t_start = self._clock()
-        landing = await self.planner.plan(limits, estimate, decision, self._start_state, sites, zones)
+        landing = await self.planner.plan(limits, estimate, decision, self._start_state, sites, zones, below_allowed)
         self.result.planning_time_s = self._clock() - t_start
         self.result.plan = landing.plan
         self.result.plan_start_s = landing.sampled_at_s
@@ -757,7 +759,8 @@ class CompanionService:
                 log.warning("replanning%s: %s", " to the spot below" if below else "", v.reason)
                 # parameters and plan in the task: a parameter write retrying over a dying link must not hold
                 # up this loop's decisions
-                w.replan = asyncio.create_task(self._replan(limits, decision, below))
+                w.replan = asyncio.create_task(self._replan(limits, decision, below,
+                                                            below_allowed=new_fault is not None or below))
                 w.after_divergence = v.action == "replan_below"
             if w.replan is not None and w.replan.done():
                 if self._take_replan(flight, w.replan) and w.after_divergence:
@@ -769,9 +772,11 @@ class CompanionService:
         kin = self.hub.kinematics.value
         return kin is not None and -kin.position_ned_m[2] - flight.ground_z_m < self.cfg.tracking.final_descent_height_m
 
-    async def _replan(self, limits: tuple[float, ...], decision: YawDecision, below: bool) -> Landing:
+    async def _replan(
+        self, limits: tuple[float, ...], decision: YawDecision, below: bool, below_allowed: bool
+    ) -> Landing:
         await self._relax_yaw(decision)
-        return await self._plan(limits, decision, below=below)
+        return await self._plan(limits, decision, below=below, below_allowed=below_allowed)
 
     async def _recover_after_link_loss(
         self, flight: ActiveFlight, replan: asyncio.Task[Landing] | None
