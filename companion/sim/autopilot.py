@@ -17,10 +17,10 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
-from types import MappingProxyType, TracebackType
-from typing import Any, ClassVar
+from types import TracebackType
+from typing import Any
 
 import numpy as np
 
@@ -30,57 +30,22 @@ from companion.model.layout import S
 from companion.model.motor import DegradationLaw, rpm_from_command
 from companion.profile import Vehicle
 from companion.sim.commander import (
-    ACCEPTED,
-    DENIED,
-    UNSUPPORTED,
     Commander,
-    OffboardSetpoint,
 )
 from companion.sim.config import FakeConfig, ScheduledFault, parse_hostport
-from companion.sim.controller import AttitudeTarget, Cascade, NedState, PositionTarget, RateTarget, gains_from_params
-from companion.sim.endpoint import COMPONENT_ID, Address, UdpEndpoint
+from companion.sim.controller import Cascade, NedState, gains_from_params
+from companion.sim.endpoint import Address, UdpEndpoint
 from companion.sim.estimator import EstimatorModel
+from companion.sim.frontend import Px4Frontend
 from companion.sim.modes import FlightMode
-from companion.sim.params import ParamStore, ParamType, decode_value, encode_value
+from companion.sim.params import ParamStore
 from companion.sim.record import Event, Recorder
 from companion.sim.telemetry import Home, Snapshot, Telemetry
 from companion.sim.vehicle import Airframe, Battery, MotorState, hover_command
 
 log = logging.getLogger(__name__)
 
-# MAV_CMD
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_SET_MODE = 176
-CMD_DO_FLIGHTTERMINATION = 185
-CMD_COMPONENT_ARM_DISARM = 400
-CMD_GET_HOME_POSITION = 410
-CMD_INJECT_FAILURE = 420
-CMD_GET_MESSAGE_INTERVAL = 510
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-FORCE_MAGIC = 21196  # param2 of ARM_DISARM: force
-
-FAILURE_UNIT_MOTOR = 101
-FAILURE_OK, FAILURE_OFF, FAILURE_SLOW = 0, 1, 5
-
-# SET_ATTITUDE_TARGET type_mask bits
-ATT_IGNORE_ROLL_RATE = 0x01
-ATT_IGNORE_PITCH_RATE = 0x02
-ATT_IGNORE_YAW_RATE = 0x04
-ATT_IGNORE_THRUST = 0x40
-ATT_IGNORE_ATTITUDE = 0x80
-# SET_POSITION_TARGET_LOCAL_NED type_mask bits
-POS_IGNORE_POSITION = 0x07
-POS_IGNORE_VELOCITY = 0x38
-POS_IGNORE_YAW = 0x400
-FRAME_LOCAL_NED = 1
-FRAME_BODY_NED = 8
-
 STEP_TIME_SLACK = 1e-6  # of a step: float error must not hold a due step back (a spin in simulated time)
-PX4_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0, FIRMWARE_VERSION_TYPE_OFFICIAL
 
 
 class FakeAutopilot:
@@ -123,32 +88,32 @@ class FakeAutopilot:
             self.params,
             self.cascade,
             self.airframe,
-            self._emit,
+            self.emit,
             self.dt_s,
             position_every,
             cfg.crash_speed_mps,
             math.radians(cfg.crash_tilt_deg),
         )
         remote = parse_hostport(cfg.remote) if cfg.remote else None
-        self.endpoint = UdpEndpoint(self._on_message, remote, cfg.system_id)
+        self.frontend = Px4Frontend(self)
+        self.endpoint = UdpEndpoint(self.frontend.on_message, remote, cfg.system_id)
         self.mavlink = self.endpoint.mavlink
         rates = dict(cfg.stream_rates_hz)
         self.telemetry = Telemetry(self.mavlink, vehicle, self.home, cfg.noise, self._rng, rates, cfg.esc_telemetry)
         self.telemetry.bind(self.endpoint.tx)
         self._faults: list[ScheduledFault] = sorted(cfg.faults, key=lambda f: f.at_s)
-        self._motor_change_source = "param"
+        self.motor_change_source = "param"
         self.params.subscribe(self._on_param)
         for i in range(self.airframe.n_motors):
             e = float(self.airframe.effectiveness[i])
             if e < 1.0:
-                self._emit(0.0, "fault", {"motor": i + 1, "effectiveness": e, "law": self._law(i), "source": "config"})
+                self.emit(0.0, "fault", {"motor": i + 1, "effectiveness": e, "law": self._law(i), "source": "config"})
 
         self.steps = 0
         self._est: NedState | None = None
         self._estimator = EstimatorModel(cfg.estimator, self._rng)
         self.port = 0
         self._task: asyncio.Task[None] | None = None
-        self._known_peer: Address | None = None
         self._record_every = max(1, round(cfg.physics_rate_hz / cfg.record_rate_hz))
         self._battery_every = max(1, round(cfg.physics_rate_hz / 10.0))
         self.busy_s = 0.0
@@ -177,9 +142,9 @@ class FakeAutopilot:
             except BaseException:
                 self._close()
                 raise
-        self._emit(0.0, "started", {"port": self.port})
+        self.emit(0.0, "started", {"port": self.port})
         self._task = asyncio.get_running_loop().create_task(self._run(), name=f"fake-px4-{self.port}")
-        self._send_heartbeat()
+        self.send_heartbeat()
         return self
 
     async def stop(self) -> None:
@@ -190,7 +155,7 @@ class FakeAutopilot:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
-                self._emit(self.sim_time_s, "stopped", {})
+                self.emit(self.sim_time_s, "stopped", {})
         finally:
             self._close()
 
@@ -269,7 +234,7 @@ class FakeAutopilot:
         """Cut (False) or restore (True) the MAVLink link: datagrams in both directions are lost while cut."""
         if self.endpoint.link_up != up:
             self.endpoint.link_up = up
-            self._emit(self.sim_time_s, "link", {"up": up})
+            self.emit(self.sim_time_s, "link", {"up": up})
 
     def pilot_mode(self, mode: FlightMode) -> None:
         """Switch mode as the pilot's RC would (the companion is not asked)."""
@@ -283,12 +248,12 @@ class FakeAutopilot:
             raise InputError(f"law must be 'cap' or 'scale', got {law!r}")
         if not (math.isfinite(effectiveness) and 0.0 <= effectiveness <= 1.0):
             raise InputError(f"effectiveness must be in [0, 1], got {effectiveness}")
-        self._motor_change_source = "api"
+        self.motor_change_source = "api"
         try:
             self.params.set(f"SIM_MOT{motor}_LAW", 0 if law == "cap" else 1)
             self.params.set(f"SIM_MOT{motor}_EFF", effectiveness)
         finally:
-            self._motor_change_source = "param"
+            self.motor_change_source = "param"
 
     def schedule_fault(self, at_s: float, motor: int, effectiveness: float, law: DegradationLaw = "cap") -> None:
         """Degrade a motor at sim time ``at_s`` (seconds since start)."""
@@ -312,7 +277,7 @@ class FakeAutopilot:
 
     # -- internals: events, params -------------------------------------------------------------------------
 
-    def _emit(self, t_s: float, kind: str, data: dict[str, Any]) -> None:
+    def emit(self, t_s: float, kind: str, data: dict[str, Any]) -> None:
         ev = Event(t_s, kind, data)
         self.events.append(ev)
         log.info("t=%.3f %s %s", t_s, kind, data)
@@ -336,7 +301,7 @@ class FakeAutopilot:
             return
         if name == "SIH_ESC_EN":
             self.telemetry.esc_telemetry = round(value) != 0
-            self._emit(self.sim_time_s, "param", {"name": name, "value": value})
+            self.emit(self.sim_time_s, "param", {"name": name, "value": value})
             return
         if name.startswith("SIM_MOT") and (name.endswith("_EFF") or name.endswith("_LAW")):
             i = int(name[7]) - 1
@@ -344,14 +309,14 @@ class FakeAutopilot:
             old = float(self.airframe.effectiveness[i])
             self.airframe.set_motor(i, e, self._law(i))
             kind = "fault" if e < 1.0 and old >= 1.0 else "motor"
-            self._emit(
+            self.emit(
                 self.sim_time_s,
                 kind,
-                {"motor": i + 1, "effectiveness": e, "law": self._law(i), "source": self._motor_change_source},
+                {"motor": i + 1, "effectiveness": e, "law": self._law(i), "source": self.motor_change_source},
             )
         else:
             self.commander.on_params_changed()
-            self._emit(self.sim_time_s, "param", {"name": name, "value": value})
+            self.emit(self.sim_time_s, "param", {"name": name, "value": value})
 
     def _header(self) -> dict[str, Any]:
         cfg = self.config
@@ -398,12 +363,12 @@ class FakeAutopilot:
         now = self.steps * self.dt_s
         while self._faults and self._faults[0].at_s <= now:
             f = self._faults.pop(0)
-            self._motor_change_source = "scheduled"
+            self.motor_change_source = "scheduled"
             try:
                 self.params.set(f"SIM_MOT{f.motor}_LAW", 0 if f.law == "cap" else 1)
                 self.params.set(f"SIM_MOT{f.motor}_EFF", f.effectiveness)
             finally:
-                self._motor_change_source = "param"
+                self.motor_change_source = "param"
         est = self._est if self._est is not None else self.airframe.ned_state()
         commands = self.commander.control(est, now)
         touchdown = self.airframe.step(commands, self.commander.armed, self.dt_s)
@@ -421,10 +386,10 @@ class FakeAutopilot:
         if self.commander.changed:
             self.commander.changed = False
             if self.config.heartbeat_on_change:
-                self._send_heartbeat()
+                self.send_heartbeat()
         due = self.telemetry.due(t)
         if due:
-            snap = self._snapshot(t)
+            snap = self.snapshot(t)
             for name in due:
                 msg = self.telemetry.build(name, snap)
                 if msg is not None:
@@ -439,11 +404,11 @@ class FakeAutopilot:
         self.airframe.x = hover_state((finite[S.X], finite[S.Y], 0.0), 0.0)
         self.airframe.rpm[:] = 0.0
         self.airframe.contact = True
-        self._emit(t, "diverged", {})
+        self.emit(t, "diverged", {})
         self.commander.crashed = True
         self.commander.disarm(t, force=True, reason="diverged")
 
-    def _snapshot(self, t: float) -> Snapshot:
+    def snapshot(self, t: float) -> Snapshot:
         est = self._est if self._est is not None else self.airframe.ned_state()
         ms = self.airframe.motor_state()
         currents = self.battery.esc_currents(self.airframe.rpm, self.vehicle.max_rpm)
@@ -491,16 +456,9 @@ class FakeAutopilot:
             },
         )
 
-    def _send_heartbeat(self) -> None:
-        self.endpoint.send(self.telemetry.heartbeat(self._snapshot(self.sim_time_s)))
+    def send_heartbeat(self) -> None:
+        self.endpoint.send(self.telemetry.heartbeat(self.snapshot(self.sim_time_s)))
 
-    def _send(self, msg: Any) -> None:
-        self.endpoint.send(msg)
-
-    def _statustext(self, text: str, severity: int = 4) -> None:
-        self._send(self.endpoint.tx.statustext_encode(severity, text.encode()[:50]))
-
-    # -- internals: MAVLink handling -----------------------------------------------------------------------
 
     def deliver(self, msg: Any, addr: Address) -> None:
         """A message from an in-process peer, handled as if it had arrived on the socket."""
@@ -508,305 +466,7 @@ class FakeAutopilot:
             return
         self.endpoint.rx_packets += 1
         try:
-            self._on_message(msg, addr)
+            self.frontend.on_message(msg, addr)
         except Exception:
             self.endpoint.handler_errors += 1
             log.exception("error handling %s from %s", msg.get_type(), addr)
-
-    def _on_message(self, msg: Any, addr: Address) -> None:
-        t_busy = time.perf_counter()
-        try:
-            if addr != self._known_peer:
-                self._known_peer = addr
-                self._send_heartbeat()  # a new peer hears us at once, not at the next 1 Hz beat
-            handler = self._HANDLERS.get(msg.get_type())
-            if handler is not None:
-                handler(self, msg)
-        finally:
-            self.busy_s += time.perf_counter() - t_busy
-
-    def _for_us(self, target_system: int, target_component: int) -> bool:
-        return target_system in (0, self.config.system_id) and target_component in (0, COMPONENT_ID)
-
-    def _ack(self, msg: Any, command: int, result: int) -> None:
-        self._send(
-            self.endpoint.tx.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
-        )
-
-    def _handle_command_long(self, msg: Any) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        self._ack(msg, msg.command, self._command(int(msg.command), p))
-
-    def _handle_command_int(self, msg: Any) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-        self._ack(msg, msg.command, self._command(int(msg.command), p))
-
-    def _command(self, cmd: int, p: tuple[float, ...]) -> int:
-        now = self.sim_time_s
-        c = self.commander
-        if cmd == CMD_COMPONENT_ARM_DISARM:
-            if not math.isfinite(p[0]):
-                return DENIED
-            if p[0] > 0.5:
-                return c.arm(now)
-            return c.disarm(now, force=round(p[1]) == FORCE_MAGIC if math.isfinite(p[1]) else False)
-        if cmd == CMD_NAV_TAKEOFF:
-            alt = p[6] - self.home.alt_m if math.isfinite(p[6]) else None
-            return c.takeoff(now, alt)
-        if cmd == CMD_NAV_LAND:
-            return c.request_mode(FlightMode.LAND, now)
-        if cmd == CMD_NAV_RETURN_TO_LAUNCH:
-            return c.request_mode(FlightMode.RTL, now)
-        if cmd == CMD_DO_SET_MODE:
-            return self._set_mode_request(p[0], p[1], p[2])
-        if cmd == CMD_DO_FLIGHTTERMINATION:
-            if math.isfinite(p[0]) and p[0] > 0.5:
-                c.terminate(now, "command")
-            return ACCEPTED
-        if cmd == CMD_SET_MESSAGE_INTERVAL:
-            if not (math.isfinite(p[0]) and math.isfinite(p[1])):
-                return DENIED
-            ok = self.telemetry.set_interval(int(p[0]), p[1], now)
-            return ACCEPTED if ok else UNSUPPORTED
-        if cmd == CMD_GET_MESSAGE_INTERVAL:
-            if not math.isfinite(p[0]) or self.telemetry.name_of(int(p[0])) is None:
-                return UNSUPPORTED
-            self._send(self.endpoint.tx.message_interval_encode(int(p[0]), self.telemetry.interval_us(int(p[0]))))
-            return ACCEPTED
-        if cmd == CMD_REQUEST_MESSAGE:
-            return self._request_message(int(p[0]) if math.isfinite(p[0]) else -1)
-        if cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._send_autopilot_version()
-            return ACCEPTED
-        if cmd == CMD_GET_HOME_POSITION:
-            self._send(self.telemetry.home_position(now))
-            return ACCEPTED
-        if cmd == CMD_INJECT_FAILURE:
-            return self._inject_failure(p)
-        log.info("unsupported command %d", cmd)
-        return UNSUPPORTED
-
-    def _set_mode_request(self, base: float, main: float, sub: float) -> int:
-        if not (math.isfinite(base) and math.isfinite(main)):
-            return DENIED
-        if int(base) & self.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED == 0:
-            return UNSUPPORTED
-        mode = FlightMode.from_px4(int(main), int(sub) if math.isfinite(sub) else 0)
-        if mode is None:
-            self._statustext(f"mode {int(main)}/{int(sub) if math.isfinite(sub) else 0} not supported by the fake")
-            return DENIED
-        return self.commander.request_mode(mode, self.sim_time_s)
-
-    def _request_message(self, msg_id: int) -> int:
-        if msg_id == self.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self._send_autopilot_version()
-            return ACCEPTED
-        msg = self.telemetry.build_id(msg_id, self._snapshot(self.sim_time_s))
-        if msg is None:
-            return UNSUPPORTED
-        self._send(msg)
-        return ACCEPTED
-
-    def _send_autopilot_version(self) -> None:
-        m = self.mavlink
-        caps = (
-            m.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-            | m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | m.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            | m.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-            | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | m.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
-            | m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-        )
-        self._send(
-            self.endpoint.tx.autopilot_version_encode(
-                caps, PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011, 0x434F4D50414E494F
-            )
-        )
-
-    def _inject_failure(self, p: tuple[float, ...]) -> int:
-        if not all(math.isfinite(v) for v in p[:3]):
-            return DENIED
-        if self.params.get_int("SYS_FAILURE_EN") != 1:
-            self._statustext("Failure injection disabled (SYS_FAILURE_EN=0)")
-            return DENIED
-        unit, ftype, instance = int(p[0] + 0.5), int(p[1] + 0.5), int(p[2] + 0.5)
-        if unit != FAILURE_UNIT_MOTOR or ftype not in (FAILURE_OK, FAILURE_OFF, FAILURE_SLOW):
-            return UNSUPPORTED
-        n = self.airframe.n_motors
-        if not 0 <= instance <= n:
-            return DENIED
-        motors = range(n) if instance == 0 else [instance - 1]
-        name = {FAILURE_OK: "ok", FAILURE_OFF: "off", FAILURE_SLOW: "slow"}[ftype]
-        self._emit(self.sim_time_s, "failure_injected", {"type": name, "instance": instance})
-        self._motor_change_source = f"inject_{name}"
-        try:
-            for i in motors:
-                if ftype == FAILURE_OK:
-                    e = 1.0
-                elif ftype == FAILURE_OFF:
-                    e = 0.0
-                else:
-                    e = self.params.get("SIM_MOT_SLOW_EFF")
-                self.esc_online[i] = ftype != FAILURE_OFF
-                self.params.set(f"SIM_MOT{i + 1}_EFF", min(max(e, 0.0), 1.0))
-        finally:
-            self._motor_change_source = "param"
-        return ACCEPTED
-
-    def _handle_set_mode(self, msg: Any) -> None:
-        if msg.target_system not in (0, self.config.system_id):
-            return
-        custom = int(msg.custom_mode)
-        self._set_mode_request(float(msg.base_mode), float((custom >> 16) & 0xFF), float((custom >> 24) & 0xFF))
-        self._send_heartbeat()
-
-    # parameters
-
-    @staticmethod
-    def _param_name(raw: Any) -> str:
-        if isinstance(raw, bytes):
-            raw = raw.decode("ascii", errors="replace")
-        return str(raw).split("\x00", 1)[0].strip()
-
-    def _send_param(self, name: str) -> None:
-        spec = self.params.spec(name)
-        self._send(
-            self.endpoint.tx.param_value_encode(
-                name.encode(),
-                encode_value(self.params.get(name), spec.type),
-                int(spec.type),
-                len(self.params),
-                self.params.index(name),
-            )
-        )
-
-    def _handle_param_request_read(self, msg: Any) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        name: str | None
-        name = self._param_name(msg.param_id) if msg.param_index < 0 else self.params.name_at(msg.param_index)
-        if name is None or name not in self.params:
-            self._statustext(f"[pm] unknown param: {name or msg.param_index}")
-            return
-        self._send_param(name)
-
-    def _handle_param_request_list(self, msg: Any) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        for name in self.params:
-            self._send_param(name)
-
-    def _handle_param_set(self, msg: Any) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        name = self._param_name(msg.param_id)
-        if name not in self.params:
-            self._statustext(f"[pm] unknown param: {name}")
-            return
-        spec = self.params.spec(name)
-        if int(msg.param_type) != int(spec.type):
-            log.warning("PARAM_SET %s with type %d refused: it is %s", name, msg.param_type, ParamType(spec.type).name)
-            self._statustext(f"[pm] {name}: wrong type {msg.param_type}")
-        else:
-            try:
-                value = decode_value(float(msg.param_value), int(msg.param_type))
-                self.params.set(name, value)
-            except InputError as e:
-                self._statustext(f"[pm] {name}: {e}")
-        self._send_param(name)
-
-    # offboard setpoints
-
-    def _handle_set_attitude_target(self, msg: Any) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        mask = int(msg.type_mask)
-        thrust = float(msg.thrust)
-        now = self.sim_time_s
-        if not mask & ATT_IGNORE_THRUST and not math.isfinite(thrust):
-            return  # PX4 would fly a NaN; the fake drops it (and the offboard timer keeps running)
-        prev = self.commander.offboard
-        prev_thrust = prev.attitude.thrust if prev is not None and prev.attitude is not None else 0.0
-        if mask & ATT_IGNORE_THRUST:
-            thrust = prev_thrust
-        if not mask & ATT_IGNORE_ATTITUDE:
-            q = tuple(float(v) for v in msg.q)
-            n = math.sqrt(sum(v * v for v in q))
-            if not (math.isfinite(n) and n > 0.5):
-                return
-            yaw_rate = float(msg.body_yaw_rate) if not mask & ATT_IGNORE_YAW_RATE else math.nan
-            if not math.isfinite(yaw_rate):
-                yaw_rate = math.nan
-            target = AttitudeTarget((q[0] / n, q[1] / n, q[2] / n, q[3] / n), thrust, yaw_rate)
-            self.commander.set_offboard(OffboardSetpoint("attitude", now, attitude=target))
-            return
-        rates = (
-            float(msg.body_roll_rate) if not mask & ATT_IGNORE_ROLL_RATE else 0.0,
-            float(msg.body_pitch_rate) if not mask & ATT_IGNORE_PITCH_RATE else 0.0,
-            float(msg.body_yaw_rate) if not mask & ATT_IGNORE_YAW_RATE else 0.0,
-        )
-        if all(math.isfinite(r) for r in rates):
-            self.commander.set_offboard(OffboardSetpoint("rates", now, rates=RateTarget(rates, thrust)))
-
-    def _handle_set_position_target_local_ned(self, msg: Any) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        frame = int(msg.coordinate_frame)
-        if frame not in (FRAME_LOCAL_NED, FRAME_BODY_NED):
-            return
-        mask = int(msg.type_mask)
-        est = self.ned_state()
-        nan3 = (math.nan, math.nan, math.nan)
-        pos = nan3 if mask & POS_IGNORE_POSITION else (float(msg.x), float(msg.y), float(msg.z))
-        vel = nan3 if mask & POS_IGNORE_VELOCITY else (float(msg.vx), float(msg.vy), float(msg.vz))
-        if not all(math.isfinite(v) for v in pos + vel if not math.isnan(v)):
-            return
-        yaw = est.yaw if mask & POS_IGNORE_YAW or not math.isfinite(msg.yaw) else float(msg.yaw)
-        if frame == FRAME_BODY_NED:
-            # MAV_FRAME_BODY_NED: x forward, y right of the current heading; positions are offsets
-            c, s_ = math.cos(est.yaw), math.sin(est.yaw)
-            vel = (c * vel[0] - s_ * vel[1], s_ * vel[0] + c * vel[1], vel[2])
-            if not math.isnan(pos[0]):
-                pos = (
-                    est.pos[0] + c * pos[0] - s_ * pos[1],
-                    est.pos[1] + s_ * pos[0] + c * pos[1],
-                    est.pos[2] + pos[2],
-                )
-            if not mask & POS_IGNORE_YAW and math.isfinite(msg.yaw):
-                yaw = est.yaw + float(msg.yaw)
-        target = PositionTarget(pos, vel, yaw)
-        self.commander.set_offboard(OffboardSetpoint("position", self.sim_time_s, position=target))
-
-    # link housekeeping
-
-    def _handle_timesync(self, msg: Any) -> None:
-        if msg.tc1 == 0:
-            self._send(self.endpoint.tx.timesync_encode(int(self.sim_time_s * 1e9), msg.ts1))
-
-    def _handle_ping(self, msg: Any) -> None:
-        if msg.target_system == 0:
-            self._send(
-                self.endpoint.tx.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())
-            )
-
-    _HANDLERS: ClassVar[Mapping[str, Callable[[FakeAutopilot, Any], None]]] = MappingProxyType(
-        {
-            "COMMAND_LONG": _handle_command_long,
-            "COMMAND_INT": _handle_command_int,
-            "SET_MODE": _handle_set_mode,
-            "PARAM_REQUEST_READ": _handle_param_request_read,
-            "PARAM_REQUEST_LIST": _handle_param_request_list,
-            "PARAM_SET": _handle_param_set,
-            "SET_ATTITUDE_TARGET": _handle_set_attitude_target,
-            "SET_POSITION_TARGET_LOCAL_NED": _handle_set_position_target_local_ned,
-            "TIMESYNC": _handle_timesync,
-            "PING": _handle_ping,
-        }
-    )
