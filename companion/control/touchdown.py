@@ -28,10 +28,13 @@ STALL_SPEED_FRACTION = 0.3  # descent below this share of the commanded descent 
 STALL_DROP_FRACTION = 0.5  # ... or below this share of the fastest descent of the last HISTORY_S (PX4's estimate
 # creeps on at 0.1-0.2 m/s on the ground while the vehicle spins: SITL); slowing a descent that much takes thrust
 # above hover, so with at most hover thrust it is the ground
-STALL_TIME_S = 0.15  # ... once it lasted this long
+STALL_TIME_S = 0.2  # ... once it lasted this long
 ESTABLISHED_FRACTION = 0.6  # the descent counts as established once it reached this share of the command ...
 ESTABLISH_MIN_S = 0.5  # ... after being commanded for this long (what is left of an earlier motion does not count)
-HOVER_SLACK = 1.0  # "at most hover thrust": the command at or below the hover estimate
+# "below hover thrust": the command at least 2 % under the hover estimate. On PX4 SITL a steady 0.2 m/s descent in
+# the air kept the command within 1 % of hover while the estimate's vertical speed wandered 0.09-0.25 m/s (a
+# stall cue at 1.0 fired 2 m up); on the ground the tracker's feedback pulls the command 2-5 % under hover.
+HOVER_SLACK = 0.98
 IMPACT_DECEL_MPS2 = 9.0  # descent speed lost per second beyond what the thrust explains ...
 IMPACT_WINDOW_S = 0.1  # ... measured over at least this long (one sample's noise over 20 ms is 2-3 m/s^2)
 IMPACT_MIN_SPEED_MPS = 0.6  # an impact needs a descent at least this fast just before

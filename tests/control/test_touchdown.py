@@ -88,7 +88,7 @@ def test_contact_seen_although_the_estimate_creeps_on() -> None:
     n_air, n_ground = 100, 40
     speeds = [0.47] * n_air + [0.2] * n_ground
     heights = [1.0] * n_air + [0.0] * n_ground
-    thrusts = [0.584] * (n_air + n_ground)  # at or a little below hover (0.598)
+    thrusts = [0.598] * n_air + [0.585] * n_ground  # at hover in the air, 2 % below it on the ground (SITL)
     det = ContactDetector(CFG)
     seen = None
     for k in range(n_air + n_ground):
@@ -128,3 +128,16 @@ def test_an_estimate_below_the_floor_is_the_ground() -> None:
         contact = det.update(t, (0.0, 0.0, 0.25), 0.02, h, True, 0.3, 0.53, 0.53)
     assert contact is not None and contact.cue == "floor"
     assert h < -CFG.floor_m and h > -CFG.floor_m - 0.05
+
+
+def test_no_stall_from_a_wandering_estimate_at_hover_thrust() -> None:
+    """PX4 SITL, 2.3 m up: a 0.2 m/s descent whose estimate dipped to 0.09 m/s for 0.35 s, thrust within 1 %
+    of hover: that is the estimate, not the ground."""
+    det = ContactDetector(CFG)
+    t = 0.0
+    profile = [0.2] * 60 + [0.24, 0.25, 0.22, 0.19, 0.17, 0.13, 0.11, 0.11, 0.13, 0.11, 0.09, 0.11, 0.09, 0.09,
+                            0.1, 0.19, 0.22, 0.2] * 2
+    for k, down in enumerate(profile):
+        t += 1.0 / RATE_HZ
+        thrust = 0.589 * (1.0 - 0.008 * math.sin(k))
+        assert det.update(t, (0.1, 0.1, down), 0.02, 2.3, True, 0.2, thrust, 0.589) is None
