@@ -10,6 +10,9 @@ thrust, all of which react within a few samples of the contact:
 - **impact**: the descent speed collapses faster than the commanded thrust could brake it;
 - **upset**: the vehicle tilts beyond anything the tracker commands (it tipped over on the ground, or hit
   something);
+- **carried**: the command has stayed well under hover for a second and the vehicle did not speed up its
+  descent as a free vehicle must (PX4 SITL, spinning on SIH's ground: the estimate read a climb while the command
+  was at 40 % of hover, with no other cue firing);
 - **floor**: the last resort, when the estimate does not show the stop at all (PX4's SIH holds a vehicle with
   hover thrust on its ground without a jolt in the velocity estimate): the estimated height went below the site
   by more than the estimate's possible error (``floor_m``).
@@ -39,13 +42,16 @@ IMPACT_DECEL_MPS2 = 9.0  # descent speed lost per second beyond what the thrust 
 IMPACT_WINDOW_S = 0.1  # ... measured over at least this long (one sample's noise over 20 ms is 2-3 m/s^2)
 IMPACT_MIN_SPEED_MPS = 0.6  # an impact needs a descent at least this fast just before
 UPSET_TILT_RAD = math.radians(60.0)
+CARRIED_THRUST_FRACTION = 0.9  # a command under this share of hover ...
+CARRIED_TIME_S = 1.0  # ... for this long would speed a free vehicle's descent by (1 - share) g per second;
+CARRIED_GAIN_SHARE = 0.5  # gaining less than this share of that, the ground carries the vehicle
 HISTORY_S = 0.5  # speed history kept for the contact speeds
 
 
 @dataclass(frozen=True)
 class Contact:
     t_s: float
-    cue: str  # stall, impact, upset, floor
+    cue: str  # stall, impact, upset, carried, floor
     vertical_speed_mps: float  # the fastest descent in the last HISTORY_S (positive down)
     horizontal_speed_mps: float
     crash: bool
@@ -68,8 +74,23 @@ class ContactDetector:
         self._history: deque[tuple[float, float, float]] = deque()  # t, descent speed, horizontal speed
         self._established = False
         self._descending_since: float | None = None
+        self._low_thrust_since: tuple[float, float] | None = None  # (t, descent speed) when the command went low
         self._stall_since: float | None = None
         self.contact: Contact | None = None
+
+    def _carried(self, t_s: float, down: float, thrust: float, hover_thrust: float) -> bool:
+        share = thrust / max(hover_thrust, 1e-3)
+        if share > CARRIED_THRUST_FRACTION:
+            self._low_thrust_since = None
+            return False
+        if self._low_thrust_since is None:
+            self._low_thrust_since = (t_s, down)
+            return False
+        t0, down0 = self._low_thrust_since
+        if t_s - t0 < CARRIED_TIME_S:
+            return False
+        expected = (1.0 - CARRIED_THRUST_FRACTION) * self._c.gravity_mps2 * (t_s - t0)
+        return down - down0 < CARRIED_GAIN_SHARE * expected
 
     def _speeds(self) -> tuple[float, float]:
         return max(h[1] for h in self._history), max(h[2] for h in self._history)
@@ -98,6 +119,8 @@ class ContactDetector:
             cue = "upset"
         elif descending and height_est_m < -self._c.floor_m:
             cue = "floor"
+        elif self._carried(t_s, down, thrust, hover_thrust):
+            cue = "carried"
         elif previous is not None:
             dt = t_s - previous[0]
             # braking the thrust can explain: (thrust/hover - 1) g; the rest of a sudden stop is the ground

@@ -141,3 +141,29 @@ def test_no_stall_from_a_wandering_estimate_at_hover_thrust() -> None:
         t += 1.0 / RATE_HZ
         thrust = 0.589 * (1.0 - 0.008 * math.sin(k))
         assert det.update(t, (0.1, 0.1, down), 0.02, 2.3, True, 0.2, thrust, 0.589) is None
+
+
+def test_a_vehicle_carried_by_the_ground_is_seen_whatever_the_estimate_reads() -> None:
+    """PX4 SITL, spinning on SIH's ground: the estimate wandered (even read a climb) while the tracker's command
+    sank under hover; nothing else fired for 30 s."""
+    rng = np.random.default_rng(7)
+    det = ContactDetector(CFG)
+    t, contact = 0.0, None
+    while contact is None and t < 10.0:
+        t += 1.0 / RATE_HZ
+        thrust = 0.52 * max(0.3, 1.0 - 0.02 * t)  # the command falls 2 % of hover per second
+        down = 0.1 * math.sin(t) + rng.normal(0.0, 0.05)
+        contact = det.update(t, (0.3, 0.2, down), 0.05, 0.4, False, 0.0, thrust, 0.52)
+    assert contact is not None and contact.cue == "carried"
+    assert t < 7.0  # 5 s to reach 90 % of hover, then a second
+
+
+def test_a_free_vehicle_under_low_thrust_falls_and_is_not_carried() -> None:
+    """A plan that drops the command to start a descent: the vehicle speeds up as physics says, no contact."""
+    det = ContactDetector(CFG)
+    t, down = 0.0, 0.0
+    for _ in range(100):
+        t += 1.0 / RATE_HZ
+        thrust = 0.52 * 0.8
+        down += (1.0 - 0.8) * 9.81 / RATE_HZ * 0.9  # 90 % of the free-fall gain (drag)
+        assert det.update(t, (0.0, 0.0, down), 0.05, 3.5, False, 0.0, thrust, 0.52) is None
