@@ -25,7 +25,7 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import TypeVar
@@ -126,6 +126,14 @@ class ServiceResult:
     reengaged: int = 0  # times offboard was taken back after PX4's offboard-loss failsafe
     rejected_samples: dict[str, int] = field(default_factory=dict)
     error: str | None = None  # an unexpected exception that ended the run (it still ended in the fallback)
+
+
+@dataclass
+class _HeldWatch:
+    """What the service saw while holding the vehicle before the plan."""
+
+    mode_before: str  # PX4's mode when the service asked for OFFBOARD
+    offboard_seen: bool = False
 
 
 @dataclass
@@ -580,13 +588,16 @@ class CompanionService:
         stream = asyncio.create_task(streamer.run(flight.setpoint, stream_stop))
         replan: asyncio.Task[Landing] | None = None
         relax = asyncio.create_task(self._relax_yaw(decision))  # parameters and setpoints in the same instant
+        status = self.hub.status.value
+        mode_before = "UNKNOWN" if status is None else status.flight_mode
         try:
             self.result.yaw_level = decision.level.value
             await self._engage(stream, streamer)
             self.result.engaged_s = self.now()
             self.machine.go(State.ENGAGE, f"holding at the envelope's limits ({decision.reason})")
-            report = await self._settled_report(report, held=True)
-            await relax
+            held = _HeldWatch(mode_before)
+            report = await self._while_held(self._settled_report(report, held=True), held)
+            await self._while_held(relax, held)
             # the settled estimate decides, weaker or stronger than the first one: a benign fault must not be
             # flown spinning because the first, wide interval's conservative end said so
             settled = planning_limits(report)
@@ -597,11 +608,11 @@ class CompanionService:
                 flight.retune(limits, decision)
                 self.result.yaw_level = decision.level.value
             self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
-            landing = await self._plan(limits, decision)
+            landing = await self._while_held(self._plan(limits, decision), held)
             flight.switch(landing)
             self.machine.go(State.TRACK, f"plan to {landing.plan.request.target_m} in "
                                          f"{landing.plan.landing_time_s:.1f} s")
-            replan = await self._track(flight, stream, streamer, stop)
+            replan = await self._track(flight, stream, streamer, stop, held.offboard_seen)
             contact = flight.contact
             assert contact is not None
             self.result.touchdown_s = contact.t_s - self._t0  # the detector runs on sample stamps (hub clock)
@@ -674,12 +685,33 @@ class CompanionService:
             self.cfg.tracking.final_descent_speed_mps
         return remaining + descent < left
 
+    async def _while_held(self, work: Awaitable[T], held: _HeldWatch) -> T:
+        """Await ``work`` (settling, planning) while the vehicle is held offboard, standing down at once if a pilot
+        or PX4 takes it (the watch loop of the landing only starts with the plan)."""
+        task = asyncio.ensure_future(work)
+        try:
+            while not task.done():
+                status = self.hub.status.value
+                if status is not None and status.flight_mode == "OFFBOARD":
+                    held.offboard_seen = True
+                elif status is not None and (held.offboard_seen or status.flight_mode != held.mode_before):
+                    # after OFFBOARD, or a mode that is neither it nor the one PX4 showed before (its heartbeat
+                    # lags by up to 1 s): someone else has the vehicle
+                    raise FallbackError(f"pilot or PX4 switched to {status.flight_mode}", stand_down=True)
+                await asyncio.wait({task}, timeout=TICK_S)
+            return task.result()
+        finally:
+            if not task.done():
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+
     async def _track(
-        self, flight: ActiveFlight, stream: asyncio.Task[None], streamer: SetpointStreamer, stop: asyncio.Event
+        self, flight: ActiveFlight, stream: asyncio.Task[None], streamer: SetpointStreamer, stop: asyncio.Event,
+        offboard_seen: bool = False,
     ) -> asyncio.Task[Landing] | None:
         """Watch the flight until contact; raise FallbackError on anything wrong. Returns a pending replan (the
         caller cancels it); one pending when this raises is cancelled here, never left behind."""
-        w = _Watch()
+        w = _Watch(offboard_seen=offboard_seen)
         try:
             await self._watch(flight, stream, stop, w)
         except BaseException:

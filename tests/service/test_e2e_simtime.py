@@ -293,6 +293,23 @@ def test_pilot_mode_change_stands_down_at_once(s500: Vehicle, tmp_path: Path) ->
     assert f.fake.events_of("crash") == [] and not f.fake.armed
 
 
+def test_pilot_mode_change_while_held_before_the_plan_stands_down(s500: Vehicle, tmp_path: Path) -> None:
+    """The pilot takes the vehicle while it is held offboard and the estimate settles: no LAND, no setpoints."""
+
+    async def pilot(f: SimFlight) -> None:
+        await f.in_state(State.ENGAGE)
+        f.fake.pilot_mode(FlightMode.POSITION)
+
+    overrides = {"detection.settle_s": 2.0, "detection.settle_held_s": 5.0, "detection.max_interval": 0.001}
+    f = fly_virtual(s500, SCALE_0_8, during=pilot, record_path=tmp_path / "flight.jsonl", start=LOW_START,
+                    overrides=overrides)
+    assert f.result.outcome == "stood_down", (f.result.reason, f.states())
+    assert State.TRACK not in f.states()
+    stood_down = f.transition_s(State.FALLBACK)
+    assert [sp for sp in f.setpoints() if sp["t_s"] > stood_down + TICK_S] == []
+    assert [e.data["reason"] for e in f.fake.events_of("mode") if e.data["mode"] == "LAND"] == []
+
+
 def test_dry_run_never_sends_a_setpoint(s500: Vehicle, tmp_path: Path) -> None:
     # the configured cost reaches the planner (a landing with it flies like any other: not flown again here)
     f = fly_virtual(s500, SCALE_0_8, overrides={"dry_run": True, "planner.cost": "min-distance"},
