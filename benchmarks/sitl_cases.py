@@ -61,13 +61,10 @@ def main() -> int:
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        build = Px4Build.from_env()
+        build = Px4Build.required()
         vehicle = load_profile(args.profile)
     except CompanionError as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
-    if build is None:
-        print("error: set COMPANION_PX4_BIN to a PX4 SITL build's bin/px4", file=sys.stderr)
         return 2
     chosen = [c for c in CASES if not args.case or c.name in args.case]
     results: list[CaseResult] = []

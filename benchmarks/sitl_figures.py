@@ -323,13 +323,10 @@ def main() -> int:
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        build = Px4Build.from_env()
+        build = Px4Build.required()
         vehicle = load_profile(args.profile)
     except CompanionError as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
-    if build is None:
-        print("error: set COMPANION_PX4_BIN to a PX4 SITL build's bin/px4", file=sys.stderr)
         return 2
     command = "COMPANION_PX4_BIN=<build>/bin/px4 python " + shlex.join(["benchmarks/sitl_figures.py", *sys.argv[1:]])
     doc: dict[str, Any] = {

@@ -24,7 +24,7 @@ from companion.profile import Vehicle
 from companion.report import MOTOR_LINE_STYLES, FlightLog
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
 from companion.service.record import FlightRecord
-from companion.service.service import CompanionService, ServiceResult
+from companion.service.service import CompanionService, ServiceResult, motor_summary
 from companion.sim import FakeAutopilot, FakeConfig
 from companion.sim.config import faults_from_limits
 
@@ -72,9 +72,7 @@ STATUS_EVERY_S = 0.5
 def status_line(fa: FakeAutopilot, service: CompanionService) -> str:
     """One line for an operator: simulation time, the service's state, altitude, sink rate, the estimate."""
     x = fa.state_enu
-    report = service.result.report
-    estimate = "-" if report is None else " ".join(
-        "ok" if m.kind == "healthy" else f"{m.limit_estimate:.2f}" for m in report.motors)
+    estimate = motor_summary(service.result.report)
     return (f"t={fa.sim_time_s:6.1f} s  {service.machine.state.value:<9} alt {x[S.Z]:5.1f} m  "
             f"sink {-x[S.VZ]:5.2f} m/s  motors {estimate}")
 

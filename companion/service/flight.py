@@ -20,7 +20,7 @@ from companion.control.setpoint import AttitudeSetpoint
 from companion.control.touchdown import Contact, ContactConfig, ContactDetector
 from companion.control.tracker import Reference, Tracker, TrackerGains, TrackingStatus
 from companion.control.yaw import YawDecision, YawLevel, YawTorqueSizer
-from companion.envelope import Envelope, YawMode
+from companion.envelope import Envelope
 from companion.profile import Vehicle
 from companion.service.hub import TelemetryHub
 from companion.service.landing import Landing
@@ -55,7 +55,6 @@ class ActiveFlight:
         self.decision = decision
         self.status: TrackingStatus | None = None
         self.contact: Contact | None = None
-        self.planned = False  # False while holding (arresting the sink before the first plan)
         self.max_tilt_rad = 0.0
         self.last_thrust = hover_thrust
         self._contact = ContactDetector(spec.contact)
@@ -92,7 +91,6 @@ class ActiveFlight:
         self._tracker = self._make_tracker(ref, landing.envelope, self._tracker.hover_thrust, landing.ground_z_m,
                                            landing.thrust_ceiling_n)
         self._plan_t0 = landing.sampled_at_s
-        self.planned = True
 
     def hold_here(self) -> None:
         """Brake and hold at the measured position (after PX4's failsafe had the vehicle: the plan is stale)."""
@@ -103,7 +101,6 @@ class ActiveFlight:
         self._tracker = self._make_tracker(Reference.hold(here), self._envelope, self._tracker.hover_thrust,
                                            self.ground_z_m, self._tracker.max_thrust_n)
         self._plan_t0 = self._now()
-        self.planned = False
 
     def retune(self, limits: tuple[float, ...], decision: YawDecision) -> None:
         """New limits and yaw level (the next :meth:`switch` builds the tracker for them)."""
@@ -120,10 +117,6 @@ class ActiveFlight:
             weak = int(np.argmin(limits)) + 1
             self._sizer = YawTorqueSizer(self._spec.vehicle, weak, float(min(limits)))
             self._tracker.set_thrust_norm_ceiling(self._sizer.max_collective)
-
-    @property
-    def yaw_mode(self) -> YawMode:
-        return self.decision.yaw_mode
 
     # -- the streamer's tick -------------------------------------------------------------------------------
 

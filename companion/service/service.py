@@ -67,7 +67,6 @@ from companion.service.telemetry import ActuatorOutputs, HomePosition, Kinematic
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
-__all__ = ["CompanionService", "FallbackError", "ServiceResult", "estimated_limits", "planning_limits", "sharp"]
 
 TICK_S = 0.05  # the decision loop's period
 SETTLE_POLL_S = 0.025
@@ -91,6 +90,13 @@ FEED_ERROR_LOG_S = 5.0
 WORSE_BY = 0.05  # a motor estimate must drop this much below the handled one to count as a new fault
 PX4_HOLD_MARGIN = 1.05  # PX4's own LAND needs this x weight with yaw held to hold a weak vehicle
 STOP_MARGIN_S = 15.0  # of the stop budget kept for LAND, disarm and restoring parameters
+
+
+def motor_summary(report: DetectionReport | None) -> str:
+    """The motors in one short string for a status line: ``ok`` or the estimated speed fraction."""
+    if report is None:
+        return "-"
+    return " ".join("ok" if m.kind == "healthy" else f"{m.limit_estimate:.2f}" for m in report.motors)
 
 
 def worse(new: tuple[float, ...], old: tuple[float, ...]) -> bool:
@@ -219,9 +225,7 @@ class CompanionService:
         kin = None if hub is None else hub.kinematics.value
         alt = "    -" if kin is None else f"{-kin.position_ned_m[2]:5.1f}"
         sink = "    -" if kin is None else f"{kin.velocity_ned_mps[2]:5.2f}"
-        report = self.result.report
-        motors = "-" if report is None else " ".join(
-            "ok" if m.kind == "healthy" else f"{m.limit_estimate:.2f}" for m in report.motors)
+        motors = motor_summary(self.result.report)
         return f"t={self.now():7.1f} s  {self.machine.state.value:<9} alt {alt} m  sink {sink} m/s  motors {motors}"
 
     @property
@@ -612,7 +616,7 @@ class CompanionService:
             flight.switch(landing)
             self.machine.go(State.TRACK, f"plan to {landing.plan.request.target_m} in "
                                          f"{landing.plan.landing_time_s:.1f} s")
-            replan = await self._track(flight, stream, streamer, stop, held.offboard_seen)
+            replan = await self._track(flight, stream, stop, held.offboard_seen)
             contact = flight.contact
             assert contact is not None
             self.result.touchdown_s = contact.t_s - self._t0  # the detector runs on sample stamps (hub clock)
@@ -706,8 +710,7 @@ class CompanionService:
                 await asyncio.gather(task, return_exceptions=True)
 
     async def _track(
-        self, flight: ActiveFlight, stream: asyncio.Task[None], streamer: SetpointStreamer, stop: asyncio.Event,
-        offboard_seen: bool = False,
+        self, flight: ActiveFlight, stream: asyncio.Task[None], stop: asyncio.Event, offboard_seen: bool = False,
     ) -> asyncio.Task[Landing] | None:
         """Watch the flight until contact; raise FallbackError on anything wrong. Returns a pending replan (the
         caller cancels it); one pending when this raises is cancelled here, never left behind."""

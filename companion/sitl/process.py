@@ -52,6 +52,14 @@ class Px4Build:
             raise ConfigError(ENV_PX4_ETC, [f"{etc} has no init.d-posix (not a PX4 SITL etc folder)"])
         return Px4Build(binary, etc)
 
+    @staticmethod
+    def required() -> Px4Build:
+        """The build named by $COMPANION_PX4_BIN; ConfigError when unset (benchmarks cannot run without one)."""
+        build = Px4Build.from_env()
+        if build is None:
+            raise ConfigError(ENV_PX4_BIN, ["set it to a PX4 SITL build's bin/px4"])
+        return build
+
 
 def gcs_port(instance: int) -> int:
     return GCS_PORT_BASE + instance
