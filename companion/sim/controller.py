@@ -22,7 +22,7 @@ import numpy.typing as npt
 
 from companion.frames import euler_from_rotation, quat_from_euler
 from companion.model.layout import U
-from companion.model.mixer import allocation_matrix, desaturate
+from companion.model.mixer import YAW_HEADROOM, allocation_matrix
 from companion.profile import Vehicle
 
 log = logging.getLogger(__name__)
@@ -33,6 +33,7 @@ Quat = tuple[float, float, float, float]  # [w, x, y, z], FRD body -> NED world
 
 GRAVITY = 9.80665  # PX4's CONSTANTS_ONE_G
 NAN3: Vec3 = (math.nan, math.nan, math.nan)
+DESATURATION_EPS = 1e-12  # companion.model.mixer: an allocation entry this small does not count
 
 
 # ---------------------------------------------------------------------------------------------- quaternion math
@@ -464,32 +465,64 @@ class Allocation:
     unallocated: Vec3  # torque setpoint minus what the commands give (allocator's view)
 
 
+def _desaturation_gain(vec: list[float], sp: list[float], hi: float) -> float:
+    """companion.model.mixer's computeDesaturationGain for one vector, bounds [0, ``hi``]."""
+    k_min = k_max = 0.0
+    for v, s in zip(vec, sp, strict=True):
+        if abs(v) <= DESATURATION_EPS:
+            continue
+        k = (0.0 - s) / v if s < 0.0 else (hi - s) / v if s > hi else 0.0
+        k_min = min(k_min, k)
+        k_max = max(k_max, k)
+    return k_min + k_max
+
+
+def _desaturate_along(sp: list[float], vec: list[float], hi: float, reduce_only: bool = False) -> list[float]:
+    gain = _desaturation_gain(vec, sp, hi)
+    if reduce_only:
+        gain = min(gain, 0.0)
+    sp = [s + gain * v for s, v in zip(sp, vec, strict=True)]
+    half = 0.5 * _desaturation_gain(vec, sp, hi)
+    return [s + half * v for s, v in zip(sp, vec, strict=True)]
+
+
+def desaturate(mix: list[float], columns: tuple[list[float], ...], yaw: float) -> list[float]:
+    """:func:`companion.model.mixer.desaturate` for one setpoint, bounds [0, 1], on floats (~20x faster).
+
+    ``mix`` is the thrust + roll + pitch mix per motor, ``columns`` the allocation's thrust, roll, pitch and yaw
+    columns; the sequence of desaturations and the arithmetic are the model's.
+    """
+    thrust, roll, pitch, yaw_col = columns
+    sp = _desaturate_along(mix, thrust, 1.0, reduce_only=True)
+    sp = _desaturate_along(sp, roll, 1.0)
+    sp = _desaturate_along(sp, pitch, 1.0)
+    sp = [s + c * yaw for s, c in zip(sp, yaw_col, strict=True)]
+    sp = _desaturate_along(sp, yaw_col, 1.0 + YAW_HEADROOM)
+    sp = _desaturate_along(sp, thrust, 1.0, reduce_only=True)
+    return [0.0 if s < 0.0 else 1.0 if s > 1.0 else s for s in sp]
+
+
 class Allocator:
     """PX4's sequential desaturation with bounds [0, 1] on the normalized motor commands."""
 
     def __init__(self, vehicle: Vehicle) -> None:
         self.matrix = normalized_allocation(vehicle)
         self._effectiveness = np.linalg.pinv(self.matrix)
-        n = self.matrix.shape[0]
-        self._lo = np.zeros(n)
-        self._hi = np.ones(n)
-        self._control = np.zeros(4)
         self._rows: list[tuple[float, float, float, float]] = [
             (float(r[0]), float(r[1]), float(r[2]), float(r[3])) for r in self.matrix
         ]
+        self._columns = tuple([float(v) for v in self.matrix[:, k]] for k in range(4))
 
     def allocate(self, thrust: float, torque: Vec3) -> Allocation:
         # Fast path: when neither the thrust+roll+pitch mix nor the full mix leaves [0, 1], every
-        # desaturation gain in ``desaturate`` is zero and it returns the plain mix; skip its ~150 us.
+        # desaturation gain is zero and the result is the plain mix.
         rows = self._rows
         pre = [t * thrust + r * torque[0] + p * torque[1] for t, r, p, _ in rows]
         if all(0.0 <= v <= 1.0 for v in pre):
             full = [pre[i] + rows[i][3] * torque[2] for i in range(len(rows))]
             if all(0.0 <= v <= 1.0 for v in full):
                 return Allocation(np.array(full), (0.0, 0.0, 0.0))
-        c = self._control
-        c[0], c[1], c[2], c[3] = thrust, torque[0], torque[1], torque[2]
-        u = desaturate(c, self.matrix, self._lo, self._hi)
+        u = np.array(desaturate(pre, self._columns, torque[2]))
         achieved = self._effectiveness @ u
         return Allocation(u, (torque[0] - achieved[1], torque[1] - achieved[2], torque[2] - achieved[3]))
 

@@ -24,6 +24,17 @@ SYSTEM_ID = 1
 COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1: MAVSDK only discovers autopilots on component 1
 
 
+def stamp(msg: Any, mav: Any) -> None:
+    """Give ``msg`` the header ``msg.pack(mav)`` would (sequence, system and component ids) without encoding it.
+
+    For in-process peers, which read the message object itself: packing (struct + CRC) was a quarter of the
+    fake's cost per message. Field ranges are still checked on every UDP send.
+    """
+    header = msg.get_header()
+    header.seq, header.srcSystem, header.srcComponent = mav.seq, mav.srcSystem, mav.srcComponent
+    mav.seq = (mav.seq + 1) % 256
+
+
 class _Writer:
     """File-like sink pymavlink's ``MAVLink.send`` writes packed messages to."""
 
@@ -104,8 +115,7 @@ class UdpEndpoint:
         sink = self.local_sink
         if sink is not None:
             if self.link_up:
-                msg.pack(self.tx)  # sets the header (sequence, system and component ids) as on the wire
-                self.tx.seq = (self.tx.seq + 1) % 256
+                stamp(msg, self.tx)
                 self.tx_packets += 1
                 sink(msg)
             return

@@ -9,7 +9,7 @@ while the vehicle sinks fast; PX4's own controller flies on the estimate, so the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,8 +52,8 @@ class EstimatorModel:
 
     def step(self, truth: NedState, dt: float) -> NedState:
         c = self._c
-        self._alt = float(np.clip(self._ou(self._alt, c.altitude_bias_m, c.altitude_tau_s, dt),
-                                  -c.max_altitude_bias_m, c.max_altitude_bias_m))
+        alt = self._ou(self._alt, c.altitude_bias_m, c.altitude_tau_s, dt)
+        self._alt = min(max(alt, -c.max_altitude_bias_m), c.max_altitude_bias_m)
         self._vz = self._ou(self._vz, c.vertical_speed_bias_mps, c.vertical_speed_tau_s, dt)
         stressed = truth.vel[2] > FAST_SINK_MPS
         target = c.stressed_speed_bias_mps if stressed else 0.0
@@ -62,4 +62,4 @@ class EstimatorModel:
             return truth
         pos = (truth.pos[0], truth.pos[1], truth.pos[2] - self._alt)  # NED: a positive bias reads higher
         vel = (truth.vel[0], truth.vel[1], truth.vel[2] + self._vz + self._stress)
-        return replace(truth, pos=pos, vel=vel)
+        return NedState(pos, vel, truth.q, truth.rates, truth.euler)

@@ -30,7 +30,7 @@ from companion.service.telemetry import (
 )
 from companion.sim.autopilot import FakeAutopilot
 from companion.sim.dialect import load_dialect
-from companion.sim.endpoint import COMPONENT_ID
+from companion.sim.endpoint import COMPONENT_ID, stamp
 from companion.sim.modes import FlightMode
 from companion.sim.params import ParamType, decode_value, encode_value
 from companion.sim.telemetry import LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF
@@ -185,8 +185,7 @@ class InProcessLink:
     def _send(self, msg: Any) -> None:
         if not self.fake.endpoint.link_up:
             return
-        msg.pack(self._tx)
-        self._tx.seq = (self._tx.seq + 1) % 256
+        stamp(msg, self._tx)
         self.fake.deliver(msg, PEER)
 
     def stream_coroutines(self) -> list[Coroutine[Any, Any, None]]:

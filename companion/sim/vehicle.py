@@ -11,25 +11,25 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from companion.errors import InputError
-from companion.frames import enu_to_ned, euler_enu_to_ned, flu_to_frd, quat_from_euler
 from companion.model import motor
-from companion.model.integrate import rk4_step
 from companion.model.layout import S
-from companion.model.mixer import gyro_speed_radps, inputs_from_rotor_speeds
 from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle
 from companion.sim.controller import NedState
+from companion.sim.physics import RigidBody
 
 log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 LAWS: tuple[DegradationLaw, DegradationLaw] = ("cap", "scale")
+TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
@@ -89,8 +89,9 @@ class Airframe:
         self.commands = np.zeros(n)
         self.rpm = np.zeros(n)
         self.effectiveness = np.ones(n)
+        self._limits = [1.0] * n
         self._laws: list[DegradationLaw] = ["cap"] * n
-        self._laws_arr = np.array(self._laws)
+        self._body = RigidBody(vehicle)
         self.contact = bool(self.x[S.Z] <= 0.0)
         if self.contact:
             self.x[S.Z] = 0.0
@@ -104,11 +105,11 @@ class Airframe:
         if not (math.isfinite(effectiveness) and 0.0 <= effectiveness <= 1.0):
             raise InputError(f"motor {index + 1}: effectiveness must be in [0, 1], got {effectiveness}")
         self.effectiveness[index] = effectiveness
+        self._limits[index] = float(effectiveness)
         if law is not None:
             if law not in LAWS:
                 raise InputError(f"motor {index + 1}: law must be 'cap' or 'scale', got {law!r}")
             self._laws[index] = law
-            self._laws_arr = np.array(self._laws)
 
     @property
     def laws(self) -> tuple[DegradationLaw, ...]:
@@ -123,19 +124,23 @@ class Airframe:
         )
 
     def ned_state(self) -> NedState:
-        """The state as PX4 sees it: NED position/velocity, FRD-to-NED quaternion and FRD body rates."""
-        x = self.x
-        pos = enu_to_ned(x[S.X : S.Z + 1])
-        vel = enu_to_ned(x[S.VX : S.VZ + 1])
-        euler = euler_enu_to_ned(x[S.ROLL : S.YAW + 1])
-        q = quat_from_euler(euler)
-        rates = flu_to_frd(x[S.P : S.R + 1])
+        """The state as PX4 sees it: NED position/velocity, FRD-to-NED quaternion and FRD body rates.
+
+        companion.frames' conversions (enu_to_ned, euler_enu_to_ned, quat_from_euler, flu_to_frd) on floats.
+        """
+        x, y, z, vx, vy, vz, roll, pitch, yaw, p, q, r = self.x.tolist()
+        pitch_ned = -pitch
+        yaw_ned = (math.pi / 2 - yaw + math.pi) % TWO_PI - math.pi
+        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+        cp, sp = math.cos(pitch_ned / 2), math.sin(pitch_ned / 2)
+        cy, sy = math.cos(yaw_ned / 2), math.sin(yaw_ned / 2)
         return NedState(
-            (float(pos[0]), float(pos[1]), float(pos[2])),
-            (float(vel[0]), float(vel[1]), float(vel[2])),
-            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            (float(rates[0]), float(rates[1]), float(rates[2])),
-            (float(euler[0]), float(euler[1]), float(euler[2])),
+            (y, x, -z),
+            (vy, vx, -vz),
+            (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+             cr * cp * sy - sr * sp * cy),
+            (p, -q, -r),
+            (roll, pitch_ned, yaw_ned),
         )
 
     # -- integration ---------------------------------------------------------------------------------------
@@ -148,23 +153,25 @@ class Airframe:
         self._gust_acc = a * self._gust_acc + g.std_mps2 * math.sqrt(1.0 - a * a) * self._rng.standard_normal(3)
         return self._gust_acc
 
-    def step(self, commands: FloatArray, armed: bool, dt: float) -> Touchdown | None:
+    def step(self, commands: Iterable[float], armed: bool, dt: float) -> Touchdown | None:
         """Advance ``dt`` with normalized motor ``commands`` (ignored when disarmed: motors stop)."""
-        v = self.vehicle
+        body = self._body
         if armed:
-            self.commands = np.clip(commands, 0.0, 1.0)
-            target = motor.degraded_rpm(motor.rpm_from_command(self.commands, v), self.effectiveness, self._laws_arr, v)
+            clipped = [0.0 if c < 0.0 else 1.0 if c > 1.0 else float(c) for c in commands]
+            target = body.rotor_targets(clipped, self._limits, self._laws)
         else:
-            self.commands = np.zeros(self.n_motors)
-            target = np.zeros(self.n_motors)
-        self.rpm = motor.lag_step(self.rpm, target, dt, v)
-        u = inputs_from_rotor_speeds(self.rpm, v)
-        gyro = gyro_speed_radps(self.rpm, v)
+            clipped = [0.0] * self.n_motors
+            target = clipped
+        self.commands = np.array(clipped)
+        rpm = body.lag(self.rpm.tolist(), target, dt)
+        self.rpm = np.array(rpm)
+        u = body.inputs(rpm)
         ext = self._update_gust(dt)
         if self.contact:
             ext = None  # the ground takes the gust
-        self.x = rk4_step(self.x, u, dt, v, float(gyro), ext)
-        return self._ground(float(u[0]))
+        x = body.rk4(self.x.tolist(), u, dt, body.gyro_radps(rpm), None if ext is None else ext.tolist())
+        self.x = np.array(x)
+        return self._ground(u[0])
 
     def _ground(self, thrust_n: float) -> Touchdown | None:
         x = self.x

@@ -1,0 +1,133 @@
+"""The fake's physics step on Python floats: the project's model (eqs. 1-22) for ONE vehicle, RK4 at 250 Hz.
+
+:mod:`companion.model` is written over a leading batch axis for the planner; for a single 12-state vector
+numpy's per-call overhead dominates (~0.7 ms per RK4 step), so the fake integrates the very same equations
+with scalar arithmetic in the same order of operations (same motor curve, degradation laws, lag, mixer sums,
+gyroscopic term, drag terms). ``tests/sim/test_physics.py`` checks it against the batched model.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from companion.model.motor import DegradationLaw
+from companion.profile import Vehicle
+
+State = list[float]  # 12 entries, layout companion.model.layout.S
+RPM_TO_RADPS = 2.0 * np.pi / 60.0
+
+
+class RigidBody:
+    """Constants of one vehicle's model, and its derivative and RK4 step on plain floats."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        v = vehicle
+        self.mass_kg = v.mass_kg
+        self.gravity_mps2 = v.gravity_mps2
+        drag = v.drag_lin_ns_per_m / v.mass_kg  # as the batched model: (k / m) * velocity
+        self._drag = (float(drag[0]), float(drag[1]), float(drag[2]))
+        ix, iy, iz = (float(i) for i in v.inertia_kgm2)
+        self._inertia = (ix, iy, iz)
+        self._gyro_coupling = ((iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz)
+        self._kq = tuple(float(k) for k in v.rot_drag_quad)
+        self._kl = tuple(float(k) for k in v.rot_damping_lin)
+        jt = v.rotor_inertia_kgm2
+        self._jt = (jt / ix, jt / iy)
+        b, d = v.thrust_coeff, v.drag_coeff
+        xy = v.motor_xy_flu_m
+        # the mixer's rows (companion.model.mixer.mixer_matrix), summed over motors in order as _lincomb does
+        self._mixer = [
+            [b * 1.0 for _ in range(len(v.yaw_sign))],
+            [float(b * xy[i, 1]) for i in range(len(v.yaw_sign))],
+            [float(-b * xy[i, 0]) for i in range(len(v.yaw_sign))],
+            [float(d * s) for s in v.yaw_sign],
+        ]
+        self._yaw_sign = [float(s) for s in v.yaw_sign]
+        self._k_thr = v.thrust_model_factor
+        self._idle2 = v.idle_rpm**2
+        self._span2 = v.max_rpm**2 - self._idle2
+        self._max_rpm = v.max_rpm
+        self._tau_s = v.motor_time_constant_s
+        self._alpha: dict[float, float] = {}
+
+    # -- motors ---------------------------------------------------------------------------------------------
+
+    def rotor_targets(self, commands: Sequence[float], limits: Sequence[float],
+                      laws: Sequence[DegradationLaw]) -> list[float]:
+        """Rotor speeds [rpm] the motors settle at for clipped ``commands`` (the healthy curve, then the law)."""
+        k = self._k_thr
+        out = []
+        for c, e, law in zip(commands, limits, laws, strict=True):
+            t = (1.0 - k) * c + k * c * c
+            w = math.sqrt(self._idle2 + t * self._span2)
+            out.append(e * w if law == "scale" else min(w, e * self._max_rpm))
+        return out
+
+    def lag(self, rpm: Sequence[float], target: Sequence[float], dt_s: float) -> list[float]:
+        """Exact first-order response over ``dt_s`` (the factor as companion.model.motor.lag_step computes it)."""
+        alpha = self._alpha.get(dt_s)
+        if alpha is None:
+            alpha = self._alpha[dt_s] = 1.0 - float(np.exp(-dt_s / self._tau_s))
+        return [w + alpha * (t - w) for w, t in zip(rpm, target, strict=True)]
+
+    def inputs(self, rpm: Sequence[float]) -> tuple[float, float, float, float]:
+        """Eqs. (16)-(19): ``[u_z, u_phi, u_theta, u_psi]`` from rotor speeds [rpm]."""
+        w2 = [w * w for w in rpm]
+        out = []
+        for row in self._mixer:
+            acc = 0.0
+            for c, w in zip(row, w2, strict=True):
+                acc = acc + c * w
+            out.append(acc)
+        return out[0], out[1], out[2], out[3]
+
+    def gyro_radps(self, rpm: Sequence[float]) -> float:
+        """Eq. (15): signed sum of rotor speeds, in rad/s."""
+        acc = 0.0
+        for s, w in zip(self._yaw_sign, rpm, strict=True):
+            acc = acc + s * w
+        return acc * RPM_TO_RADPS
+
+    # -- rigid body -----------------------------------------------------------------------------------------
+
+    def derivative(self, x: Sequence[float], u: tuple[float, float, float, float], gyro: float,
+                   ext: Sequence[float] | None) -> State:
+        """``xdot = f(x, u)`` of companion.model.dynamics.state_derivative for one state."""
+        vx, vy, vz, phi, theta, psi, p, q, r = x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11]
+        sphi, cphi = math.sin(phi), math.cos(phi)
+        sth, cth = math.sin(theta), math.cos(theta)
+        spsi, cpsi = math.sin(psi), math.cos(psi)
+        a = u[0] / self.mass_kg
+        kx, ky, kz = self._drag
+        ax = (spsi * sphi + cpsi * sth * cphi) * a - kx * vx - 0.0
+        ay = (-cpsi * sphi + spsi * sth * cphi) * a - ky * vy - 0.0
+        az = (cth * cphi) * a - kz * vz - self.gravity_mps2
+        if ext is not None:
+            ax, ay, az = ax + ext[0], ay + ext[1], az + ext[2]
+        tth = math.tan(theta)
+        ix, iy, iz = self._inertia
+        cx, cy, cz = self._gyro_coupling
+        kq, kl, jt = self._kq, self._kl, self._jt
+        return [
+            vx, vy, vz, ax, ay, az,
+            p + q * sphi * tth + r * cphi * tth,
+            q * cphi - r * sphi,
+            (q * sphi + r * cphi) / cth,
+            cx * q * r + u[1] / ix - (kq[0] * p * abs(p) + kl[0] * p) / ix + jt[0] * q * gyro,
+            cy * p * r + u[2] / iy - (kq[1] * q * abs(q) + kl[1] * q) / iy - jt[1] * p * gyro,
+            cz * p * q + u[3] / iz - (kq[2] * r * abs(r) + kl[2] * r) / iz,
+        ]
+
+    def rk4(self, x: Sequence[float], u: tuple[float, float, float, float], dt_s: float, gyro: float,
+            ext: Sequence[float] | None) -> State:
+        """One classic RK4 step with ``u`` held (companion.model.integrate.rk4_step for one state)."""
+        h = 0.5 * dt_s
+        k1 = self.derivative(x, u, gyro, ext)
+        k2 = self.derivative([a + h * b for a, b in zip(x, k1, strict=True)], u, gyro, ext)
+        k3 = self.derivative([a + h * b for a, b in zip(x, k2, strict=True)], u, gyro, ext)
+        k4 = self.derivative([a + dt_s * b for a, b in zip(x, k3, strict=True)], u, gyro, ext)
+        w = dt_s / 6.0
+        return [a + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
