@@ -22,7 +22,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from companion.errors import ConfigError
 from companion.fileformats import parse_toml_model, read_text
@@ -261,6 +261,30 @@ def vehicle_from_model(m: ProfileModel, source: str = "<memory>") -> Vehicle:
         limits=Limits(**m.limits.model_dump()),
         model=m,
     )
+
+
+def scaled_vehicle(vehicle: Vehicle, mass_scale: float = 1.0, thrust_scale: float = 1.0) -> Vehicle:
+    """The same airframe heavier or with weaker propellers: a payload or battery swap (mass and inertia times
+    ``mass_scale``), worn or different propellers (thrust and drag coefficient times ``thrust_scale``: a prop
+    that pushes less also drags less). A result that cannot hover is a :class:`ConfigError`."""
+    m = vehicle.model
+    update = {
+        "vehicle": m.vehicle.model_copy(update={"mass_kg": m.vehicle.mass_kg * mass_scale}),
+        "inertia": m.inertia.model_copy(update={
+            "ixx_kgm2": m.inertia.ixx_kgm2 * mass_scale, "iyy_kgm2": m.inertia.iyy_kgm2 * mass_scale,
+            "izz_kgm2": m.inertia.izz_kgm2 * mass_scale,
+        }),
+        "rotor": m.rotor.model_copy(update={
+            "thrust_coeff_n_per_rpm2": m.rotor.thrust_coeff_n_per_rpm2 * thrust_scale,
+            "drag_coeff_nm_per_rpm2": m.rotor.drag_coeff_nm_per_rpm2 * thrust_scale,
+        }),
+    }
+    source = f"{vehicle.source} (mass x{mass_scale:g}, thrust x{thrust_scale:g})"
+    try:
+        model = ProfileModel.model_validate({**m.model_dump(), **{k: v.model_dump() for k, v in update.items()}})
+    except ValidationError as exc:
+        raise ConfigError(source, [e["msg"] for e in exc.errors()]) from None
+    return vehicle_from_model(model, source)
 
 
 def parse_profile(text: str, source: str = "<string>") -> Vehicle:

@@ -35,6 +35,7 @@ from companion.profile import Vehicle
 FloatArray = npt.NDArray[np.float64]
 HORIZONTAL_PAUSE_FACTOR = 2.0  # a final descent pauses only when sideways motion exceeds twice its limit
 HOLD_HORIZON_S = 1e6  # a hold reference never "ends" (which would start the final descent)
+DESCENT_MIN_S = 0.1  # a descent reference from (or below) its end still spans a sampling interval
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,18 @@ class Reference:
         p = np.asarray(position_m, dtype=np.float64).reshape(1, 3)
         zeros = np.zeros((2, 3))
         return Reference(np.array([0.0, HOLD_HORIZON_S]), np.repeat(p, 2, axis=0), zeros, zeros.copy())
+
+    @staticmethod
+    def descent(position_m: FloatArray, end_z_m: float, speed_mps: float) -> Reference:
+        """Straight down from ``position_m`` (ENU) to ``end_z_m`` at ``speed_mps``: the landing when no plan is
+        feasible (the tracker's final descent takes over at the end, as after a plan)."""
+        p = np.asarray(position_m, dtype=np.float64)
+        drop_m = max(float(p[2]) - end_z_m, 0.0)
+        duration_s = max(drop_m / speed_mps, DESCENT_MIN_S)
+        end = np.array([p[0], p[1], min(float(p[2]), end_z_m)])
+        velocity = np.array([0.0, 0.0, -speed_mps if drop_m > 0 else 0.0])
+        return Reference(np.array([0.0, duration_s]), np.vstack([p, end]), np.vstack([velocity, velocity]),
+                         np.zeros((2, 3)))
 
     @property
     def duration_s(self) -> float:

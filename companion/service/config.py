@@ -121,6 +121,15 @@ class YawRelaxationConfig(_Strict):
     min_margin: Annotated[float, Field(ge=1.0, le=2.0, allow_inf_nan=False)] = 1.15
 
 
+class CalibrationSettings(_Strict):
+    """The in-flight calibration (:mod:`companion.calibration`): the vehicle's strength learned before a fault."""
+
+    enabled: bool = True  # off: plan with the raw profile
+    warn_margin: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 0.10  # vehicle vs profile
+    plan_sigmas: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 2.0  # margin below the estimate
+    min_altitude_m: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 3.0  # out of ground effect
+
+
 class SafetyConfig(_Strict):
     fallback: Literal["land", "hold"] = "land"
     min_altitude_to_act_m: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 1.5
@@ -161,6 +170,7 @@ class ServiceConfig(_Strict):
     tracking: TrackingConfig = TrackingConfig()
     yaw_relaxation: YawRelaxationConfig = YawRelaxationConfig()
     safety: SafetyConfig = SafetyConfig()
+    calibration: CalibrationSettings = CalibrationSettings()
     landing_sites: list[LandingSite] = []
     keep_out: list[KeepOutSpec] = []  # [[keep_out]] zones the landing path and site must stay clear of
     record: RecordConfig = RecordConfig()

@@ -32,7 +32,8 @@ IDLE_THRUST = 0.0  # after contact: PX4 keeps armed motors at idle
 
 @dataclass(frozen=True)
 class FlightSpec:
-    """What a flight needs besides its reference: the vehicle, gains and the contact detector's settings."""
+    """What a flight needs besides its reference: the vehicle (until a plan brings its own), gains and the contact
+    detector's settings."""
 
     vehicle: Vehicle
     gains: TrackerGains
@@ -48,6 +49,8 @@ class ActiveFlight:
         ground_z_m: float, thrust_ceiling_n: float,
     ) -> None:
         self._spec = spec
+        self._vehicle = spec.vehicle  # the calibrated vehicle of the latest plan (a replan may re-estimate it)
+        self._gains = spec.gains
         self._hub = hub
         self._record = record
         self._now = now
@@ -75,17 +78,19 @@ class ActiveFlight:
         self._sizer = None
         if self.decision.level is YawLevel.TORQUE:
             weak = int(np.argmin(self.limits)) + 1
-            self._sizer = YawTorqueSizer(self._spec.vehicle, weak, float(min(self.limits)))
+            self._sizer = YawTorqueSizer(self._vehicle, weak, float(min(self.limits)))
         return Tracker(
-            self._spec.vehicle, envelope, ref, hover, self._spec.gains, ground_z_m=ground_z_m,
+            self._vehicle, envelope, ref, hover, self._gains, ground_z_m=ground_z_m,
             max_thrust_n=ceiling_n, max_thrust_norm=1.0 if self._sizer is None else self._sizer.max_collective,
         )
 
     def switch(self, landing: Landing) -> None:
         """Follow a new plan; its t = 0 is when its start state was sampled."""
         tr = landing.plan.trajectory
+        self._vehicle = landing.vehicle
+        self._gains = self._spec.gains
         ref = Reference.from_states(tr.t_s, tr.position_m, tr.velocity_mps, tr.euler_rad, tr.thrust_n,
-                                    self._spec.vehicle)
+                                    self._vehicle)
         self._envelope = landing.envelope
         self.ground_z_m = landing.ground_z_m
         self._tracker = self._make_tracker(ref, landing.envelope, self._tracker.hover_thrust, landing.ground_z_m,
@@ -102,20 +107,34 @@ class ActiveFlight:
                                            self.ground_z_m, self._tracker.max_thrust_n)
         self._plan_t0 = self._now()
 
+    def descend_here(self, speed_mps: float, final_descent_height_m: float) -> None:
+        """No plan: straight down from the measured position to the final descent, then as after a plan."""
+        kin = self._hub.kinematics.value
+        if kin is None:
+            return
+        here = frames.ned_to_enu(kin.position_ned_m)
+        ref = Reference.descent(here, self.ground_z_m + final_descent_height_m, speed_mps)
+        # no plan leans on the tracker's reserve any more: all the envelope's thrust may brake the descent
+        self._gains = dataclasses.replace(self._spec.gains, thrust_margin=1.0)
+        self._tracker = self._make_tracker(ref, self._envelope, self._tracker.hover_thrust, self.ground_z_m,
+                                           self._tracker.max_thrust_n)
+        self._plan_t0 = self._now()
+
     def retune(self, limits: tuple[float, ...], decision: YawDecision) -> None:
         """New limits and yaw level (the next :meth:`switch` builds the tracker for them)."""
         self.limits = limits
         self.decision = decision
 
     def weaken(self, limits: tuple[float, ...], decision: YawDecision, envelope: Envelope) -> None:
-        """A motor got weaker and no new plan exists (yet): clamp to the new envelope, resize the yaw torque."""
+        """A motor got weaker (or the vehicle flew weaker than planned) and no new plan exists yet: clamp to the
+        new envelope, resize the yaw torque."""
         self.retune(limits, decision)
         self._envelope = envelope
         self._tracker.set_envelope(envelope)
         self._sizer = None
         if decision.level is YawLevel.TORQUE:
             weak = int(np.argmin(limits)) + 1
-            self._sizer = YawTorqueSizer(self._spec.vehicle, weak, float(min(limits)))
+            self._sizer = YawTorqueSizer(self._vehicle, weak, float(min(limits)))
             self._tracker.set_thrust_norm_ceiling(self._sizer.max_collective)
 
     # -- the streamer's tick -------------------------------------------------------------------------------

@@ -62,6 +62,7 @@ class Landing:
     sampled_at_s: float
     ground_z_m: float  # ENU altitude of the landing surface; the plan ends final_descent_height_m above it
     thrust_ceiling_n: float  # what the tracker may ask for: the point estimate's envelope, if above the plan's
+    vehicle: Vehicle  # the (calibrated) vehicle it was planned for
 
 
 @dataclass(frozen=True)
@@ -152,31 +153,32 @@ class LandingPlanner:
     def warm_up(self) -> asyncio.Future[None]:
         return asyncio.get_running_loop().run_in_executor(self._pool, _warm_up_worker, self._vehicle)
 
-    def tuning(self, envelope: Envelope) -> PlannerTuning:
+    def tuning(self, vehicle: Vehicle, envelope: Envelope) -> PlannerTuning:
         """The tracker needs thrust beyond the plan's to correct drift (and, with yaw torque, to keep the healthy
         pair out of saturation): plans use ``planner.thrust_fraction`` of the envelope's thrust, or as much more
         (up to the planner's own 95 %) as it takes to keep 5 % above hover on a marginal vehicle."""
-        need = HOVER_RESERVE * self._vehicle.weight_n / max(envelope.max_thrust_n, 1e-9)
+        need = HOVER_RESERVE * vehicle.weight_n / max(envelope.max_thrust_n, 1e-9)
         return PlannerTuning(thrust_margin=min(MAX_PLAN_THRUST_FRACTION, max(self._cfg.planner.thrust_fraction, need)))
 
     async def plan(
-        self, limits: tuple[float, ...], estimate: tuple[float, ...], decision: YawDecision,
+        self, vehicle: Vehicle, limits: tuple[float, ...], estimate: tuple[float, ...], decision: YawDecision,
         start: Callable[[], StartState], sites: Sequence[Site], keep_out: Sequence[KeepOutZone] = (),
         below_allowed: bool = True,
     ) -> Landing:
-        """Plan with the conservative limits, else with the point estimates if those differ and can land."""
+        """Plan for ``vehicle`` (the calibrated one) with the conservative limits, else with the point estimates if
+        those differ and can land."""
         estimate = tuple(min(max(a, b), 1.0) for a, b in zip(estimate, limits, strict=True))
         zones = tuple(keep_out)
         try:
-            return await self._plan_with(limits, decision, estimate, start, sites, zones, below_allowed)
+            return await self._plan_with(vehicle, limits, decision, estimate, start, sites, zones, below_allowed)
         except FallbackError:
             if estimate == limits:
                 raise
             log.warning("no landing with the conservative limits %s; planning with the estimates %s", limits, estimate)
-            return await self._plan_with(estimate, decision, estimate, start, sites, zones, below_allowed)
+            return await self._plan_with(vehicle, estimate, decision, estimate, start, sites, zones, below_allowed)
 
     async def _plan_with(
-        self, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...],
+        self, vehicle: Vehicle, limits: tuple[float, ...], decision: YawDecision, estimate: tuple[float, ...],
         start: Callable[[], StartState], configured: Sequence[Site], keep_out: tuple[KeepOutZone, ...],
         below_allowed: bool = True,
     ) -> Landing:
@@ -184,8 +186,8 @@ class LandingPlanner:
         when none is."""
         cfg = self._cfg
         yaw_mode = decision.yaw_mode
-        envelope = compute_envelope(self._vehicle, limits, yaw_mode)
-        ceiling = max(envelope.max_thrust_n, compute_envelope(self._vehicle, estimate, yaw_mode).max_thrust_n)
+        envelope = compute_envelope(vehicle, limits, yaw_mode)
+        ceiling = max(envelope.max_thrust_n, compute_envelope(vehicle, estimate, yaw_mode).max_thrust_n)
         sites = list(configured)
         if envelope.thrust_margin < cfg.safety.min_transit_margin:
             # Too little thrust beyond hover to tilt, brake and keep attitude authority on a transit: land below.
@@ -195,7 +197,7 @@ class LandingPlanner:
         here = start()
         try:
             candidates = landing_candidates(sites, frames.enu_to_ned(here.position_m).tolist(), cfg.planner.cost,
-                                            envelope, self._vehicle, keep_out=keep_out)
+                                            envelope, vehicle, keep_out=keep_out)
         except InfeasibleError as e:
             raise FallbackError(f"no landing spot clear of the keep-out zones: {e}") from None
         if not below_allowed and sites and len(candidates) > 1:
@@ -208,16 +210,16 @@ class LandingPlanner:
             if best is not None and (site is candidates[-1] or self._clock() - t_start > cfg.planner.deadline_s):
                 break
             sampled_at = self._now()
-            plan = await self._plan_to(site, limits, yaw_mode, envelope, start(), keep_out)
+            plan = await self._plan_to(vehicle, site, limits, yaw_mode, envelope, start(), keep_out)
             if plan.feasible and (best is None or plan.cost < best.plan.cost):
-                best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2], ceiling)
+                best = Landing(plan, envelope, sampled_at, -site.position_ned_m[2], ceiling, vehicle)
         if best is None:
             raise FallbackError("planner: no feasible landing plan to any site")
         return best
 
     async def _plan_to(
-        self, site: Site, limits: tuple[float, ...], yaw_mode: YawMode, envelope: Envelope, here: StartState,
-        keep_out: tuple[KeepOutZone, ...],
+        self, vehicle: Vehicle, site: Site, limits: tuple[float, ...], yaw_mode: YawMode, envelope: Envelope,
+        here: StartState, keep_out: tuple[KeepOutZone, ...],
     ) -> Plan:
         cfg = self._cfg
         target = frames.ned_to_enu(site.position_ned_m)
@@ -237,8 +239,8 @@ class LandingPlanner:
         try:
             async with asyncio.timeout(cfg.planner.deadline_s + WORKER_GRACE_S):
                 plan = await loop.run_in_executor(self._pool, _plan_in_worker,
-                                                  planning_vehicle(self._vehicle, envelope), request,
-                                                  self.tuning(envelope))
+                                                  planning_vehicle(vehicle, envelope), request,
+                                                  self.tuning(vehicle, envelope))
         except TimeoutError:
             raise FallbackError(f"planner missed its deadline ({cfg.planner.deadline_s} s)") from None
         except concurrent.futures.BrokenExecutor as e:

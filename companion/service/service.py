@@ -32,6 +32,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from companion.calibration import Calibration
 from companion.control.touchdown import ContactConfig
 from companion.control.tracker import TrackerGains
 from companion.control.yaw import YawDecision, YawLevel, choose_level, param_changes
@@ -41,11 +42,13 @@ from companion.errors import InputError, LinkError
 from companion.planner import Plan, plan_to_dict
 from companion.planner.zones import zones_from_config
 from companion.profile import Vehicle
+from companion.service.calibrated import CalibratedVehicle
 from companion.service.config import ServiceConfig
 from companion.service.flight import CONTINUE as CONTINUE_VERDICT
 from companion.service.flight import ActiveFlight, FlightSpec, WatchInputs, verdict
 from companion.service.hub import TelemetryHub, Topic
 from companion.service.landing import (
+    GENTLE_DESCENT_MPS,
     FallbackError,
     Landing,
     LandingPlanner,
@@ -111,6 +114,7 @@ class ServiceResult:
     reason: str = ""
     transitions: list[Transition] = field(default_factory=list)
     report: DetectionReport | None = None
+    calibration: Calibration | None = None  # the vehicle as measured before the fault (None: none yet)
     detected_s: float | None = None
     plan: Plan | None = None
     plan_start_s: float | None = None  # when the flown plan's start state was sampled (its t = 0)
@@ -152,6 +156,7 @@ class _Watch:
     offboard_seen: bool = False
     after_divergence: bool = False  # the pending replan follows a tracking divergence
     diverged_replans: int = 0
+    planless: bool = False  # flying straight down without a plan: tracking errors replan nothing
 
 
 def mavsdk_connector(cfg: ServiceConfig, clock: Callable[[], float]) -> Connector:
@@ -187,6 +192,7 @@ class CompanionService:
         self._record = record or FlightRecord(None)
         self._detector = MotorDetector(vehicle, detector_config or DetectorConfig())
         self._adapter = TelemetryAdapter(vehicle)
+        self._calibrated = CalibratedVehicle(vehicle, cfg.calibration, self._record, self.now)
         t = cfg.tracking
         self._gains = tracker_gains or TrackerGains(
             final_descent_height_m=t.final_descent_height_m, final_descent_speed_mps=t.final_descent_speed_mps,
@@ -329,6 +335,7 @@ class CompanionService:
         sample = self._adapter.actuator_outputs(value, t_s)
         if sample is not None:
             self._detector.update_actuators(sample)
+            self._calibrated.calibrator.on_commands(t_s, sample.commands)
             self._record.write("actuator_outputs", t_s, active=value.active, actuator=list(value.actuator))
 
     def _on_esc_status(self, value: RawMessage, t_s: float) -> None:
@@ -336,6 +343,7 @@ class CompanionService:
         sample = None if fields is None else self._adapter.esc_status_fields(fields, t_s)
         if sample is not None:
             self._detector.update_esc(sample)
+            self._calibrated.calibrator.on_rpm(t_s, sample.index, sample.rpm)
             self._record.write("esc_status", t_s, fields=dict(fields or {}))
 
     def _on_esc_info(self, value: RawMessage, t_s: float) -> None:
@@ -353,7 +361,12 @@ class CompanionService:
         h.append((t_s, k.velocity_ned_mps[2]))
         while h and h[0][0] < t_s - SINK_WINDOW_S:
             h.popleft()
-        att = self.hub.attitude.value
+        att, status = self.hub.attitude.value, self.hub.status.value
+        if att is not None and status is not None:
+            self._calibrated.calibrator.on_kinematics(
+                t_s, -k.velocity_ned_mps[2], -k.position_ned_m[2], att.euler_ned_rad[0], att.euler_ned_rad[1],
+                status.armed and status.in_air,
+            )
         self._record.write(
             "telemetry", t_s, position_ned_m=list(k.position_ned_m), velocity_ned_mps=list(k.velocity_ned_mps),
             euler_ned_rad=list(att.euler_ned_rad) if att is not None else None,
@@ -451,8 +464,10 @@ class CompanionService:
         refresh: asyncio.Task[None] | None = None
         try:
             while not stop.is_set():
+                self._calibrated.refresh()
                 report = self._acting_report() if self._airborne() else None
                 if report is not None and worse(planning_limits(report), handled):
+                    self.result.calibration = self._calibrated.freeze(estimated_limits(report))
                     self.result.report = report
                     self.result.detected_s = self.now()
                     self._record.write("report", self.now(), report=report.to_dict())
@@ -474,9 +489,9 @@ class CompanionService:
 
     def _yaw_decision(self, limits: tuple[float, ...]) -> YawDecision:
         if not self.cfg.yaw_relaxation.enabled:
-            env = compute_envelope(self.vehicle, limits, "held")
+            env = compute_envelope(self._calibrated.flown, limits, "held")
             return YawDecision(YawLevel.NONE, env.max_thrust_n, "yaw relaxation disabled in the config")
-        return choose_level(self.vehicle, limits, self.cfg.yaw_relaxation.min_margin)
+        return choose_level(self._calibrated.flown, limits, self.cfg.yaw_relaxation.min_margin)
 
     async def _relax_yaw(self, decision: YawDecision) -> None:
         """Set PX4's yaw parameters for the decision's level; a lower level than before reverts the extras."""
@@ -494,7 +509,7 @@ class CompanionService:
 
     def _px4_can_hold(self, limits: tuple[float, ...]) -> bool:
         """Whether PX4's own LAND (yaw held) could hold this vehicle up: then handing over is a sane end."""
-        return compute_envelope(self.vehicle, limits, "held").thrust_margin >= PX4_HOLD_MARGIN
+        return compute_envelope(self._calibrated.flown, limits, "held").thrust_margin >= PX4_HOLD_MARGIN
 
     def _holding(self) -> bool:
         kin = self.hub.kinematics.value
@@ -536,7 +551,8 @@ class CompanionService:
         except InputError as e:  # geodetic zones but no home position yet: no plan may ignore them
             raise FallbackError(f"keep-out zones unusable: {e}") from None
         t_start = self._clock()
-        landing = await self.planner.plan(limits, estimate, decision, self._start_state, sites, zones, below_allowed)
+        landing = await self.planner.plan(self._calibrated.flown, limits, estimate, decision, self._start_state, sites,
+                                          zones, below_allowed)
         self.result.planning_time_s = self._clock() - t_start
         self.result.plan = landing.plan
         self.result.plan_start_s = landing.sampled_at_s
@@ -578,13 +594,15 @@ class CompanionService:
         kin = self.hub.kinematics.value
         if kin is None:
             raise FallbackError("no position estimate to hold")
-        envelope = compute_envelope(self.vehicle, limits, decision.yaw_mode)
+        vehicle = self._calibrated.flown
+        envelope = compute_envelope(vehicle, limits, decision.yaw_mode)
         ceiling = max(envelope.max_thrust_n,
-                      compute_envelope(self.vehicle, estimated_limits(report), decision.yaw_mode).max_thrust_n)
+                      compute_envelope(vehicle, estimated_limits(report), decision.yaw_mode).max_thrust_n)
+        hover = self._calibrated.hover_command or self._hover_thrust
         # until the first plan names a site, the ground is taken at home's level (the EKF origin)
         flight = ActiveFlight(
-            FlightSpec(self.vehicle, self._gains, self._contact_config()), self.hub, self._record, self.now,
-            envelope, decision, limits, self._hover_thrust, 0.0, ceiling,
+            FlightSpec(vehicle, self._gains, self._contact_config()), self.hub, self._record, self.now,
+            envelope, decision, limits, hover, 0.0, ceiling,
         )
         streamer = SetpointStreamer(self.link.send_setpoint, self.cfg.setpoints.rate_hz,
                                     self.cfg.setpoints.max_age_s, self._clock)
@@ -612,11 +630,16 @@ class CompanionService:
                 flight.retune(limits, decision)
                 self.result.yaw_level = decision.level.value
             self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
-            landing = await self._while_held(self._plan(limits, decision), held)
-            flight.switch(landing)
-            self.machine.go(State.TRACK, f"plan to {landing.plan.request.target_m} in "
-                                         f"{landing.plan.landing_time_s:.1f} s")
-            replan = await self._track(flight, stream, stop, held.offboard_seen)
+            landing = await self._plan_or_descend(limits, decision, held)
+            if landing is None:
+                flight.descend_here(GENTLE_DESCENT_MPS, self.cfg.tracking.final_descent_height_m)
+                self.machine.go(State.TRACK, "no feasible plan, PX4's LAND could not hold the vehicle: straight "
+                                             "down where it is")
+            else:
+                flight.switch(landing)
+                self.machine.go(State.TRACK, f"plan to {landing.plan.request.target_m} in "
+                                             f"{landing.plan.landing_time_s:.1f} s")
+            replan = await self._track(flight, stream, stop, held.offboard_seen, planless=landing is None)
             contact = flight.contact
             assert contact is not None
             self.result.touchdown_s = contact.t_s - self._t0  # the detector runs on sample stamps (hub clock)
@@ -709,12 +732,28 @@ class CompanionService:
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
 
+    async def _plan_or_descend(
+        self, limits: tuple[float, ...], decision: YawDecision, held: _HeldWatch
+    ) -> Landing | None:
+        """The first plan; None (descend where the vehicle is) when there is none and PX4 could not do better."""
+        try:
+            return await self._while_held(self._plan(limits, decision), held)
+        except FallbackError as fb:
+            if fb.stand_down or self._px4_can_hold(limits):
+                raise
+            log.error("%s, and PX4's LAND could not hold this vehicle: descending straight down where it is",
+                      fb.reason)
+            self._record.write("event", self.now(), what="no_plan", reason=fb.reason)
+            return None
+
     async def _track(
         self, flight: ActiveFlight, stream: asyncio.Task[None], stop: asyncio.Event, offboard_seen: bool = False,
+        planless: bool = False,
     ) -> asyncio.Task[Landing] | None:
         """Watch the flight until contact; raise FallbackError on anything wrong. Returns a pending replan (the
-        caller cancels it); one pending when this raises is cancelled here, never left behind."""
-        w = _Watch(offboard_seen=offboard_seen)
+        caller cancels it); one pending when this raises is cancelled here, never left behind. A ``planless``
+        descent (no plan was feasible) replans for new faults only: a tracking error would find no plan either."""
+        w = _Watch(offboard_seen=offboard_seen, planless=planless)
         try:
             await self._watch(flight, stream, stop, w)
         except BaseException:
@@ -777,6 +816,8 @@ class CompanionService:
                 w.replan = await self._recover_after_link_loss(flight, w.replan)
                 if status is None or status.flight_mode != "OFFBOARD":
                     v = CONTINUE_VERDICT  # PX4 has the vehicle until it shows OFFBOARD again: nothing to replan
+            if w.planless and v.action in ("replan", "replan_below") and new_fault is None:
+                v = CONTINUE_VERDICT
             if v.action == "replan_below" and w.replan is None and w.diverged_replans >= MAX_DIVERGED_REPLANS:
                 raise FallbackError(v.reason)  # landings below diverged in turn: it is PX4's turn now
             if v.action in ("replan", "replan_below") and w.replan is None and self._in_final_approach(flight):
@@ -786,8 +827,10 @@ class CompanionService:
                 v = CONTINUE_VERDICT
             if v.action in ("replan", "replan_below") and w.replan is None:
                 limits = new_fault or flight.limits
+                if new_fault is None and v.action == "replan_below":  # less authority than planned for?
+                    self._calibrated.reestimate()
                 decision = self._yaw_decision(limits)
-                flight.weaken(limits, decision, compute_envelope(self.vehicle, limits, decision.yaw_mode))
+                flight.weaken(limits, decision, compute_envelope(self._calibrated.flown, limits, decision.yaw_mode))
                 # a first divergence replans to the sites again from where the vehicle is, a second one to the spot
                 # below (SITL cap 0.5: the first replan still reached the site)
                 below = v.action == "replan_below" and w.diverged_replans >= 1
@@ -798,7 +841,9 @@ class CompanionService:
                                                             below_allowed=new_fault is not None or below))
                 w.after_divergence = v.action == "replan_below"
             if w.replan is not None and w.replan.done():
-                if self._take_replan(flight, w.replan) and w.after_divergence:
+                taken = self._take_replan(flight, w.replan)
+                w.planless = w.planless and not taken
+                if taken and w.after_divergence:
                     w.diverged_replans += 1  # flown after a divergence; diverging every time, PX4 gets it
                 w.replan = None
             await asyncio.sleep(TICK_S)

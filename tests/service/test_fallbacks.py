@@ -266,11 +266,29 @@ class BrokenAfterWarmUp(concurrent.futures.Executor):
         return fut
 
 
-def test_dead_planner_worker_lands(s500: Vehicle, caplog: pytest.LogCaptureFixture) -> None:
-    s = run_scripted(s500, pool=BrokenAfterWarmUp)
-    assert_fell_back_to_land(s, caplog)
-    assert s.result.reason.startswith("planner worker died")
-    assert State.PLAN in s.states()
+def test_dead_planner_worker_descends_where_px4_could_not_hold(s500: Vehicle) -> None:
+    # PX4's LAND could not hold this vehicle (outputs say motor 2 is down to ~0.5-0.6): with no plan to fly, the
+    # service brings it straight down itself instead of handing it over
+    track_at: list[float] = []
+
+    async def pilot_takes_it_later(link: ScriptedLink, svc: CompanionService, stop: asyncio.Event) -> None:
+        while svc.machine.state is not State.TRACK:
+            await asyncio.sleep(0.05)
+        track_at.append(asyncio.get_running_loop().time())
+        await asyncio.sleep(3.0)
+        link.set_mode("POSCTL")  # the service stands down ...
+        await asyncio.sleep(1.0)
+        link.on_ground()  # ... and the pilot lands it
+
+    s = run_scripted(s500, pool=BrokenAfterWarmUp, during=pilot_takes_it_later)
+    track = next(t for t in s.result.transitions if t.new is State.TRACK)
+    assert "no feasible plan" in track.reason and "straight down" in track.reason
+    assert "land" not in s.methods()
+    t0 = track_at[0]
+    streamed = [sp for t, sp in s.link.setpoints if t0 + 0.5 < t < t0 + 2.5]
+    assert len(streamed) >= 90  # 50 Hz on, under the service's control
+    assert all(0.0 < sp.thrust <= 1.0 for sp in streamed)
+    assert s.result.outcome == "stood_down"
     assert_params_confirmed(s)
 
 
