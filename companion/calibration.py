@@ -49,9 +49,9 @@ MIN_MOTOR_SCALE = 0.5
 
 @dataclass(frozen=True)
 class CalibrationConfig:
-    bin_s: float = 1.0  # samples are averaged over bins this long
-    window_bins: int = 8  # the estimate is over the latest bins ...
-    min_bins: int = 4  # ... and there is none before this many
+    bin_s: float = 0.5  # samples are averaged over bins this long
+    window_bins: int = 16  # the estimate is over the latest bins ...
+    min_bins: int = 6  # ... and there is none before this many
     max_tilt_rad: float = 0.26  # near-level flight only (15 deg): drag and the tilt's own error stay small
     max_accel_mps2: float = 2.0  # steady flight only: no manoeuvres, no touchdowns
     min_altitude_m: float = 3.0  # out of ground effect (it adds thrust near the ground)

@@ -45,6 +45,7 @@ class DemoSpec:
     timeout_s: float = 90.0
     record_path: Path | None = None
     esc_telemetry: bool = True  # False: like PX4 SIH, actuator outputs only
+    true_vehicle: Vehicle | None = None  # the vehicle the fake flies, if not the profile the service is given
 
 
 @dataclass
@@ -103,7 +104,8 @@ async def run_demo(vehicle: Vehicle, spec: DemoSpec, status: StatusFn | None = N
         params={"COM_OBL_RC_ACT": 4.0},  # a companion without RC: offboard loss -> Land
     )
     truth = Truth()
-    async with FakeAutopilot(vehicle, fake_cfg) as fa:
+    flown = spec.true_vehicle or vehicle
+    async with FakeAutopilot(flown, fake_cfg) as fa:
         svc_cfg = with_overrides(
             ServiceConfig(landing_sites=[LandingSite(name="home", north_m=0.0, east_m=0.0)]),
             {"connection.url": fa.url, "planner.cost": spec.cost, "planner.seed": spec.seed},
@@ -125,7 +127,7 @@ async def run_demo(vehicle: Vehicle, spec: DemoSpec, status: StatusFn | None = N
             sampler_stop.set()
             await sampler
         summary = _summary(vehicle, spec, fa, result, truth, offset, aborted)
-    return DemoOutcome(summary, truth, result, offset, vehicle.weight_n)
+    return DemoOutcome(summary, truth, result, offset, flown.weight_n)
 
 
 def _summary(
@@ -155,6 +157,7 @@ def _summary(
     engaged = sim(result.engaged_s)
     touchdown = round(first_touch.t_s, 3) if first_touch else None
     limits = list(result.plan.request.motor_limits) if result.plan else None
+    flown = spec.true_vehicle or vehicle
     return {
         "schema": SCHEMA,
         "outcome": outcome,
@@ -193,6 +196,9 @@ def _summary(
         "touchdown_horizontal_speed_mps": float(first_touch.data.get("horizontal_speed_mps", 0.0))
         if first_touch else None,
         "reengaged": result.reengaged,
+        # the vehicle as flown against what the service measured before the fault (None: no estimate yet)
+        "true_thrust_to_weight": round(flown.max_thrust_n / flown.weight_n, 4),
+        "calibration": None if result.calibration is None else result.calibration.to_dict(),
         "states": [
             {"t_s": round(t.t_s + offset, 3), "state": t.new.value, "reason": t.reason} for t in result.transitions
         ],

@@ -14,7 +14,9 @@ import typer
 
 from companion.cli.options import (
     DEFAULT_PROFILE,
+    MassScaleOption,
     ProfileOption,
+    ThrustScaleOption,
     check_number,
     check_output,
     check_plot,
@@ -23,11 +25,21 @@ from companion.cli.options import (
     flag,
     parse_law,
     parse_motor_limits,
+    true_vehicle,
 )
 from companion.errors import CompanionError, InputError
 from companion.profile import load_profile
 
 log = logging.getLogger(__name__)
+
+
+def _calibration_row(s: dict[str, Any]) -> str:
+    """The vehicle's true thrust-to-weight and what the service measured in flight before the fault."""
+    c = s["calibration"]
+    measured = "not measured before the fault" if c is None else (
+        f"measured {c['thrust_to_weight']:.2f} +- {c['thrust_to_weight_sigma']:.2f} (profile "
+        f"{c['profile_thrust_to_weight']:.2f}, from {c['source']})")
+    return f"{s['true_thrust_to_weight']:.2f} true, {measured}"
 
 
 def _table(s: dict[str, Any]) -> str:
@@ -41,6 +53,7 @@ def _table(s: dict[str, Any]) -> str:
     rows = [
         ("outcome", f(s["outcome"]) + (f" ({s['reason']})" if s["reason"] else "")),
         ("motor limits (truth)", f(s["motor_limits"]) + f" {s['law']}"),
+        ("thrust-to-weight", _calibration_row(s)),
         ("fault onset", f(s["fault_onset_s"], " s")),
         ("detected", f(s["detected_s"], " s") + f"  (latency {f(s['detection_latency_s'], ' s')})"),
         ("estimated limits", f(s["estimated_motor_limits"])),
@@ -65,6 +78,8 @@ def _live_status(line: str) -> None:
 
 def demo(
     profile: ProfileOption = DEFAULT_PROFILE,
+    mass_scale: MassScaleOption = 1.0,
+    thrust_scale: ThrustScaleOption = 1.0,
     motor_limit: Annotated[
         list[str] | None, typer.Option("--motor-limit", help="MOTOR:FRACTION, repeatable (default 2:0.6).")
     ] = None,
@@ -89,6 +104,7 @@ def demo(
 
     try:  # every input and output is checked before the fake takes off
         vehicle = load_profile(profile)
+        flown = true_vehicle(vehicle, mass_scale, thrust_scale)  # the service is given the profile, not this
         limits = parse_motor_limits(motor_limit or ["2:0.6"])
         if cost not in ("min-time", "min-distance"):
             raise InputError(f"--cost must be min-time or min-distance, got {cost!r}")
@@ -104,7 +120,7 @@ def demo(
             record_path = record if record is not None or plot is None else Path(tmp) / "flight.jsonl"
             spec = DemoSpec(
                 motor_limits=limits, law=parse_law(law), fault_at_s=fault_at, cost=cost, seed=seed,
-                record_path=record_path, esc_telemetry=not no_esc,
+                record_path=record_path, esc_telemetry=not no_esc, true_vehicle=flown,
             )
             # a live status line on a terminal (overwritten in place); nothing when the output is read by a program
             live = sys.stderr.isatty() and json_out != "-"

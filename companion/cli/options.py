@@ -17,7 +17,7 @@ import typer
 from companion.errors import InputError
 from companion.fileformats import check_writable
 from companion.model.motor import DegradationLaw
-from companion.profile import BUNDLED_PROFILES
+from companion.profile import BUNDLED_PROFILES, Vehicle, scaled_vehicle
 
 N_MOTORS = 4
 DEFAULT_PROFILE = "s500"
@@ -30,6 +30,37 @@ ProfileOption = Annotated[
         help=f"Vehicle profile: a bundled name ({', '.join(BUNDLED_PROFILES)}) or a TOML file.",
     ),
 ]
+
+
+# a vehicle differing from its profile by more than this factor is another vehicle, not a mismatch to test
+MAX_VEHICLE_SCALE = 2.0
+MassScaleOption = Annotated[
+    float,
+    typer.Option("--mass-scale", metavar="FACTOR",
+                 help="Fly a vehicle this much heavier than its profile (mass and inertia; 1.15 = 15 % heavier)."),
+]
+ThrustScaleOption = Annotated[
+    float,
+    typer.Option("--thrust-scale", metavar="FACTOR",
+                 help="Fly propellers giving this fraction of the profile's thrust (0.85 = 15 % weaker)."),
+]
+
+
+def check_scale(value: float, name: str) -> float:
+    """A vehicle-vs-profile factor in (1/MAX_VEHICLE_SCALE, MAX_VEHICLE_SCALE)."""
+    if not (math.isfinite(value) and 1.0 / MAX_VEHICLE_SCALE <= value <= MAX_VEHICLE_SCALE):
+        raise InputError(f"{name} {value}: must be a factor between {1.0 / MAX_VEHICLE_SCALE:g} and "
+                         f"{MAX_VEHICLE_SCALE:g}")
+    return value
+
+
+def true_vehicle(vehicle: Vehicle, mass_scale: float, thrust_scale: float) -> Vehicle:
+    """The vehicle to simulate: the profile, heavier or with weaker propellers as asked (options checked)."""
+    check_scale(mass_scale, "--mass-scale")
+    check_scale(thrust_scale, "--thrust-scale")
+    if mass_scale == 1.0 and thrust_scale == 1.0:
+        return vehicle
+    return scaled_vehicle(vehicle, mass_scale, thrust_scale)
 
 
 def flag(*names: str, help: str) -> Any:

@@ -12,7 +12,9 @@ import typer
 
 from companion.cli.options import (
     DEFAULT_PROFILE,
+    MassScaleOption,
     ProfileOption,
+    ThrustScaleOption,
     check_number,
     check_output,
     check_seed,
@@ -21,6 +23,7 @@ from companion.cli.options import (
     parse_law,
     parse_motor_limits,
     parse_vector3,
+    true_vehicle,
 )
 from companion.errors import CompanionError, InputError
 from companion.profile import Vehicle, load_profile
@@ -46,6 +49,8 @@ async def _serve(fa_config: FakeConfig, vehicle: Vehicle, duration: float | None
 
 def sim(
     profile: ProfileOption = DEFAULT_PROFILE,
+    mass_scale: MassScaleOption = 1.0,
+    thrust_scale: ThrustScaleOption = 1.0,
     port: Annotated[int, typer.Option(help="UDP port to listen on (0 = any free port)")] = 14600,
     host: Annotated[str, typer.Option(help="address to bind")] = "127.0.0.1",
     remote: Annotated[
@@ -74,7 +79,7 @@ def sim(
     if verbose:
         logging.getLogger().setLevel(logging.DEBUG)
     try:
-        vehicle = load_profile(profile)
+        vehicle = true_vehicle(load_profile(profile), mass_scale, thrust_scale)
         limits = parse_motor_limits(motor_limit)
         the_law = parse_law(law)
         spawn_enu = parse_vector3(spawn, "--spawn") if spawn is not None else None
