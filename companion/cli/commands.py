@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from companion.cli import profile
+from companion.cli.campaign import campaign
 from companion.cli.demo import demo
 from companion.cli.detect import detect
 from companion.cli.plan import plan
@@ -29,6 +30,7 @@ app.command("run")(run)
 app.command("sim")(sim)
 app.command("detect")(detect)
 app.command("report")(report)
+app.command("campaign")(campaign)
 
 
 # Commands an operator watches: they say when they connect and when a client attaches.

@@ -77,12 +77,16 @@ def _complete(fut: concurrent.futures.Future[Any], outcome: tuple[bool, Any]) ->
 class InlineExecutor(concurrent.futures.Executor):
     """Runs each call in the loop's thread and completes it after its CPU time has passed in simulated time.
 
-    ``latency_scale`` multiplies the measured time (e.g. to model a companion board slower than this machine).
+    ``latency_scale`` multiplies the measured time (e.g. to model a companion board slower than this machine);
+    ``fixed_latency_s`` instead delivers every result after that many simulated seconds, so a flight does not
+    depend on the machine's load (campaigns: the same inputs give the same row on any worker).
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, latency_scale: float = 1.0) -> None:
+    def __init__(self, loop: asyncio.AbstractEventLoop, latency_scale: float = 1.0,
+                 fixed_latency_s: float | None = None) -> None:
         self._loop = loop
         self._scale = latency_scale
+        self._fixed_s = fixed_latency_s
 
     def submit(self, fn: Callable[..., T], /, *args: Any, **kwargs: Any) -> concurrent.futures.Future[T]:
         fut: concurrent.futures.Future[T] = concurrent.futures.Future()
@@ -91,7 +95,8 @@ class InlineExecutor(concurrent.futures.Executor):
             outcome: tuple[bool, Any] = (True, fn(*args, **kwargs))
         except Exception as e:
             outcome = (False, e)
-        self._loop.call_later((time.process_time() - t0) * self._scale, _complete, fut, outcome)
+        delay = (time.process_time() - t0) * self._scale if self._fixed_s is None else self._fixed_s
+        self._loop.call_later(delay, _complete, fut, outcome)
         return fut
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
