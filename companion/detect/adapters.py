@@ -26,8 +26,6 @@ from collections import Counter
 from collections.abc import Mapping, Sequence
 from typing import Literal, Protocol
 
-import numpy as np
-
 from companion.detect.samples import ActuatorSample, EscInfoSample, EscSample, Sample
 from companion.errors import InputError
 from companion.model.motor import command_from_pwm
@@ -65,6 +63,8 @@ class MavlinkMessageLike(Protocol):
 
 def _number(value: object) -> float:
     """A finite float, or NaN for anything else (None, bool, strings, Inf)."""
+    if type(value) is float:  # the common case first: this runs for every field of every sample
+        return value if math.isfinite(value) else math.nan
     if isinstance(value, bool) or not isinstance(value, int | float):
         return math.nan
     f = float(value)
@@ -72,13 +72,25 @@ def _number(value: object) -> float:
 
 
 def _integer(value: object) -> int | None:
+    if type(value) is int:
+        return value if value >= 0 else None
     f = _number(value)
     return int(f) if not math.isnan(f) and f == int(f) and f >= 0 else None
 
 
 def _floats(value: object, n: int) -> tuple[float, ...]:
-    items = list(value) if isinstance(value, list | tuple) else []
-    return tuple(_number(items[k]) if k < len(items) else math.nan for k in range(n))
+    if not isinstance(value, list | tuple):
+        return (math.nan,) * n
+    m = len(value)
+    return tuple(_number(value[k]) if k < m else math.nan for k in range(n))
+
+
+def _counts(value: object, n: int) -> tuple[int, ...]:
+    """Non-negative integers (flags, counters); 0 for anything else or missing."""
+    if not isinstance(value, list | tuple):
+        return (0,) * n
+    m = len(value)
+    return tuple((_integer(value[k]) or 0) if k < m else 0 for k in range(n))
 
 
 class TelemetryAdapter:
@@ -160,7 +172,11 @@ class TelemetryAdapter:
 
     def actuator_outputs(self, status: ActuatorOutputStatusLike, t_s: float) -> ActuatorSample | None:
         """A MAVSDK ``ActuatorOutputStatus`` received at ``t_s``."""
-        return self.actuator_outputs_fields({"active": status.active, "actuator": list(status.actuator)}, t_s)
+        actuator = status.actuator
+        return self.actuator_outputs_fields(
+            {"active": status.active, "actuator": actuator if isinstance(actuator, list | tuple) else list(actuator)},
+            t_s,
+        )
 
     def actuator_outputs_fields(self, fields: Mapping[str, object], t_s: float) -> ActuatorSample | None:
         """ACTUATOR_OUTPUT_STATUS fields (``active``, ``actuator``, optional ``time_usec``)."""
@@ -171,16 +187,17 @@ class TelemetryAdapter:
         if active is not None:
             valid = [k < active if self.active_is_count else bool(active >> k & 1) for k in range(self.n_motors)]
             raw = tuple(v if ok else math.nan for v, ok in zip(raw, valid, strict=True))
-        values = np.array(raw)
-        known = ~np.isnan(values)
+        # a handful of scalars: plain floats (NaN compares False), numpy only for the PWM -> command map
         if self.output_units == "pwm_us":
             v = self.vehicle
-            running = known & (values >= 0.5 * (v.pwm_disarmed_us + v.pwm_min_us))
-            commands = np.where(known, command_from_pwm(np.nan_to_num(values), v), math.nan)
+            stopped_below = 0.5 * (v.pwm_disarmed_us + v.pwm_min_us)
+            mapped: list[float] = command_from_pwm([0.0 if math.isnan(x) else x for x in raw], v).tolist()
+            commands = tuple(math.nan if math.isnan(x) else c for x, c in zip(raw, mapped, strict=True))
+            running = tuple(x >= stopped_below for x in raw)
         else:
-            running = known & (values >= 0.0)
-            commands = np.where(known, np.clip(values, 0.0, 1.0), math.nan)
-        return ActuatorSample(t_s, tuple(float(c) for c in commands), tuple(bool(r) for r in running))
+            commands = tuple(math.nan if math.isnan(x) else min(max(x, 0.0), 1.0) for x in raw)
+            running = tuple(x >= 0.0 for x in raw)
+        return ActuatorSample(t_s, commands, running)
 
     # ---- ESC telemetry -----------------------------------------------------------------------------------
 
@@ -223,8 +240,8 @@ class TelemetryAdapter:
             esc = index + k
             beyond = count > 0 and esc >= count
             online.append(None if info is None or beyond or esc >= 8 else bool(info >> esc & 1))
-        flags = tuple(_integer(f) or 0 for f in _floats(fields.get("failure_flags"), ESC_BATCH))
-        errors = tuple(_integer(f) or 0 for f in _floats(fields.get("error_count"), ESC_BATCH))
+        flags = _counts(fields.get("failure_flags"), ESC_BATCH)
+        errors = _counts(fields.get("error_count"), ESC_BATCH)
         temps = tuple(
             math.nan if math.isnan(c) or c >= _INT16_MAX else c / 100.0
             for c in _floats(fields.get("temperature"), ESC_BATCH)

@@ -6,6 +6,13 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
   only in its log ("Sending message failed"), so those log lines count as failed sends.
 - One plugin object per system, kept for the link's lifetime; one subscription per stream, published to a
   latest-value :class:`~companion.service.hub.Topic` (stale samples are dropped, never queued).
+- Telemetry reaches the event loop in batches (:class:`_Batches`), not one loop wakeup per sample: MAVSDK's
+  callback thread turns each sample into its value and queues it; the first sample after a quiet spell wakes the
+  loop at once, later ones are delivered by a drain every ``DRAIN_PERIOD_S`` while samples keep coming. The
+  asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue + async generator cost more than the sample.
+- Rates follow the state: until the first setpoint, position/velocity and attitude come at
+  ``MONITOR_STATE_RATE_HZ`` (monitoring needs only ESC telemetry and actuator outputs at full rate); the first
+  setpoint raises them to the rate the service asked for.
 - Setpoints go out as raw SET_ATTITUDE_TARGET through MavlinkDirect, and OFFBOARD is entered with a raw
   DO_SET_MODE, instead of ``Offboard.set_attitude``/``start``: the plugin ignores body rates (the yaw-torque
   lever needs ``body_yaw_rate``) and re-sends its last setpoint at 20 Hz forever, even when this process is
@@ -18,11 +25,15 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import ctypes
 import json
 import logging
 import math
+import threading
 import time
-from collections.abc import AsyncIterator, Callable, Coroutine
+from collections import deque
+from collections.abc import Callable, Coroutine
 from typing import Any
 
 from mavsdk import MavsdkError
@@ -37,7 +48,7 @@ from mavsdk.plugins.mavlink_direct import MavlinkMessage
 from companion import frames
 from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import LinkError
-from companion.service.hub import TelemetryHub
+from companion.service.hub import TelemetryHub, Topic
 from companion.service.link import INT_PARAMS, AutopilotIdentity
 from companion.service.telemetry import (
     ActuatorOutputs,
@@ -62,6 +73,8 @@ ESC_STATUS_ID = 291
 # SET_ATTITUDE_TARGET type_mask: ignore body roll/pitch rates (bits 0, 1); bit 2 ignores the yaw rate.
 TYPE_MASK_ATTITUDE = 0b0000_0111
 TYPE_MASK_ATTITUDE_YAW_TORQUE = 0b0000_0011
+DRAIN_PERIOD_S = 0.01  # while samples keep coming, the loop takes them every 10 ms (50 Hz streams: <= 1 each)
+MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first setpoint (sink cue: 0.3 s window)
 
 
 _MAVSDK_LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
@@ -84,6 +97,126 @@ class _MavsdkLogs:
         return True  # suppress MAVSDK's own coloured stdout output
 
 
+Deliver = Callable[[Any], object]
+
+
+class _Batches:
+    """Samples from MAVSDK's callback thread, handed to the event loop in batches.
+
+    :meth:`push` (any thread) queues ``(deliver, value)``; only when no drain is pending does it wake the loop
+    (``call_soon_threadsafe``). A drain that delivered something schedules the next one ``period_s`` later
+    instead of waiting for a wakeup, so a steady stream costs one loop wakeup per period, whatever its rate; a
+    drain that finds nothing disarms, and the next sample wakes the loop at once. A second sample of one stream
+    in a batch is delivered on the next loop iteration, after the readers of the first have run (the hub keeps
+    only the latest value). The lock covers only the queue-and-arm decision, so there is one drain chain.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, period_s: float) -> None:
+        self._loop = loop
+        self._period_s = period_s
+        self._lock = threading.Lock()
+        self._pending: deque[tuple[Deliver, Any]] = deque()
+        self._seen: set[Deliver] = set()
+        self._armed = False
+        self._closed = False
+        self._timer: asyncio.TimerHandle | None = None
+        self.delivered = 0
+        self.drains = 0
+
+    def push(self, deliver: Deliver, value: Any) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._pending.append((deliver, value))
+            if self._armed:
+                return
+            self._armed = True
+        with contextlib.suppress(RuntimeError):  # a closed loop: the link is going away
+            self._loop.call_soon_threadsafe(self._drain)
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            self._pending.clear()
+        if self._timer is not None:
+            self._timer.cancel()
+
+    def _drain(self) -> None:
+        self._timer = None
+        if self._closed:
+            return
+        self.drains += 1
+        pending, seen = self._pending, self._seen
+        seen.clear()
+        delivered = 0
+        while pending:
+            deliver, value = pending[0]
+            if deliver in seen:
+                self._loop.call_soon(self._drain)  # the rest after this batch's readers
+                self.delivered += delivered
+                return
+            pending.popleft()
+            seen.add(deliver)
+            delivered += 1
+            try:
+                deliver(value)
+            except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not stop the stream
+                log.debug("dropped malformed telemetry sample: %s", e)
+        self.delivered += delivered
+        with self._lock:
+            if not delivered and not pending:
+                self._armed = False
+                return
+        self._timer = self._loop.call_later(self._period_s, self._drain)
+
+
+class _KeepThreadState:
+    """Keeps a Python thread state on each MAVSDK thread that calls into Python.
+
+    ctypes runs a callback on a foreign thread inside ``PyGILState_Ensure``/``Release``; with no thread state of
+    its own, the thread gets a new one (and a fresh interpreter stack chunk, mmap'd) for every call and loses it
+    at the end. One extra ``PyGILState_Ensure`` on the thread's first callback keeps it for the thread's life
+    (one thread state per MAVSDK callback thread, freed with the interpreter).
+    """
+
+    def __init__(self) -> None:
+        self._local = threading.local()
+
+    def __call__(self) -> None:
+        if not getattr(self._local, "kept", False):
+            ctypes.pythonapi.PyGILState_Ensure()
+            self._local.kept = True
+
+
+def _sync_plugin(plugin: object) -> Any:
+    """The callback-based plugin inside a ``mavsdk.asyncio`` wrapper (one C++ plugin per system, not two)."""
+    inner = getattr(plugin, "_plugin", None)
+    if inner is None:
+        raise LinkError(f"unsupported mavsdk version: {type(plugin).__name__} has no callback plugin")
+    return inner
+
+
+def _kinematics(pv: Any) -> Kinematics:
+    p, v = pv.position, pv.velocity
+    return Kinematics((p.north_m, p.east_m, p.down_m), (v.north_m_s, v.east_m_s, v.down_m_s))
+
+
+def _attitude(e: Any) -> AttitudeState:
+    return AttitudeState((math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg)))
+
+
+def _actuators(status: Any) -> ActuatorOutputs:
+    return ActuatorOutputs(int(status.active), tuple(map(float, status.actuator)))
+
+
+def _home(home: Any) -> HomePosition:
+    return HomePosition(float(home.latitude_deg), float(home.longitude_deg), float(home.absolute_altitude_m))
+
+
+def _name(enum_value: Any) -> str:
+    return str(getattr(enum_value, "name", enum_value))
+
+
 class MavsdkLink:
     """Connection, telemetry subscriptions, parameters, commands and setpoints for one autopilot."""
 
@@ -100,6 +233,10 @@ class MavsdkLink:
         self._boot = clock()
         self._logs = _MavsdkLogs()
         self._failures_seen = 0
+        self._keep_thread_state = _KeepThreadState()
+        self.batches: _Batches | None = None
+        self._rates: tuple[float, float] | None = None  # (rate_hz, esc_rate_hz) the service asked for
+        self._raise_rates: asyncio.Task[None] | None = None
         self.identity = AutopilotIdentity(0, 0)
 
     async def __aenter__(self) -> MavsdkLink:
@@ -131,80 +268,81 @@ class MavsdkLink:
         await self.close()
 
     async def close(self) -> None:
+        if self._raise_rates is not None and not self._raise_rates.done():
+            self._raise_rates.cancel()
         if self._mavsdk is not None:
             m, self._mavsdk = self._mavsdk, None
             await m.__aexit__(None, None, None)
 
     # ----------------------------------------------------------------------------------------- streams
     def stream_coroutines(self) -> list[Coroutine[Any, Any, None]]:
-        """One consumer per MAVSDK stream; the service runs them in its TaskGroup."""
-        return [
-            self._consume(self._telemetry.subscribe_position_velocity_ned(), self._on_kinematics),
-            self._consume(self._telemetry.subscribe_attitude_euler(), self._on_attitude),
-            self._consume(self._telemetry.subscribe_armed(), self._on_armed),
-            self._consume(self._telemetry.subscribe_in_air(), self._on_in_air),
-            self._consume(self._telemetry.subscribe_landed_state(), self._on_landed),
-            self._consume(self._telemetry.subscribe_flight_mode(), self._on_mode),
-            self._consume(self._telemetry.subscribe_actuator_output_status(), self._on_actuators),
-            self._consume(self._direct.subscribe_message("ESC_STATUS"), self._on_esc_status),
-            self._consume(self._direct.subscribe_message("ESC_INFO"), self._on_esc_info),
-            self._consume(self._telemetry.subscribe_home(), self._on_home),
+        """The telemetry subscriptions, alive while the coroutine runs (the service runs it in its TaskGroup)."""
+        return [self._deliver()]
+
+    async def _deliver(self) -> None:
+        batches = _Batches(asyncio.get_running_loop(), DRAIN_PERIOD_S)
+        self.batches = batches
+        hub = self.hub
+        tel, direct = _sync_plugin(self._telemetry), _sync_plugin(self._direct)
+        streams: list[tuple[Any, str, Callable[[Any], Any], Deliver]] = [
+            # (plugin, stream, value from the MAVSDK sample [MAVSDK thread], what takes it [loop])
+            (tel, "position_velocity_ned", _kinematics, hub.kinematics.publish),
+            (tel, "attitude_euler", _attitude, hub.attitude.publish),
+            (tel, "actuator_output_status", _actuators, hub.actuators.publish),
+            (tel, "home", _home, hub.home.publish),
+            (tel, "armed", bool, lambda v: self._publish_status(armed=v)),
+            (tel, "in_air", bool, lambda v: self._publish_status(in_air=v)),
+            (tel, "landed_state", _name, lambda v: self._publish_status(landed_state=v)),
+            (tel, "flight_mode", _name, lambda v: self._publish_status(flight_mode=v)),
         ]
-
-    async def _consume(self, stream: AsyncIterator[Any], handler: Callable[[Any], None]) -> None:
+        handles: list[tuple[Any, str, Any]] = []
         try:
-            async for item in stream:
-                try:
-                    handler(item)
-                except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
-                    log.debug("dropped malformed telemetry sample: %s", e)
+            for plugin, stream, convert, deliver in streams:
+                handle = getattr(plugin, f"subscribe_{stream}")(self._callback(convert, deliver))
+                handles.append((plugin, stream, handle))
+            for name, topic in (("ESC_STATUS", hub.esc_status), ("ESC_INFO", hub.esc_info)):
+                handles.append((direct, "message", direct.subscribe_message(name, self._raw_callback(topic))))
+            await asyncio.Event().wait()  # until cancelled
         except MavsdkError as e:  # a broken stream shows up as stale telemetry, which the service acts on
-            log.error("telemetry stream ended: %s", e)
+            log.error("telemetry subscription failed: %s", e)
+        finally:
+            batches.close()
+            for plugin, stream, handle in handles:
+                getattr(plugin, f"unsubscribe_{stream}")(handle)
 
-    def _on_kinematics(self, pv: Any) -> None:
-        p, v = pv.position, pv.velocity
-        values = (p.north_m, p.east_m, p.down_m, v.north_m_s, v.east_m_s, v.down_m_s)
-        self.hub.kinematics.publish(Kinematics(values[:3], values[3:]))
+    def _callback(self, convert: Callable[[Any], Any], deliver: Deliver) -> Callable[[Any, Any], None]:
+        """A MAVSDK-thread callback: the sample's value, queued for the loop."""
+        keep, batches = self._keep_thread_state, self.batches
+        assert batches is not None
 
-    def _on_attitude(self, e: Any) -> None:
-        euler = (math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg))
-        self.hub.attitude.publish(AttitudeState(euler))
+        def callback(sample: Any, _user_data: Any) -> None:
+            keep()
+            try:
+                value = convert(sample)
+            except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
+                log.debug("dropped malformed telemetry sample: %s", e)
+                return
+            batches.push(deliver, value)
+
+        return callback
+
+    def _raw_callback(self, topic: Topic[RawMessage]) -> Callable[[Any, Any], None]:
+        """ESC frames as MavlinkDirect JSON, from the autopilot only; parsed once, by the detector's adapters."""
+        keep, batches = self._keep_thread_state, self.batches
+        assert batches is not None
+        publish = topic.publish
+
+        def callback(msg: Any, _user_data: Any) -> None:
+            keep()
+            ident = self.identity
+            if msg.system_id == ident.system_id and msg.component_id == ident.component_id:
+                batches.push(publish, RawMessage(msg.fields_json))
+
+        return callback
 
     def _publish_status(self, **change: Any) -> None:
         self._status = FlightStatus(**{**self._status.__dict__, **change})
         self.hub.status.publish(self._status)
-
-    def _on_armed(self, armed: bool) -> None:
-        self._publish_status(armed=bool(armed))
-
-    def _on_in_air(self, in_air: bool) -> None:
-        self._publish_status(in_air=bool(in_air))
-
-    def _on_landed(self, state: Any) -> None:
-        self._publish_status(landed_state=str(getattr(state, "name", state)))
-
-    def _on_mode(self, mode: Any) -> None:
-        self._publish_status(flight_mode=str(getattr(mode, "name", mode)))
-
-    def _on_actuators(self, status: Any) -> None:
-        self.hub.actuators.publish(ActuatorOutputs(int(status.active), tuple(float(a) for a in status.actuator)))
-
-    def _on_home(self, home: Any) -> None:
-        self.hub.home.publish(
-            HomePosition(float(home.latitude_deg), float(home.longitude_deg), float(home.absolute_altitude_m))
-        )
-
-    def _from_autopilot(self, msg: Any) -> bool:
-        ident = self.identity
-        return int(msg.system_id) == ident.system_id and int(msg.component_id) == ident.component_id
-
-    def _on_esc_status(self, msg: Any) -> None:
-        if self._from_autopilot(msg):
-            self.hub.esc_status.publish(RawMessage(str(msg.fields_json)))
-
-    def _on_esc_info(self, msg: Any) -> None:
-        if self._from_autopilot(msg):
-            self.hub.esc_info.publish(RawMessage(str(msg.fields_json)))
 
     # ----------------------------------------------------------------------------------------- commands
     async def _guard(self, what: str, call: Coroutine[Any, Any, Any]) -> Any:
@@ -215,13 +353,28 @@ class MavsdkLink:
                 raise LinkError(f"{what} failed: {getattr(e, 'result', e)!s}") from None
 
     async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None:
-        """Ask for the streams the stages need (SET_MESSAGE_INTERVAL)."""
-        await self._guard("set_rate_position_velocity_ned", self._telemetry.set_rate_position_velocity_ned(rate_hz))
-        await self._guard("set_rate_attitude_euler", self._telemetry.set_rate_attitude_euler(rate_hz))
+        """Ask for the streams the stages need (SET_MESSAGE_INTERVAL).
+
+        ESC telemetry and actuator outputs (the detector's evidence) come at full rate from now on; position,
+        velocity and attitude at ``MONITOR_STATE_RATE_HZ`` until OFFBOARD is entered, then at ``rate_hz``.
+        """
+        self._rates = (rate_hz, esc_rate_hz)
+        await self._set_state_rates(rate_hz if self._raise_rates is not None else min(rate_hz, MONITOR_STATE_RATE_HZ))
         await self._guard("set_rate_actuator_output_status", self._telemetry.set_rate_actuator_output_status(rate_hz))
         interval_us = 1e6 / esc_rate_hz
         for msg_id in (ESC_STATUS_ID, ESC_INFO_ID):
             await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+
+    async def _set_state_rates(self, rate_hz: float) -> None:
+        await self._guard("set_rate_position_velocity_ned", self._telemetry.set_rate_position_velocity_ned(rate_hz))
+        await self._guard("set_rate_attitude_euler", self._telemetry.set_rate_attitude_euler(rate_hz))
+        log.debug("position/velocity and attitude at %.0f Hz", rate_hz)
+
+    async def _full_state_rates(self, rate_hz: float) -> None:
+        try:
+            await self._set_state_rates(rate_hz)
+        except LinkError as e:  # flying on the monitoring rates is degraded, not unsafe: PX4 holds the loop
+            log.warning("could not raise the telemetry rates for flight: %s", e)
 
     async def command_long(self, command: int, *params: float) -> int:
         """Send a COMMAND_LONG and return the MAV_RESULT of its final ACK."""
@@ -262,6 +415,8 @@ class MavsdkLink:
         result = await self.command_long(MAV_CMD_DO_SET_MODE, base_mode, PX4_OFFBOARD_MAIN_MODE)
         if result != 0:
             raise LinkError(f"offboard rejected (MAV_RESULT {result})")
+        if self._raise_rates is None and self._rates is not None:  # flying now: the tracker needs the full rate
+            self._raise_rates = asyncio.create_task(self._full_state_rates(self._rates[0]))
 
     async def send_setpoint(self, sp: AttitudeSetpoint) -> None:
         """One SET_ATTITUDE_TARGET; refuses anything non-finite or out of range."""

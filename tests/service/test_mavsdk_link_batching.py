@@ -1,0 +1,160 @@
+"""The MAVSDK link's telemetry batching and per-state rates, without MAVSDK on the other end."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+from types import SimpleNamespace
+from typing import Any
+
+from companion.service.hub import TelemetryHub, Topic
+from companion.service.mavsdk_link import MONITOR_STATE_RATE_HZ, MavsdkLink, _Batches
+from companion.service.telemetry import RawMessage
+
+PERIOD_S = 0.02
+
+
+async def test_first_sample_wakes_the_loop_at_once_later_ones_come_per_period() -> None:
+    loop = asyncio.get_running_loop()
+    got: list[tuple[float, int]] = []
+    batches = _Batches(loop, PERIOD_S)
+
+    def deliver(v: int) -> None:
+        got.append((loop.time(), v))
+
+    def producer() -> None:  # a MAVSDK-like thread: 100 samples at 1 kHz
+        for k in range(100):
+            batches.push(deliver, k)
+            time.sleep(0.001)
+
+    t0 = loop.time()
+    thread = threading.Thread(target=producer)
+    thread.start()
+    await asyncio.to_thread(thread.join)
+    await asyncio.sleep(3 * PERIOD_S)
+    batches.close()
+    assert [v for _, v in got] == list(range(100))  # every sample, in order
+    assert got[0][0] - t0 < PERIOD_S  # the first one without waiting for a period
+    assert batches.delivered == 100
+
+
+async def test_distinct_streams_share_one_drain() -> None:
+    loop = asyncio.get_running_loop()
+    batches = _Batches(loop, PERIOD_S)
+    got: list[str] = []
+    streams = [lambda v, name=name: got.append(f"{name}{v}") for name in "abcde"]
+
+    def producer() -> None:
+        for k in range(20):
+            for s in streams:
+                batches.push(s, k)
+            time.sleep(PERIOD_S / 4)
+
+    thread = threading.Thread(target=producer)
+    thread.start()
+    await asyncio.to_thread(thread.join)
+    await asyncio.sleep(3 * PERIOD_S)
+    batches.close()
+    assert len(got) == 100
+    assert got[:5] == ["a0", "b0", "c0", "d0", "e0"]
+    # 100 samples of 5 streams at 4 bursts per period: far fewer loop wakeups than samples
+    assert batches.drains < 60
+
+
+async def test_a_reader_sees_every_sample_of_a_stream_even_two_in_one_batch() -> None:
+    loop = asyncio.get_running_loop()
+    topic: Topic[RawMessage] = TelemetryHub.create(loop.time).esc_status
+    seen: list[str] = []
+
+    async def reader() -> None:
+        seq = 0
+        while True:
+            stamped = await topic.next_after(seq, 1.0)
+            if stamped is not None:
+                seq = stamped.seq
+                seen.append(stamped.value.fields_json)
+
+    task = asyncio.create_task(reader())
+    await asyncio.sleep(0)
+    batches = _Batches(loop, PERIOD_S)
+    for k in range(5):  # all queued before the loop runs: one batch holding five samples of one stream
+        batches.push(topic.publish, RawMessage(str(k)))
+    await asyncio.sleep(2 * PERIOD_S)
+    task.cancel()
+    batches.close()
+    assert seen == ["0", "1", "2", "3", "4"]
+
+
+async def test_malformed_sample_is_dropped_and_the_stream_goes_on() -> None:
+    loop = asyncio.get_running_loop()
+    batches = _Batches(loop, PERIOD_S)
+    got: list[float] = []
+
+    def deliver(v: Any) -> None:
+        got.append(float(v))  # "x" raises ValueError
+
+    for v in ("1", "x", "3"):
+        batches.push(deliver, v)
+        await asyncio.sleep(PERIOD_S * 1.5)
+    batches.close()
+    assert got == [1.0, 3.0]
+
+
+async def test_closed_batches_deliver_nothing_even_from_a_thread_after_the_loop_is_gone() -> None:
+    loop = asyncio.get_running_loop()
+    batches = _Batches(loop, PERIOD_S)
+    got: list[int] = []
+    batches.push(got.append, 1)
+    batches.close()
+    batches.push(got.append, 2)
+    await asyncio.sleep(2 * PERIOD_S)
+    assert got == []
+    other = asyncio.new_event_loop()
+    late = _Batches(other, PERIOD_S)
+    other.close()
+    late.push(got.append, 3)  # a MAVSDK thread racing the shutdown: no exception
+    assert got == []
+
+
+class _Telemetry:
+    def __init__(self, calls: list[tuple[str, float]]) -> None:
+        self._calls = calls
+
+    def __getattr__(self, name: str) -> Any:
+        async def set_rate(rate_hz: float) -> None:
+            self._calls.append((name.removeprefix("set_rate_"), rate_hz))
+
+        return set_rate
+
+
+class _Direct:
+    def __init__(self, calls: list[tuple[str, float]]) -> None:
+        self._calls = calls
+
+    async def send_command(self, msg: Any) -> Any:
+        fields = json.loads(msg.fields_json)
+        self._calls.append((f"command {fields['command']} {fields['param1']:g}", fields["param2"]))
+        return SimpleNamespace(fields_json=json.dumps({"result": 0}))
+
+
+async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
+    calls: list[tuple[str, float]] = []
+    link = MavsdkLink("udpout://127.0.0.1:1", TelemetryHub.create(time.monotonic))
+    link._telemetry = _Telemetry(calls)
+    link._direct = _Direct(calls)
+    await link.request_rates(50.0, 50.0)
+    assert dict(calls) == {
+        "position_velocity_ned": MONITOR_STATE_RATE_HZ, "attitude_euler": MONITOR_STATE_RATE_HZ,
+        "actuator_output_status": 50.0, "command 511 291": 20000.0, "command 511 290": 20000.0,
+    }
+    calls.clear()
+    await link.start_offboard()
+    assert link._raise_rates is not None
+    await link._raise_rates
+    assert calls[0] == ("command 176 1", 6.0)  # DO_SET_MODE OFFBOARD (disarmed here), then the full rates
+    assert dict(calls[1:]) == {"position_velocity_ned": 50.0, "attitude_euler": 50.0}
+    calls.clear()
+    await link.request_rates(50.0, 50.0)  # asked again while flying: full rate stays
+    assert dict(calls)["position_velocity_ned"] == 50.0
