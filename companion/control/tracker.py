@@ -110,6 +110,9 @@ class TrackerGains:
     final_horizontal_speed_mps: float = 0.3  # no descending below the plan's end while moving faster sideways
     altitude_error_m: float = 1.0  # how far PX4's altitude estimate may be off near the ground
     max_descent_accel_mps2: float = 6.0  # never ask for more downward acceleration than this
+    # the reference never stays above the vehicle: for a vehicle at full thrust that fell behind its descent
+    # (climbing back is beyond it; pressing for it holds full thrust on the ground after a touchdown)
+    follow_down: bool = False
 
 
 @dataclass(frozen=True)
@@ -200,8 +203,12 @@ class Tracker:
         p = frames.ned_to_enu(position_ned_m)
         v = frames.ned_to_enu(velocity_ned_mps)
         self._horizontal_speed = float(math.hypot(v[0], v[1]))
-        p_ref, v_ref, a_ref, descending = self._reference(t_s, dt)
         g = self._g
+        if g.follow_down and self._descent_z is not None:
+            self._descent_z = min(self._descent_z, float(p[2]))
+        p_ref, v_ref, a_ref, descending = self._reference(t_s, dt)
+        if g.follow_down:
+            p_ref[2] = min(p_ref[2], float(p[2]))
         e_p, e_v = p_ref - p, v_ref - v
         kp = np.array([g.kp_horizontal, g.kp_horizontal, g.kp_vertical])
         kd = np.array([g.kd_horizontal, g.kd_horizontal, g.kd_vertical])

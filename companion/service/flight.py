@@ -28,6 +28,15 @@ from companion.service.record import FlightRecord
 from companion.service.telemetry import FlightStatus
 
 IDLE_THRUST = 0.0  # after contact: PX4 keeps armed motors at idle
+# Without a plan (none was feasible) nothing is kept in reserve: the tracker may ask for the envelope's whole
+# thrust, and the yaw torque loads the healthy pair to the top and the weak pair to its estimated limit. The
+# descent is straight down where the vehicle is: the reference follows a vehicle that sinks faster than it
+# down (see TrackerGains.follow_down), sideways motion is damped but not steered back to where it began, and the
+# final descent never pauses for sideways motion (a vehicle at full thrust cannot stop drifting).
+ALL_OUT_THRUST_MARGIN = 1.0
+ALL_OUT_KP_HORIZONTAL = 0.0
+ALL_OUT_FINAL_HORIZONTAL_SPEED_MPS = math.inf
+ALL_OUT_TORQUE = {"margin": 0.0, "top": 1.0}
 
 
 @dataclass(frozen=True)
@@ -51,6 +60,7 @@ class ActiveFlight:
         self._spec = spec
         self._vehicle = spec.vehicle  # the calibrated vehicle of the latest plan (a replan may re-estimate it)
         self._gains = spec.gains
+        self._all_out = False  # flying without a plan: no reserves (see ALL_OUT_*)
         self._hub = hub
         self._record = record
         self._now = now
@@ -78,17 +88,23 @@ class ActiveFlight:
         self._sizer = None
         if self.decision.level is YawLevel.TORQUE:
             weak = int(np.argmin(self.limits)) + 1
-            self._sizer = YawTorqueSizer(self._vehicle, weak, float(min(self.limits)))
+            self._sizer = self._torque_sizer(weak, float(min(self.limits)))
         return Tracker(
             self._vehicle, envelope, ref, hover, self._gains, ground_z_m=ground_z_m,
             max_thrust_n=ceiling_n, max_thrust_norm=1.0 if self._sizer is None else self._sizer.max_collective,
         )
+
+    def _torque_sizer(self, weak: int, limit_e: float) -> YawTorqueSizer:
+        if self._all_out:
+            return YawTorqueSizer(self._vehicle, weak, limit_e, **ALL_OUT_TORQUE)
+        return YawTorqueSizer(self._vehicle, weak, limit_e)
 
     def switch(self, landing: Landing) -> None:
         """Follow a new plan; its t = 0 is when its start state was sampled."""
         tr = landing.plan.trajectory
         self._vehicle = landing.vehicle
         self._gains = self._spec.gains
+        self._all_out = False
         ref = Reference.from_states(tr.t_s, tr.position_m, tr.velocity_mps, tr.euler_rad, tr.thrust_n,
                                     self._vehicle)
         self._envelope = landing.envelope
@@ -107,15 +123,19 @@ class ActiveFlight:
                                            self.ground_z_m, self._tracker.max_thrust_n)
         self._plan_t0 = self._now()
 
-    def descend_here(self, speed_mps: float, final_descent_height_m: float) -> None:
-        """No plan: straight down from the measured position to the final descent, then as after a plan."""
+    def descend_here(self, speed_mps: float, final_descent_height_m: float, limits: tuple[float, ...]) -> None:
+        """No plan: straight down from the measured position to the final descent, then as after a plan, with
+        no reserves kept (``limits``: the motors' point estimates, what the weak motor can really give)."""
         kin = self._hub.kinematics.value
         if kin is None:
             return
         here = frames.ned_to_enu(kin.position_ned_m)
         ref = Reference.descent(here, self.ground_z_m + final_descent_height_m, speed_mps)
-        # no plan leans on the tracker's reserve any more: all the envelope's thrust may brake the descent
-        self._gains = dataclasses.replace(self._spec.gains, thrust_margin=1.0)
+        self._all_out = True
+        self.limits = limits
+        self._gains = dataclasses.replace(self._spec.gains, thrust_margin=ALL_OUT_THRUST_MARGIN,
+                                          kp_horizontal=ALL_OUT_KP_HORIZONTAL, follow_down=True,
+                                          final_horizontal_speed_mps=ALL_OUT_FINAL_HORIZONTAL_SPEED_MPS)
         self._tracker = self._make_tracker(ref, self._envelope, self._tracker.hover_thrust, self.ground_z_m,
                                            self._tracker.max_thrust_n)
         self._plan_t0 = self._now()
@@ -134,7 +154,7 @@ class ActiveFlight:
         self._sizer = None
         if decision.level is YawLevel.TORQUE:
             weak = int(np.argmin(limits)) + 1
-            self._sizer = YawTorqueSizer(self._vehicle, weak, float(min(limits)))
+            self._sizer = self._torque_sizer(weak, float(min(limits)))
             self._tracker.set_thrust_norm_ceiling(self._sizer.max_collective)
 
     # -- the streamer's tick -------------------------------------------------------------------------------

@@ -632,7 +632,8 @@ class CompanionService:
             self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
             landing = await self._plan_or_descend(limits, decision, held)
             if landing is None:
-                flight.descend_here(GENTLE_DESCENT_MPS, self.cfg.tracking.final_descent_height_m)
+                flight.descend_here(GENTLE_DESCENT_MPS, self.cfg.tracking.final_descent_height_m,
+                                    estimated_limits(report))
                 self.machine.go(State.TRACK, "no feasible plan, PX4's LAND could not hold the vehicle: straight "
                                              "down where it is")
             else:

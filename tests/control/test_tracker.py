@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion import frames
-from companion.control.tracker import Reference, Tracker
+from companion.control.tracker import Reference, Tracker, TrackerGains
 from companion.envelope import compute_envelope
 from companion.model import S, hover_state, rk4_step
 from companion.profile import Vehicle
@@ -88,3 +88,32 @@ def test_marginal_vehicle_arrests_a_sink_despite_a_low_hover_estimate(s500: Vehi
     states = _fly(s500, tracker, x, 4.0)
     assert max(s[S.VZ] for s in states) > 0.0  # 1.06 x weight: arrested in ~3.5 s (at 0.55 m/s^2)
     assert min(s[S.Z] for s in states) > 11.0
+
+
+def test_descent_reference_goes_straight_down_at_its_speed() -> None:
+    ref = Reference.descent(np.array([5.0, -3.0, 20.0]), 3.0, 1.0)
+    assert ref.duration_s == pytest.approx(17.0)
+    p, v, a = ref.sample(8.5)
+    assert p == pytest.approx([5.0, -3.0, 11.5])
+    assert v == pytest.approx([0.0, 0.0, -1.0]) and a == pytest.approx([0.0, 0.0, 0.0])
+    assert ref.end_m == pytest.approx([5.0, -3.0, 3.0])
+    # from below its end: nothing to descend, the tracker's final descent takes over at once
+    low = Reference.descent(np.array([0.0, 0.0, 2.0]), 3.0, 1.0)
+    assert low.end_m[2] == pytest.approx(2.0)
+    assert low.sample(0.05)[1] == pytest.approx([0.0, 0.0, 0.0])
+
+
+def test_follow_down_never_asks_a_sinking_vehicle_to_climb_back(s500: Vehicle) -> None:
+    # a vehicle 4 m below a hold reference: without follow_down the tracker asks for a climb (more thrust than
+    # hover); with it the reference comes down to the vehicle, which is only braked to the reference's speed
+    env = compute_envelope(s500, (1, 1, 1, 1))
+    here = frames.enu_to_ned([0.0, 0.0, 6.0])
+    sinking = frames.enu_to_ned([0.0, 0.0, -0.5])
+    plain = Tracker(s500, env, _hold_reference((0.0, 0.0, 10.0)), hover_thrust=TRUE_HOVER)
+    following = Tracker(s500, env, _hold_reference((0.0, 0.0, 10.0)), hover_thrust=TRUE_HOVER,
+                        gains=TrackerGains(follow_down=True))
+    sp_plain, _ = plain.update(0.0, here, sinking, 0.0)
+    sp_follow, status = following.update(0.0, here, sinking, 0.0)
+    assert sp_plain.thrust > 1.4 * TRUE_HOVER
+    assert TRUE_HOVER < sp_follow.thrust < 1.15 * TRUE_HOVER  # only the 0.5 m/s sink is braked
+    assert status.reference_m[2] == pytest.approx(6.0)

@@ -93,14 +93,15 @@ def fly_virtual(
     fake_params: dict[str, float] | None = None, record_path: Path | None = None,
     planner_pool: Callable[[asyncio.AbstractEventLoop], concurrent.futures.Executor] | None = None,
     wrap: Callable[[Connector], Connector] | None = None, start: tuple[float, float, float] = START,
-    **fake_kw: Any,
+    flown: Vehicle | None = None, **fake_kw: Any,
 ) -> SimFlight:
     """Fly one scenario in simulated time (``timeout_s`` simulated seconds at most, then stop is set); ``wrap``
-    puts a link of the test's between the service and the in-process one."""
+    puts a link of the test's between the service and the in-process one; ``flown`` is the vehicle the fake
+    flies when it is not the profile the service is given."""
 
     async def scenario() -> SimFlight:
         loop = asyncio.get_running_loop()
-        fake = FakeAutopilot(vehicle, FakeConfig(
+        fake = FakeAutopilot(flown or vehicle, FakeConfig(
             spawn_enu_m=start, faults=faults, seed=3, params={"COM_OBL_RC_ACT": 4.0, **(fake_params or {})}, **fake_kw
         ))
         await fake.start(udp=False)
