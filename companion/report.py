@@ -21,8 +21,10 @@ from companion.fileformats import iter_jsonl, record_time
 # Every line type the service writes; the report uses some of them, the rest only mark the file as a record.
 RECORD_TYPES = (
     "state", "telemetry", "setpoint", "report", "plan", "param", "event", "actuator_outputs", "esc_status",
-    "esc_info",
+    "esc_info", "calibration",
 )
+# What the report shows of the in-flight calibration (the vehicle's strength measured before the fault)
+CALIBRATION_FIELDS = ("thrust_to_weight", "thrust_to_weight_sigma", "profile_thrust_to_weight", "hover_command")
 # Values in a record beyond this magnitude are corrupt (metres, seconds, radians or fractions, none is near).
 MAX_RECORD_VALUE = 1e7
 # A touchdown faster than this is a crash (the fake autopilot's own threshold, PX4 landing gear's order).
@@ -94,6 +96,11 @@ def _valid_param(rec: dict[str, Any]) -> bool:
     return isinstance(rec.get("name"), str)
 
 
+def _valid_calibration(rec: dict[str, Any]) -> bool:
+    cal = rec.get("calibration")
+    return isinstance(cal, dict) and all(_number(cal.get(k)) is not None for k in CALIBRATION_FIELDS)
+
+
 _BUCKETS = {
     "state": ("states", _valid_state),
     "telemetry": ("telemetry", _valid_telemetry),
@@ -101,6 +108,7 @@ _BUCKETS = {
     "report": ("reports", _valid_report),
     "plan": ("plans", _valid_plan),
     "param": ("params", _valid_param),
+    "calibration": ("calibrations", _valid_calibration),
 }
 
 
@@ -119,6 +127,7 @@ class FlightLog:
     reports: list[dict[str, Any]] = field(default_factory=list)
     plans: list[dict[str, Any]] = field(default_factory=list)
     params: list[dict[str, Any]] = field(default_factory=list)
+    calibrations: list[dict[str, Any]] = field(default_factory=list)
     records: int = 0  # usable lines of a known record type
     skipped: int = 0  # lines that are not JSON objects, or whose time or fields are unusable
 
@@ -176,6 +185,16 @@ class FlightLog:
         final = frames.ned_to_enu(self.telemetry[-1]["position_ned_m"])
         return math.hypot(final[0] - target[0], final[1] - target[1])
 
+    def calibration(self) -> dict[str, Any] | None:
+        """The vehicle as measured in flight before the fault (the latest estimate then; None: none)."""
+        fault = self.reports[0]["t_s"] if self.reports else math.inf
+        before = [c for c in self.calibrations if c["t_s"] <= fault]
+        if not before:
+            return None
+        cal = before[-1]["calibration"]
+        return {"t_s": _round(before[-1]["t_s"]), "source": cal.get("source"),
+                **{k: _round(float(cal[k]), 4) for k in CALIBRATION_FIELDS}}
+
     def summary(self) -> dict[str, Any]:
         outcome, reason = self.outcome()
         intervals = np.diff([s["t_s"] for s in self.setpoints]) if len(self.setpoints) > 1 else np.zeros(0)
@@ -197,6 +216,7 @@ class FlightLog:
             "motor_limits_estimate": [_round(e) for e in final["motor_limits_estimate"]] if final else None,
             "motor_limits_planned": [_round(e) for e in planned] if planned else None,
             "plans": len(self.plans),
+            "calibration": self.calibration(),
             "param_changes": len(self.params),
             "skipped_lines": self.skipped,
         }
@@ -225,7 +245,7 @@ def read_flight_log(path: Path) -> FlightLog:
             f"{path}: not a flight record of companion run/demo (no usable state, telemetry, setpoint ... line; "
             f"{log.skipped} lines unusable)"
         )
-    for name in ("states", "telemetry", "setpoints", "reports", "plans", "params"):
+    for name in ("states", "telemetry", "setpoints", "reports", "plans", "params", "calibrations"):
         getattr(log, name).sort(key=lambda r: r["t_s"])
     return log
 

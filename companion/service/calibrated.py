@@ -83,7 +83,9 @@ class CalibratedVehicle:
         """A fault: keep the healthy estimate for the landing, learn again with the fault's motor limits."""
         self.refresh()
         self._frozen = True
-        if self.calibration is None and self._settings.enabled:
+        if self.calibration is not None:
+            self._record.write("calibration", self._now(), calibration=self.calibration.to_dict(), frozen=True)
+        elif self._settings.enabled:
             log.warning("no calibration before the fault: planning with the profile %s as it is", self.profile.name)
         self.calibrator.reset()
         self.calibrator.set_motor_limits(limits)

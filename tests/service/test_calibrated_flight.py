@@ -16,6 +16,7 @@ from test_e2e_simtime import CONTACT_LATENCY_S, START, SimFlight, fly_virtual, s
 
 from companion.model import S
 from companion.profile import Vehicle, scaled_vehicle
+from companion.report import read_flight_log
 from companion.service.machine import State
 from companion.sim import FakeAutopilot, FakeConfig
 from companion.sim.config import ScheduledFault
@@ -40,6 +41,9 @@ def assert_calibrated(f: SimFlight, true: Vehicle) -> None:
     assert c.thrust_to_weight == pytest.approx(thrust_to_weight(true), rel=CALIBRATION_TOLERANCE)
     lines = [r for r in f.records if r["type"] == "calibration"]
     assert lines and lines[0]["calibration"]["source"] == "rpm"
+    assert f.record_path is not None  # companion report shows the estimate the landing was planned with
+    shown = read_flight_log(f.record_path).summary()["calibration"]
+    assert shown["thrust_to_weight"] == pytest.approx(c.thrust_to_weight, abs=1e-3)
 
 
 def assert_soft(f: SimFlight, vehicle: Vehicle) -> None:
