@@ -1,0 +1,75 @@
+"""Campaign throughput: CPU per flight in simulated time, and flights per core-minute on 1 and 2 local workers
+and on a local Ray instance.
+
+    python benchmarks/campaign.py [--no-ray]
+
+1. The reference flights: S500 from (100, 100, 20) m, motor 2 capped at 0.6 at 2 s, landing site at home, flown
+   by the service (in-process link, simulated time) and by PX4 alone; CPU seconds and x real time (best of 3).
+2. A small grid (motor 2, caps 0.4-0.8, 10 and 20 m, both telemetry modes) run as a campaign on each engine:
+   wall time, flights per core-minute (flights / (wall minutes x workers)) and the same from the flights' own
+   CPU time. The machine is shared: compare rows of one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import logging
+import tempfile
+import time
+from pathlib import Path
+
+from companion.campaign.flight import PILOTS, Case, fly
+from companion.campaign.grid import FlightSettings, Grid, GridAxes, GridFile
+from companion.campaign.report import SECONDS_PER_MINUTE
+from companion.campaign.runner import RAY_LOCAL, run_campaign
+from companion.profile import load_profile
+
+REFERENCE = Case("s500", 2, "cap", 0.6, 20.0, "esc", 1, onset_s=2.0)
+REPEATS = 3
+GRID = GridAxes(motors=[2], laws=["cap"], fractions=[0.4, 0.6, 0.8], altitudes_m=[10.0, 20.0],
+                telemetry=["esc", "outputs"], seeds=[1])
+
+
+def reference_flights() -> None:
+    vehicle = load_profile(REFERENCE.profile)
+    fly(REFERENCE, "px4", vehicle)  # imports, dialect, caches: not part of a flight
+    print("| flight | sim s | CPU s (best of 3) | x real time | outcome |")
+    print("|---|---|---|---|---|")
+    for pilot in PILOTS:
+        rows = [fly(REFERENCE, pilot, vehicle) for _ in range(REPEATS)]
+        best = min(rows, key=lambda r: r["cpu_s"])
+        print(f"| {pilot} | {best['flight_s']:.1f} | {best['cpu_s']:.2f} | {best['flight_s'] / best['cpu_s']:.1f} | "
+              f"{best['outcome']} |")
+
+
+def engines(with_ray: bool) -> None:
+    grid = Grid(GridFile(profile="s500", grid=GRID, flight=FlightSettings()), "s500", "benchmark")
+    runs: list[tuple[str, int, str | None]] = [("pool, 1 worker", 1, None), ("pool, 2 workers", 2, None)]
+    if with_ray:
+        runs.append(("Ray (local, 2 CPUs)", 2, RAY_LOCAL))
+    print(f"\n{2 * len(grid.cases())} flights per engine")
+    print("| engine | wall s | flights per core-minute (wall) | flights per core-minute (flight CPU) |")
+    print("|---|---|---|---|")
+    for name, workers, ray in runs:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            run = run_campaign(grid, Path(tmp), workers=None if ray else workers, ray_address=ray)
+            wall = time.perf_counter() - t0
+        flights = len(run.rows)
+        cpu = sum(r["cpu_s"] for r in run.rows)
+        print(f"| {name} | {wall:.0f} | {SECONDS_PER_MINUTE * flights / (wall * workers):.1f} | "
+              f"{SECONDS_PER_MINUTE * flights / cpu:.1f} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--no-ray", action="store_true", help="skip the Ray row")
+    args = parser.parse_args()
+    logging.getLogger("companion").setLevel(logging.CRITICAL)
+    reference_flights()
+    engines(not args.no_ray and importlib.util.find_spec("ray") is not None)
+
+
+if __name__ == "__main__":
+    main()
