@@ -11,6 +11,7 @@ import concurrent.futures
 import logging
 import multiprocessing
 import os
+import signal
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -37,9 +38,15 @@ def _quiet_fly_case(case: Case) -> Rows:
     return fly_case(case)
 
 
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl-C to the campaign: it stops handing out cases and lets the flights in progress end."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _pool_results(cases: list[Case], workers: int) -> Iterator[Rows]:
     ctx = multiprocessing.get_context("spawn")  # no inherited event loop, threads or MAVSDK state
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                                initializer=_ignore_sigint) as pool:
         futures = [pool.submit(_quiet_fly_case, c) for c in cases]
         try:
             for fut in concurrent.futures.as_completed(futures):
