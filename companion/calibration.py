@@ -45,6 +45,9 @@ MIN_ROTOR_SAMPLES_PER_BIN = 5
 MIN_PLAN_SCALE = 0.5
 # ... nor a rotor weaker than this fraction of the others
 MIN_MOTOR_SCALE = 0.5
+# a rotor within this of the others is as strong as they are (the estimate's own scatter is ~1 %; the CG's
+# offset looks the same as uneven rotors)
+MOTOR_SCALE_TOLERANCE = 0.03
 
 
 @dataclass(frozen=True)
@@ -94,11 +97,12 @@ class Calibration:
 
     def planning_limits(self, limits: tuple[float, ...]) -> tuple[float, ...]:
         """Per-motor speed limits with each rotor's own weakness folded in: a rotor giving a fraction ``k`` of
-        the mean thrust is as strong as one capped at ``sqrt(k)`` of its speed (stronger rotors stay at 1)."""
+        the mean thrust is as strong as one capped at ``sqrt(k)`` of its speed (rotors within
+        ``MOTOR_SCALE_TOLERANCE`` of the mean, and stronger ones, keep their limit)."""
         if self.motor_scales is None:
             return limits
-        return tuple(e * math.sqrt(min(1.0, max(MIN_MOTOR_SCALE, k))) for e, k in zip(limits, self.motor_scales,
-                                                                                    strict=True))
+        return tuple(e * math.sqrt(max(MIN_MOTOR_SCALE, k)) if k < 1.0 - MOTOR_SCALE_TOLERANCE else e
+                     for e, k in zip(limits, self.motor_scales, strict=True))
 
     def to_dict(self) -> dict[str, object]:
         return {

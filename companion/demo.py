@@ -46,6 +46,7 @@ class DemoSpec:
     record_path: Path | None = None
     esc_telemetry: bool = True  # False: like PX4 SIH, actuator outputs only
     true_vehicle: Vehicle | None = None  # the vehicle the fake flies, if not the profile the service is given
+    prop_thrust_scales: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)  # and its propellers, each over the profile's
 
 
 @dataclass
@@ -101,6 +102,7 @@ async def run_demo(vehicle: Vehicle, spec: DemoSpec, status: StatusFn | None = N
     faults = faults_from_limits(spec.fault_at_s, spec.motor_limits, spec.law)
     fake_cfg = FakeConfig(
         spawn_enu_m=spec.start_enu_m, faults=faults, seed=spec.seed, esc_telemetry=spec.esc_telemetry,
+        prop_thrust_scales=spec.prop_thrust_scales,
         params={"COM_OBL_RC_ACT": 4.0},  # a companion without RC: offboard loss -> Land
     )
     truth = Truth()
@@ -197,7 +199,8 @@ def _summary(
         if first_touch else None,
         "reengaged": result.reengaged,
         # the vehicle as flown against what the service measured before the fault (None: no estimate yet)
-        "true_thrust_to_weight": round(flown.max_thrust_n / flown.weight_n, 4),
+        "true_thrust_to_weight": round(flown.max_thrust_n * float(np.mean(spec.prop_thrust_scales)) / flown.weight_n,
+                                       4),
         "calibration": None if result.calibration is None else result.calibration.to_dict(),
         "states": [
             {"t_s": round(t.t_s + offset, 3), "state": t.new.value, "reason": t.reason} for t in result.transitions

@@ -63,8 +63,8 @@ def test_thrust_to_weight_within_five_percent(s500: Vehicle, mass_scale: float, 
 def test_no_estimate_before_enough_steady_flight(s500: Vehicle) -> None:
     cal = Calibrator(s500)
     rng = np.random.default_rng(2)
-    t = fly(cal, s500, 3.0, rng)
-    assert cal.estimate(t) is None  # 2 closed bins < min_bins
+    t = fly(cal, s500, 2.0, rng)
+    assert cal.estimate(t) is None  # 3 closed bins < min_bins
     # tilted, low (ground effect) or accelerating hard: none of it counts
     t = fly(cal, s500, 3.0, rng, tilt_rad=0.4, t0_s=t + 0.02)
     t = fly(cal, s500, 3.0, rng, altitude_m=1.0, t0_s=t + 0.02)

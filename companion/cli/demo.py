@@ -16,6 +16,7 @@ from companion.cli.options import (
     DEFAULT_PROFILE,
     MassScaleOption,
     ProfileOption,
+    PropScaleOption,
     ThrustScaleOption,
     check_number,
     check_output,
@@ -25,6 +26,7 @@ from companion.cli.options import (
     flag,
     parse_law,
     parse_motor_limits,
+    parse_prop_scales,
     true_vehicle,
 )
 from companion.errors import CompanionError, InputError
@@ -80,6 +82,7 @@ def demo(
     profile: ProfileOption = DEFAULT_PROFILE,
     mass_scale: MassScaleOption = 1.0,
     thrust_scale: ThrustScaleOption = 1.0,
+    motor_thrust_scale: PropScaleOption = None,
     motor_limit: Annotated[
         list[str] | None, typer.Option("--motor-limit", help="MOTOR:FRACTION, repeatable (default 2:0.6).")
     ] = None,
@@ -106,6 +109,7 @@ def demo(
         vehicle = load_profile(profile)
         flown = true_vehicle(vehicle, mass_scale, thrust_scale)  # the service is given the profile, not this
         limits = parse_motor_limits(motor_limit or ["2:0.6"])
+        props = parse_prop_scales(motor_thrust_scale)
         if cost not in ("min-time", "min-distance"):
             raise InputError(f"--cost must be min-time or min-distance, got {cost!r}")
         check_number(fault_at, "--fault-at", "s")
@@ -121,6 +125,7 @@ def demo(
             spec = DemoSpec(
                 motor_limits=limits, law=parse_law(law), fault_at_s=fault_at, cost=cost, seed=seed,
                 record_path=record_path, esc_telemetry=not no_esc, true_vehicle=flown,
+                prop_thrust_scales=props,
             )
             # a live status line on a terminal (overwritten in place); nothing when the output is read by a program
             live = sys.stderr.isatty() and json_out != "-"

@@ -18,6 +18,7 @@ from companion.errors import InputError
 from companion.fileformats import check_writable
 from companion.model.motor import DegradationLaw
 from companion.profile import BUNDLED_PROFILES, Vehicle, scaled_vehicle
+from companion.sim.config import MAX_PROP_SCALE, MIN_PROP_SCALE
 
 N_MOTORS = 4
 DEFAULT_PROFILE = "s500"
@@ -38,6 +39,11 @@ MassScaleOption = Annotated[
     float,
     typer.Option("--mass-scale", metavar="FACTOR",
                  help="Fly a vehicle this much heavier than its profile (mass and inertia; 1.15 = 15 % heavier)."),
+]
+PropScaleOption = Annotated[
+    list[str] | None,
+    typer.Option("--motor-thrust-scale", metavar="MOTOR:FACTOR",
+                 help="One propeller's thrust over the profile's, repeatable (2:0.9 = motor 2's prop 10 % weaker)."),
 ]
 ThrustScaleOption = Annotated[
     float,
@@ -80,36 +86,49 @@ def parse_motor_limits(specs: Sequence[str] | None, n_motors: int = N_MOTORS) ->
     ``all:E`` first, then single motors, so ``--motor-limit all:0.9 --motor-limit 2:0.6`` works as read; a motor
     given twice, ``all`` given twice or after a single motor (which it would silently override) is an error.
     """
-    limits = [1.0] * n_motors
+    return _per_motor(specs, "--motor-limit", "FRACTION", (0.0, 1.0), n_motors)
+
+
+def parse_prop_scales(specs: Sequence[str] | None, n_motors: int = N_MOTORS) -> tuple[float, ...]:
+    """``["2:0.9"]`` -> each propeller's thrust over the profile's (``--motor-thrust-scale``), as
+    :func:`parse_motor_limits` reads its specs."""
+    return _per_motor(specs, "--motor-thrust-scale", "FACTOR", (MIN_PROP_SCALE, MAX_PROP_SCALE), n_motors)
+
+
+def _per_motor(
+    specs: Sequence[str] | None, option: str, what: str, bounds: tuple[float, float], n_motors: int
+) -> tuple[float, ...]:
+    lo, hi = bounds
+    values = [1.0] * n_motors
     given: set[int] = set()
     seen_all = False
     for spec in specs or ():
         motor, sep, value = spec.partition(":")
         if not sep:
-            raise InputError(f"--motor-limit {spec!r}: expected MOTOR:FRACTION, e.g. 2:0.6 or all:0.8")
+            raise InputError(f"{option} {spec!r}: expected MOTOR:{what}, e.g. 2:0.6 or all:0.8")
         try:
             e = float(value)
         except ValueError:
-            raise InputError(f"--motor-limit {spec!r}: {value!r} is not a number") from None
-        if not math.isfinite(e) or not 0.0 <= e <= 1.0:
-            raise InputError(f"--motor-limit {spec!r}: the fraction must be in [0, 1], got {value}")
+            raise InputError(f"{option} {spec!r}: {value!r} is not a number") from None
+        if not math.isfinite(e) or not lo <= e <= hi:
+            raise InputError(f"{option} {spec!r}: the {what.lower()} must be in [{lo:g}, {hi:g}], got {value}")
         if motor.strip().lower() == "all":
             if seen_all or given:
-                raise InputError(f"--motor-limit {spec!r}: 'all' must come first and only once")
+                raise InputError(f"{option} {spec!r}: 'all' must come first and only once")
             seen_all = True
-            limits = [e] * n_motors
+            values = [e] * n_motors
             continue
         try:
             idx = int(motor)
         except ValueError:
-            raise InputError(f"--motor-limit {spec!r}: motor must be 1..{n_motors} or 'all'") from None
+            raise InputError(f"{option} {spec!r}: motor must be 1..{n_motors} or 'all'") from None
         if not 1 <= idx <= n_motors:
-            raise InputError(f"--motor-limit {spec!r}: motor must be 1..{n_motors} (PX4 numbering), got {idx}")
+            raise InputError(f"{option} {spec!r}: motor must be 1..{n_motors} (PX4 numbering), got {idx}")
         if idx in given:
-            raise InputError(f"--motor-limit {spec!r}: motor {idx} is given more than once")
+            raise InputError(f"{option} {spec!r}: motor {idx} is given more than once")
         given.add(idx)
-        limits[idx - 1] = e
-    return tuple(limits)
+        values[idx - 1] = e
+    return tuple(values)
 
 
 def parse_law(text: str) -> DegradationLaw:

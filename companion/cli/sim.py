@@ -14,6 +14,7 @@ from companion.cli.options import (
     DEFAULT_PROFILE,
     MassScaleOption,
     ProfileOption,
+    PropScaleOption,
     ThrustScaleOption,
     check_number,
     check_output,
@@ -22,6 +23,7 @@ from companion.cli.options import (
     flag,
     parse_law,
     parse_motor_limits,
+    parse_prop_scales,
     parse_vector3,
     true_vehicle,
 )
@@ -51,6 +53,7 @@ def sim(
     profile: ProfileOption = DEFAULT_PROFILE,
     mass_scale: MassScaleOption = 1.0,
     thrust_scale: ThrustScaleOption = 1.0,
+    motor_thrust_scale: PropScaleOption = None,
     port: Annotated[int, typer.Option(help="UDP port to listen on (0 = any free port)")] = 14600,
     host: Annotated[str, typer.Option(help="address to bind")] = "127.0.0.1",
     remote: Annotated[
@@ -81,6 +84,7 @@ def sim(
     try:
         vehicle = true_vehicle(load_profile(profile), mass_scale, thrust_scale)
         limits = parse_motor_limits(motor_limit)
+        props = parse_prop_scales(motor_thrust_scale)
         the_law = parse_law(law)
         spawn_enu = parse_vector3(spawn, "--spawn") if spawn is not None else None
         if fault_at is not None:
@@ -106,6 +110,7 @@ def sim(
             spawn_enu_m=spawn_enu,
             motor_limits=motor_limits,
             motor_laws=(the_law,) * len(limits),
+            prop_thrust_scales=props,
             faults=faults,
             esc_telemetry=not no_esc,
             record_path=record,

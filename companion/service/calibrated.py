@@ -52,6 +52,11 @@ class CalibratedVehicle:
         c = self.calibration
         return None if c is None or not math.isfinite(c.hover_command) else c.hover_command
 
+    def limits(self, limits: tuple[float, ...]) -> tuple[float, ...]:
+        """Per-motor speed limits to fly with: the detector's, with each propeller's measured weakness folded in."""
+        c = self.calibration
+        return limits if c is None or not self._settings.enabled else c.planning_limits(limits)
+
     def refresh(self) -> None:
         """While monitoring: a new estimate once a second (cheap), recorded, warned about once."""
         now = self._now()

@@ -561,12 +561,12 @@ class CompanionService:
 
     async def _act(self, report: DetectionReport, stop: asyncio.Event) -> bool:
         """The sequence after a detection; True when it ended the run (landed or fell back)."""
-        limits = planning_limits(report)
+        limits = self._calibrated.limits(planning_limits(report))
         decision = self._yaw_decision(limits)
         self.machine.go(State.DEGRADED, f"motors {list(report.degraded_motors)} limits {[round(e, 2) for e in limits]}")
         if self.cfg.dry_run:
             report = await self._settled_report(report)
-            limits = planning_limits(report)
+            limits = self._calibrated.limits(planning_limits(report))
             decision = self._yaw_decision(limits)
             self.result.yaw_level = decision.level.value
             self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
@@ -622,7 +622,7 @@ class CompanionService:
             await self._while_held(relax, held)
             # the settled estimate decides, weaker or stronger than the first one: a benign fault must not be
             # flown spinning because the first, wide interval's conservative end said so
-            settled = planning_limits(report)
+            settled = self._calibrated.limits(planning_limits(report))
             if settled != limits:
                 limits = settled
                 decision = self._yaw_decision(limits)
@@ -691,7 +691,7 @@ class CompanionService:
         report = self._acting_report()
         if report is None:
             return None
-        new = planning_limits(report)
+        new = self._calibrated.limits(planning_limits(report))
         # only the motors that got worse must be sharp: one already handled may widen again in the descent
         weaker = frozenset(i for i, (n, o) in enumerate(zip(new, limits, strict=True), start=1) if n < o - WORSE_BY)
         if weaker and sharp(report, self.cfg.detection.max_interval, weaker):

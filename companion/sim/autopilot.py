@@ -76,7 +76,7 @@ class FakeAutopilot:
             x0 = hover_state(cfg.spawn_enu_m, math.pi / 2 - heading)
         else:
             x0 = hover_state((0.0, 0.0, 0.0), math.pi / 2 - heading)
-        self.airframe = Airframe(vehicle, x0, self._rng, cfg.gust)
+        self.airframe = Airframe(vehicle, x0, self._rng, cfg.gust, cfg.prop_thrust_scales)
         for i in range(self.airframe.n_motors):
             self.airframe.set_motor(i, self.params.get(f"SIM_MOT{i + 1}_EFF"), self._law(i))
         self.esc_online = [True] * self.airframe.n_motors

@@ -14,6 +14,7 @@ from companion.sim.estimator import EstimatorConfig
 from companion.sim.vehicle import GustConfig
 
 N_MOTORS = 4
+MIN_PROP_SCALE, MAX_PROP_SCALE = 0.5, 1.5  # a propeller outside this is another propeller, not a worn one
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,8 @@ class FakeConfig:
     home_alt_m: float = 488.0
     motor_limits: tuple[float, ...] = (1.0,) * N_MOTORS
     motor_laws: tuple[DegradationLaw, ...] = ("cap", "cap", "cap", "cap")
+    # worn or mismatched propellers: each rotor's thrust (and drag) over the profile's, at the same rotor speed
+    prop_thrust_scales: tuple[float, ...] = (1.0,) * N_MOTORS
     faults: tuple[ScheduledFault, ...] = ()
     esc_telemetry: bool = True  # False: like PX4 SIH, actuator outputs only
     # PX4 v1.16 sends no extra HEARTBEAT on a mode or arming change: it shows on the next 1 Hz beat (SITL:
@@ -131,6 +134,11 @@ class FakeConfig:
         for e in self.motor_limits:
             if not (math.isfinite(e) and 0.0 <= e <= 1.0):
                 raise InputError(f"motor limits must be fractions in [0, 1], got {self.motor_limits}")
+        if len(self.prop_thrust_scales) != N_MOTORS or not all(
+            math.isfinite(k) and MIN_PROP_SCALE <= k <= MAX_PROP_SCALE for k in self.prop_thrust_scales
+        ):
+            raise InputError(f"prop thrust scales need {N_MOTORS} factors in [{MIN_PROP_SCALE}, {MAX_PROP_SCALE}], "
+                             f"got {self.prop_thrust_scales}")
         for law in self.motor_laws:
             if law not in ("cap", "scale"):
                 raise InputError(f"motor laws must be 'cap' or 'scale', got {self.motor_laws}")

@@ -23,8 +23,11 @@ RPM_TO_RADPS = 2.0 * np.pi / 60.0
 class RigidBody:
     """Constants of one vehicle's model, and its derivative and RK4 step on plain floats."""
 
-    def __init__(self, vehicle: Vehicle) -> None:
+    def __init__(self, vehicle: Vehicle, prop_thrust_scales: Sequence[float] | None = None) -> None:
+        """``prop_thrust_scales``: each rotor's thrust and drag coefficient over the profile's (worn or
+        mismatched propellers; None: as profiled)."""
         v = vehicle
+        scales = [1.0] * len(v.yaw_sign) if prop_thrust_scales is None else [float(k) for k in prop_thrust_scales]
         self.mass_kg = v.mass_kg
         self.gravity_mps2 = v.gravity_mps2
         drag = v.drag_lin_ns_per_m / v.mass_kg  # as the batched model: (k / m) * velocity
@@ -40,10 +43,10 @@ class RigidBody:
         xy = v.motor_xy_flu_m
         # the mixer's rows (companion.model.mixer.mixer_matrix), summed over motors in order as _lincomb does
         self._mixer = [
-            [b * 1.0 for _ in range(len(v.yaw_sign))],
-            [float(b * xy[i, 1]) for i in range(len(v.yaw_sign))],
-            [float(-b * xy[i, 0]) for i in range(len(v.yaw_sign))],
-            [float(d * s) for s in v.yaw_sign],
+            [b * scales[i] for i in range(len(v.yaw_sign))],
+            [float(b * scales[i] * xy[i, 1]) for i in range(len(v.yaw_sign))],
+            [float(-b * scales[i] * xy[i, 0]) for i in range(len(v.yaw_sign))],
+            [float(d * scales[i] * s) for i, s in enumerate(v.yaw_sign)],
         ]
         self._yaw_sign = [float(s) for s in v.yaw_sign]
         self._k_thr = v.thrust_model_factor

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,6 +76,7 @@ class Airframe:
         x0: npt.ArrayLike,
         rng: np.random.Generator,
         gust: GustConfig | None = None,
+        prop_thrust_scales: Sequence[float] | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.x = np.array(x0, dtype=np.float64)
@@ -91,7 +92,7 @@ class Airframe:
         self.effectiveness = np.ones(n)
         self._limits = [1.0] * n
         self._laws: list[DegradationLaw] = ["cap"] * n
-        self._body = RigidBody(vehicle)
+        self._body = RigidBody(vehicle, prop_thrust_scales)
         self.contact = bool(self.x[S.Z] <= 0.0)
         if self.contact:
             self.x[S.Z] = 0.0

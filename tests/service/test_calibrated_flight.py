@@ -116,3 +116,19 @@ def test_a_vehicle_as_profiled_is_not_warned_about(s500: Vehicle, tmp_path: Path
     assert lines
     assert lines[-1]["thrust_to_weight"] == pytest.approx(thrust_to_weight(s500), rel=0.02)
     assert [r for r in f.records if r["type"] == "event" and r["what"] == "calibration_warning"] == []
+
+
+def test_a_worn_propeller_is_found_and_flown_as_weaker(s500: Vehicle, tmp_path: Path) -> None:
+    # motor 2's propeller gives 85 % of the profile's thrust, and motor 2 is the one that then fails: the moment
+    # balance of the hover finds the prop, the landing plans with motor 2 weaker than its speed alone says
+    props = (1.0, 0.85, 1.0, 1.0)
+    f = fly_virtual(s500, cap(0.6), record_path=tmp_path / "flight.jsonl", prop_thrust_scales=props)
+    c = f.result.calibration
+    assert c is not None and c.motor_scales is not None
+    assert c.thrust_to_weight == pytest.approx(thrust_to_weight(s500) * sum(props) / 4, rel=CALIBRATION_TOLERANCE)
+    expected = [k / (sum(props) / 4) for k in props]
+    assert c.motor_scales == pytest.approx(expected, abs=0.03)
+    assert f.result.plan is not None
+    planned = f.result.plan.request.motor_limits
+    assert planned[1] < 0.6 * math.sqrt(expected[1]) + 0.02  # the cap, times the prop's share
+    assert_soft(f, s500)
