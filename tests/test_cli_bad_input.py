@@ -92,6 +92,16 @@ def test_demo_numbers_and_choices() -> None:
     _bad("run", "--cost", "fastest", names="planner.cost")
 
 
+def test_vehicle_mismatch_options(tmp_path: Path) -> None:
+    for cmd in ("demo", "sim"):
+        _bad(cmd, "--mass-scale", "0", names="--mass-scale 0.0: must be a factor between 0.5 and 2")
+        _bad(cmd, "--thrust-scale", "nan", names="--thrust-scale nan")
+        _bad(cmd, "--motor-thrust-scale", "5:0.9", names="--motor-thrust-scale '5:0.9': motor must be 1..4")
+        _bad(cmd, "--motor-thrust-scale", "2:3", names="--motor-thrust-scale '2:3': the factor must be in [0.5, 1.5]")
+    # each factor is plausible, together they cannot fly: the scaled profile says why
+    _bad("demo", "--mass-scale", "2", "--thrust-scale", "0.5", names="cannot fly even healthy")
+
+
 def test_output_paths_are_checked_before_any_work(tmp_path: Path) -> None:
     _bad("demo", "--plot", str(tmp_path / "x.xyz"), names="--plot")
     _bad("demo", "--json", str(tmp_path / "no" / "such" / "dir.json"), "--plot", str(tmp_path), names="--plot")
