@@ -73,9 +73,12 @@ class Topic(Generic[T]):
     def age_s(self) -> float:
         return math.inf if self._latest is None else self._clock() - self._latest.t_s
 
-    def publish(self, value: T) -> bool:
-        """Publish ``value`` unless the gate refuses it; returns whether it was accepted."""
-        now = self._clock()
+    def publish(self, value: T, t_s: float | None = None) -> bool:
+        """Publish ``value`` unless the gate refuses it; returns whether it was accepted. ``t_s``: when it arrived
+        (a link that hands samples over in batches stamps them on arrival), else now; never before the latest."""
+        now = self._clock() if t_s is None else t_s
+        if self._latest is not None:
+            now = max(now, self._latest.t_s)
         if self._gate is not None:
             reason = self._gate(value, self._latest, now)
             if reason is not None:

@@ -98,6 +98,7 @@ class _MavsdkLogs:
 
 
 Deliver = Callable[[Any], object]
+Stamp = Callable[[Any, float], object]  # takes a sample's value and its arrival time (the link's clock)
 
 
 class _Batches:
@@ -284,16 +285,16 @@ class MavsdkLink:
         self.batches = batches
         hub = self.hub
         tel, direct = _sync_plugin(self._telemetry), _sync_plugin(self._direct)
-        streams: list[tuple[Any, str, Callable[[Any], Any], Deliver]] = [
-            # (plugin, stream, value from the MAVSDK sample [MAVSDK thread], what takes it [loop])
+        streams: list[tuple[Any, str, Callable[[Any], Any], Stamp]] = [
+            # (plugin, stream, value from the MAVSDK sample [MAVSDK thread], what takes it and its arrival [loop])
             (tel, "position_velocity_ned", _kinematics, hub.kinematics.publish),
             (tel, "attitude_euler", _attitude, hub.attitude.publish),
             (tel, "actuator_output_status", _actuators, hub.actuators.publish),
             (tel, "home", _home, hub.home.publish),
-            (tel, "armed", bool, lambda v: self._publish_status(armed=v)),
-            (tel, "in_air", bool, lambda v: self._publish_status(in_air=v)),
-            (tel, "landed_state", _name, lambda v: self._publish_status(landed_state=v)),
-            (tel, "flight_mode", _name, lambda v: self._publish_status(flight_mode=v)),
+            (tel, "armed", bool, lambda v, t: self._publish_status(t, armed=v)),
+            (tel, "in_air", bool, lambda v, t: self._publish_status(t, in_air=v)),
+            (tel, "landed_state", _name, lambda v, t: self._publish_status(t, landed_state=v)),
+            (tel, "flight_mode", _name, lambda v, t: self._publish_status(t, flight_mode=v)),
         ]
         handles: list[tuple[Any, str, Any]] = []
         try:
@@ -310,10 +311,14 @@ class MavsdkLink:
             for plugin, stream, handle in handles:
                 getattr(plugin, f"unsubscribe_{stream}")(handle)
 
-    def _callback(self, convert: Callable[[Any], Any], deliver: Deliver) -> Callable[[Any, Any], None]:
-        """A MAVSDK-thread callback: the sample's value, queued for the loop."""
-        keep, batches = self._keep_thread_state, self.batches
+    def _callback(self, convert: Callable[[Any], Any], take: Stamp) -> Callable[[Any, Any], None]:
+        """A MAVSDK-thread callback: the sample's value and its arrival time, queued for the loop (the detector's
+        lag model needs when a sample arrived, not when its batch was drained)."""
+        keep, batches, clock = self._keep_thread_state, self.batches, self._clock
         assert batches is not None
+
+        def deliver(stamped: tuple[Any, float]) -> object:
+            return take(*stamped)
 
         def callback(sample: Any, _user_data: Any) -> None:
             keep()
@@ -322,27 +327,30 @@ class MavsdkLink:
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
                 return
-            batches.push(deliver, value)
+            batches.push(deliver, (value, clock()))
 
         return callback
 
     def _raw_callback(self, topic: Topic[RawMessage]) -> Callable[[Any, Any], None]:
         """ESC frames as MavlinkDirect JSON, from the autopilot only; parsed once, by the detector's adapters."""
-        keep, batches = self._keep_thread_state, self.batches
+        keep, batches, clock = self._keep_thread_state, self.batches, self._clock
         assert batches is not None
         publish = topic.publish
+
+        def deliver(stamped: tuple[RawMessage, float]) -> object:
+            return publish(*stamped)
 
         def callback(msg: Any, _user_data: Any) -> None:
             keep()
             ident = self.identity
             if msg.system_id == ident.system_id and msg.component_id == ident.component_id:
-                batches.push(publish, RawMessage(msg.fields_json))
+                batches.push(deliver, (RawMessage(msg.fields_json), clock()))
 
         return callback
 
-    def _publish_status(self, **change: Any) -> None:
+    def _publish_status(self, t_s: float, **change: Any) -> None:
         self._status = FlightStatus(**{**self._status.__dict__, **change})
-        self.hub.status.publish(self._status)
+        self.hub.status.publish(self._status, t_s)
 
     # ----------------------------------------------------------------------------------------- commands
     async def _guard(self, what: str, call: Coroutine[Any, Any, Any]) -> Any:

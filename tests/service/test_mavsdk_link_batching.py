@@ -158,3 +158,23 @@ async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
     calls.clear()
     await link.request_rates(50.0, 50.0)  # asked again while flying: full rate stays
     assert dict(calls)["position_velocity_ned"] == 50.0
+
+
+async def test_samples_carry_their_arrival_time_not_their_drain_time() -> None:
+    # the detector's motor-lag model needs when an ESC frame arrived: a drain up to a period later must not move it
+    loop = asyncio.get_running_loop()
+    hub = TelemetryHub.create(loop.time)
+    link = MavsdkLink("udpin://127.0.0.1:14599", hub, clock=loop.time)
+    link.batches = _Batches(loop, PERIOD_S)
+    callback = link._raw_callback(hub.esc_status)
+    msg = SimpleNamespace(system_id=0, component_id=0, fields_json=json.dumps({"rpm": [1, 2, 3, 4]}))
+    arrivals = []
+    for _ in range(3):  # three frames 5 ms apart: one batch
+        arrivals.append(loop.time())
+        callback(msg, None)
+        await asyncio.sleep(0.005)
+    await asyncio.sleep(3 * PERIOD_S)
+    link.batches.close()
+    latest = hub.esc_status.latest
+    assert latest is not None and latest.seq == 3
+    assert abs(latest.t_s - arrivals[-1]) < 1e-3
