@@ -90,7 +90,8 @@ async def _sample(fake: FakeAutopilot, onset_s: float, truth: _Truth) -> None:
         await asyncio.sleep(SAMPLE_PERIOD_S)
 
 
-def _fake_config(case: Case) -> FakeConfig:
+def fake_config(case: Case) -> FakeConfig:
+    """The fake PX4 of a case: airborne in Hold at the start, the fault scheduled, offboard loss -> Land."""
     fault = ScheduledFault(case.onset_s, case.motor, case.fraction, case.law)
     return FakeConfig(
         spawn_enu_m=(case.start_east_m, case.start_north_m, case.altitude_m), faults=(fault,), seed=case.seed,
@@ -115,9 +116,9 @@ async def _until_settled(fake: FakeAutopilot, case: Case, done: Callable[[], boo
         await asyncio.sleep(SAMPLE_PERIOD_S)
 
 
-async def _fly(case: Case, pilot: Pilot, vehicle: Vehicle) -> dict[str, Any]:
+async def _fly(case: Case, pilot: Pilot, vehicle: Vehicle, fake_cfg: FakeConfig) -> dict[str, Any]:
     loop = asyncio.get_running_loop()
-    fake = FakeAutopilot(vehicle, _fake_config(case))
+    fake = FakeAutopilot(vehicle, fake_cfg)
     await fake.start(udp=False)
     t0 = loop.time()
     truth = _Truth()
@@ -188,10 +189,13 @@ def _row(case: Case, pilot: Pilot, fake: FakeAutopilot, result: _ServiceView | N
     }
 
 
-def fly(case: Case, pilot: Pilot, vehicle: Vehicle | None = None) -> dict[str, Any]:
-    """Fly ``case`` with ``pilot`` in simulated time; one results row (inputs, outcome, figures, CPU seconds)."""
+def fly(case: Case, pilot: Pilot, vehicle: Vehicle | None = None, fake_cfg: FakeConfig | None = None) -> dict[str, Any]:
+    """Fly ``case`` with ``pilot`` in simulated time; one results row (inputs, outcome, figures, CPU seconds).
+
+    ``fake_cfg`` replaces the case's fake (:func:`fake_config`), e.g. for a comparison without estimator biases.
+    """
     t_cpu = time.process_time()
-    row = run_virtual(_fly(case, pilot, vehicle or load_profile(case.profile)))
+    row = run_virtual(_fly(case, pilot, vehicle or load_profile(case.profile), fake_cfg or fake_config(case)))
     row["cpu_s"] = time.process_time() - t_cpu
     return row
 
