@@ -13,6 +13,11 @@ thrust, all of which react within a few samples of the contact:
 - **carried**: the command has stayed well under hover for a second and the vehicle did not speed up its
   descent as a free vehicle must (PX4 SITL, spinning on SIH's ground: the estimate read a climb while the command
   was at 40 % of hover, with no other cue firing);
+- **touch** (accelerometer): the jolt of the touchdown. The specific force along the body's thrust axis beyond
+  what the highest thrust commanded within the rotors' lag could produce is the push of something else; summed
+  over ``TOUCH_WINDOW_S`` (samples beyond ``TOUCH_EXCESS_MPS2`` only, so a gust never adds up) it is the speed the
+  ground took away. A touchdown at the final descent's 0.2 m/s gives ~0.13 m/s in one 20 ms sample on the fake;
+  it needs neither the velocity estimate nor the altitude;
 - **floor**: the last resort, when the estimate does not show the stop at all (PX4's SIH holds a vehicle with
   hover thrust on its ground without a jolt in the velocity estimate): the estimated height went below the site
   by more than the estimate's possible error (``floor_m``).
@@ -46,12 +51,17 @@ CARRIED_THRUST_FRACTION = 0.9  # a command under this share of hover ...
 CARRIED_TIME_S = 1.0  # ... for this long would speed a free vehicle's descent by (1 - share) g per second;
 CARRIED_GAIN_SHARE = 0.5  # gaining less than this share of that, the ground carries the vehicle
 HISTORY_S = 0.5  # speed history kept for the contact speeds
+TOUCH_EXCESS_MPS2 = 2.0  # a sample counts when its specific force is this far beyond the thrust's (gusts: ~1)
+TOUCH_IMPULSE_MPS = 0.06  # ... and the counted excess over TOUCH_WINDOW_S adds up to this speed
+TOUCH_WINDOW_S = 0.1
+MAX_IMU_GAP_S = 0.05  # a sample stands for at most this long (a gap in the stream adds nothing)
+MOTOR_LAG_S = 0.15  # ~4 motor time constants: the highest command within it bounds the thrust now
 
 
 @dataclass(frozen=True)
 class Contact:
     t_s: float
-    cue: str  # stall, impact, upset, carried, floor
+    cue: str  # stall, impact, upset, carried, touch, floor
     vertical_speed_mps: float  # the fastest descent in the last HISTORY_S (positive down)
     horizontal_speed_mps: float
     crash: bool
@@ -76,6 +86,10 @@ class ContactDetector:
         self._descending_since: float | None = None
         self._low_thrust_since: tuple[float, float] | None = None  # (t, descent speed) when the command went low
         self._stall_since: float | None = None
+        self._commands: deque[tuple[float, float]] = deque()  # t, command over hover (within MOTOR_LAG_S)
+        self._in_window = False  # the latest estimate was low enough to look for contact
+        self._jolts: deque[tuple[float, float]] = deque()  # t, counted excess x its duration
+        self._last_imu_s = -math.inf
         self.contact: Contact | None = None
 
     def _carried(self, t_s: float, down: float, thrust: float, hover_thrust: float) -> bool:
@@ -110,7 +124,11 @@ class ContactDetector:
         self._history.append((t_s, down, horizontal))
         while self._history and self._history[0][0] < t_s - HISTORY_S:
             self._history.popleft()
-        if height_est_m > self._c.window_height_m:
+        self._commands.append((t_s, thrust / max(hover_thrust, 1e-3)))
+        while self._commands and self._commands[0][0] < t_s - MOTOR_LAG_S:
+            self._commands.popleft()
+        self._in_window = height_est_m <= self._c.window_height_m
+        if not self._in_window:
             self._established = False
             self._stall_since = None
             return None
@@ -151,6 +169,28 @@ class ContactDetector:
                 self._stall_since = None
         if cue is None:
             return None
+        return self._found(t_s, cue)
+
+    def update_imu(self, t_s: float, accel_frd_mps2: tuple[float, float, float]) -> Contact | None:
+        """One accelerometer sample (specific force, body FRD): the **touch** cue."""
+        if self.contact is not None or t_s <= self._last_imu_s:
+            return None
+        dt = min(t_s - self._last_imu_s, MAX_IMU_GAP_S)
+        self._last_imu_s = t_s
+        if not self._in_window or not self._commands:
+            self._jolts.clear()
+            return None
+        possible = max(share for _, share in self._commands) * self._c.gravity_mps2
+        excess = -accel_frd_mps2[2] - possible
+        if excess > TOUCH_EXCESS_MPS2:
+            self._jolts.append((t_s, excess * dt))
+        while self._jolts and self._jolts[0][0] <= t_s - TOUCH_WINDOW_S:
+            self._jolts.popleft()
+        if sum(j for _, j in self._jolts) < TOUCH_IMPULSE_MPS:
+            return None
+        return self._found(t_s, "touch")
+
+    def _found(self, t_s: float, cue: str) -> Contact:
         vertical, horizontal_max = self._speeds()
         crash = cue == "upset" or vertical > self._c.touchdown_limit_mps
         self.contact = Contact(t_s, cue, max(vertical, 0.0), horizontal_max, crash)

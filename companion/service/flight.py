@@ -178,6 +178,9 @@ class ActiveFlight:
                 stamped.t_s, kin.velocity_ned_mps, tilt, height, self.status.descent_speed_mps > 0.0,
                 self.status.descent_speed_mps, self.last_thrust, self.status.hover_thrust,
             )
+            imu = self._hub.imu.latest
+            if imu is not None:
+                self._contact.update_imu(imu.t_s, imu.value.accel_frd_mps2)
             self.contact = self._contact.contact
         if self.contact is not None:
             sp = dataclasses.replace(sp, roll_rad=0.0, pitch_rad=0.0, thrust=IDLE_THRUST, yaw_torque=None)

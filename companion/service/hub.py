@@ -24,6 +24,7 @@ from companion.service.telemetry import (
     AttitudeState,
     FlightStatus,
     HomePosition,
+    Imu,
     Kinematics,
     RawMessage,
 )
@@ -134,6 +135,7 @@ class TelemetryHub:
     esc_status: Topic[RawMessage]
     esc_info: Topic[RawMessage]
     home: Topic[HomePosition]
+    imu: Topic[Imu]
 
     @staticmethod
     def create(clock: Callable[[], float], gated: bool = True) -> TelemetryHub:
@@ -146,11 +148,12 @@ class TelemetryHub:
             Topic("esc_status", clock),
             Topic("esc_info", clock),
             Topic("home", clock, p.home_gate if gated else None),
+            Topic("imu", clock, p.imu_gate if gated else None),
         )
 
     def topics(self) -> tuple[Topic[object], ...]:
         return (self.kinematics, self.attitude, self.status, self.actuators, self.esc_status,  # type: ignore[return-value]
-                self.esc_info, self.home)
+                self.esc_info, self.home, self.imu)
 
     def rejections(self) -> dict[str, int]:
         """Implausible samples dropped so far, per topic (for the record and the result)."""

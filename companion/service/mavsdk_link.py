@@ -55,6 +55,7 @@ from companion.service.telemetry import (
     AttitudeState,
     FlightStatus,
     HomePosition,
+    Imu,
     Kinematics,
     RawMessage,
 )
@@ -206,6 +207,11 @@ def _attitude(e: Any) -> AttitudeState:
     return AttitudeState((math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg)))
 
 
+def _imu(imu: Any) -> Imu:
+    a = imu.acceleration_frd
+    return Imu((float(a.forward_m_s2), float(a.right_m_s2), float(a.down_m_s2)))
+
+
 def _actuators(status: Any) -> ActuatorOutputs:
     return ActuatorOutputs(int(status.active), tuple(map(float, status.actuator)))
 
@@ -291,6 +297,7 @@ class MavsdkLink:
             (tel, "attitude_euler", _attitude, hub.attitude.publish),
             (tel, "actuator_output_status", _actuators, hub.actuators.publish),
             (tel, "home", _home, hub.home.publish),
+            (tel, "imu", _imu, hub.imu.publish),
             (tel, "armed", bool, lambda v, t: self._publish_status(t, armed=v)),
             (tel, "in_air", bool, lambda v, t: self._publish_status(t, in_air=v)),
             (tel, "landed_state", _name, lambda v, t: self._publish_status(t, landed_state=v)),
@@ -376,7 +383,11 @@ class MavsdkLink:
     async def _set_state_rates(self, rate_hz: float) -> None:
         await self._guard("set_rate_position_velocity_ned", self._telemetry.set_rate_position_velocity_ned(rate_hz))
         await self._guard("set_rate_attitude_euler", self._telemetry.set_rate_attitude_euler(rate_hz))
-        log.debug("position/velocity and attitude at %.0f Hz", rate_hz)
+        try:  # the accelerometer is a contact cue, not a necessity: its stream may be missing
+            await self._guard("set_rate_imu", self._telemetry.set_rate_imu(rate_hz))
+        except LinkError as e:
+            log.warning("no IMU stream at %.0f Hz (%s): ground contact from the estimate alone", rate_hz, e)
+        log.debug("position/velocity, attitude and IMU at %.0f Hz", rate_hz)
 
     async def _full_state_rates(self, rate_hz: float) -> None:
         try:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from companion.service.telemetry import ActuatorOutputs, AttitudeState, HomePosition, Kinematics
+from companion.service.telemetry import ActuatorOutputs, AttitudeState, HomePosition, Imu, Kinematics
 
 if TYPE_CHECKING:
     from companion.service.hub import Stamped
@@ -28,6 +28,7 @@ VELOCITY_SLACK_MPS = 4.0
 HISTORY_STALE_S = 1.0  # older than this, the last sample says nothing about the next one
 RESET_CONFIRM_SAMPLES = 5  # consecutive self-consistent samples that confirm an estimator reset
 MAX_ANGLE_RAD = 2.0 * math.pi + 1e-3
+MAX_SPECIFIC_FORCE_MPS2 = 160.0  # 16 g: PX4's accelerometer range; beyond it a reading is corrupt
 MAX_OUTPUT_COUNT = 32
 OUTPUT_RANGE = (-1.5, 3000.0)  # normalized outputs (-1..1) or PWM microseconds (PX4: 0..2500)
 MAX_HOME_ALT_M = 10_000.0
@@ -91,6 +92,12 @@ class KinematicsGate:
 def attitude_gate(a: AttitudeState, last: Stamped[AttitudeState] | None, t_s: float) -> str | None:
     if not all(math.isfinite(v) and abs(v) <= MAX_ANGLE_RAD for v in a.euler_ned_rad):
         return f"attitude {a.euler_ned_rad} not an angle"
+    return None
+
+
+def imu_gate(m: Imu, last: Stamped[Imu] | None, t_s: float) -> str | None:
+    if not all(math.isfinite(v) and abs(v) <= MAX_SPECIFIC_FORCE_MPS2 for v in m.accel_frd_mps2):
+        return f"specific force {m.accel_frd_mps2} beyond an accelerometer's range"
     return None
 
 

@@ -17,6 +17,11 @@ class AttitudeState:
 
 
 @dataclass(frozen=True)
+class Imu:
+    accel_frd_mps2: tuple[float, float, float]  # specific force (acceleration minus gravity), body FRD
+
+
+@dataclass(frozen=True)
 class FlightStatus:
     armed: bool
     in_air: bool

@@ -419,6 +419,7 @@ class FakeAutopilot:
             euler_ned=est.euler,
             q=est.q,
             rates_frd=est.rates,
+            accel_frd=self.airframe.specific_force_frd(),
             armed=self.commander.armed,
             mode=self.commander.mode,
             landed_state=self.commander.landed_state,

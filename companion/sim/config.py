@@ -28,10 +28,11 @@ class NoiseConfig:
     rate_radps: float = 0.003
     rpm_fraction: float = 0.02  # ESC rpm, relative
     current_fraction: float = 0.03
+    accel_mps2: float = 0.05  # the IMU's filtered specific force
 
     @classmethod
     def off(cls) -> NoiseConfig:
-        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = MappingProxyType(
         "ESC_STATUS": 10.0,
         "ESC_INFO": 10.0,
         "HIL_STATE_QUATERNION": 0.0,  # ground truth, on request (like PX4's SIH)
+        "HIGHRES_IMU": 50.0,  # PX4's onboard MAVLink mode
     }
 )
 

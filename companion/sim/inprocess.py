@@ -25,6 +25,7 @@ from companion.service.telemetry import (
     AttitudeState,
     FlightStatus,
     HomePosition,
+    Imu,
     Kinematics,
     RawMessage,
 )
@@ -46,6 +47,7 @@ ARMED_FLAG = 128
 CUSTOM_MODE_FLAG = 1
 # message ids the service asks rates for
 MSG_LOCAL_POSITION_NED, MSG_ATTITUDE, MSG_ACTUATOR_OUTPUT_STATUS, MSG_ESC_INFO, MSG_ESC_STATUS = 32, 30, 375, 290, 291
+MSG_HIGHRES_IMU = 105
 # SET_ATTITUDE_TARGET type_mask: ignore body roll/pitch rates (bits 0, 1); bit 2 ignores the yaw rate.
 TYPE_MASK_ATTITUDE = 0b0000_0111
 TYPE_MASK_ATTITUDE_YAW_TORQUE = 0b0000_0011
@@ -107,6 +109,7 @@ class InProcessLink:
             "LOCAL_POSITION_NED": self._on_local_position, "ATTITUDE": self._on_attitude,
             "ACTUATOR_OUTPUT_STATUS": self._on_actuators, "ESC_STATUS": self._on_esc, "ESC_INFO": self._on_esc,
             "HOME_POSITION": self._on_home, "COMMAND_ACK": self._on_ack, "PARAM_VALUE": self._on_param_value,
+            "HIGHRES_IMU": self._on_imu,
         }
 
     async def __aenter__(self) -> InProcessLink:
@@ -151,6 +154,9 @@ class InProcessLink:
 
     def _on_attitude(self, msg: Any) -> None:
         self.hub.attitude.publish(AttitudeState((float(msg.roll), float(msg.pitch), float(msg.yaw))))
+
+    def _on_imu(self, msg: Any) -> None:
+        self.hub.imu.publish(Imu((float(msg.xacc), float(msg.yacc), float(msg.zacc))))
 
     def _on_actuators(self, msg: Any) -> None:
         self.hub.actuators.publish(ActuatorOutputs(int(msg.active), tuple(float(a) for a in msg.actuator)))
@@ -204,7 +210,7 @@ class InProcessLink:
             raise LinkError(f"{what} failed: MAV_RESULT {result}")
 
     async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None:
-        for msg_id, hz in ((MSG_LOCAL_POSITION_NED, rate_hz), (MSG_ATTITUDE, rate_hz),
+        for msg_id, hz in ((MSG_LOCAL_POSITION_NED, rate_hz), (MSG_ATTITUDE, rate_hz), (MSG_HIGHRES_IMU, rate_hz),
                            (MSG_ACTUATOR_OUTPUT_STATUS, rate_hz), (MSG_ESC_STATUS, esc_rate_hz),
                            (MSG_ESC_INFO, esc_rate_hz)):
             await self.command_long(CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)

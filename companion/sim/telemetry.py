@@ -66,6 +66,7 @@ LANDED_IN_AIR = 2
 LANDED_TAKEOFF = 3
 LANDED_LANDING = 4
 
+HIGHRES_IMU_ACCEL_GYRO = 0b111111  # HIGHRES_IMU.fields_updated: x/y/z acc and gyro
 ESC_CONNECTION_DSHOT = 5
 ESC_FAILURE_GENERIC = 64
 
@@ -92,6 +93,7 @@ class Snapshot:
     battery_current_a: float
     battery_consumed_mah: float
     battery_remaining: float
+    accel_frd: tuple[float, float, float]  # the accelerometer: specific force, body FRD [m/s^2]
     truth: NedState | None = None  # the true state (ground truth for HIL_STATE_QUATERNION); None = the estimate
 
 
@@ -146,6 +148,7 @@ class Telemetry:
             "ESC_STATUS": self._esc_status,
             "ESC_INFO": self._esc_info,
             "HIL_STATE_QUATERNION": self._hil_state_quaternion,
+            "HIGHRES_IMU": self._highres_imu,
         }
         self._ids = {int(getattr(mavlink, f"MAVLINK_MSG_ID_{name}")): name for name in self._builders}
         self._streams: dict[str, _Stream] = {}
@@ -291,6 +294,15 @@ class Telemetry:
             [snap.pos_ned[i] + npos[i] for i in range(3)],
             [snap.vel_ned[i] + nvel[i] for i in range(3)],
         )
+
+    def _highres_imu(self, snap: Snapshot) -> Any:
+        """The accelerometer and gyro (fields_updated: the accelerometer and gyro bits only)."""
+        na = self._n(self.noise.accel_mps2, 3)
+        nr = self._n(self.noise.rate_radps, 3)
+        a = [snap.accel_frd[i] + na[i] for i in range(3)]
+        r = [snap.rates_frd[i] + nr[i] for i in range(3)]
+        return self._mav.highres_imu_encode(self._us(snap), a[0], a[1], a[2], r[0], r[1], r[2], 0.0, 0.0, 0.0,
+                                            0.0, 0.0, 0.0, 0.0, HIGHRES_IMU_ACCEL_GYRO)
 
     def _local_position(self, snap: Snapshot) -> Any:
         p, v = self._pos_vel(snap)

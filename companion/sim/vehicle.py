@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 LAWS: tuple[DegradationLaw, DegradationLaw] = ("cap", "scale")
+IMU_FILTER_S = 0.01  # the accelerometer's low-pass (PX4 filters its IMU at ~30 Hz)
 TWO_PI = 2.0 * math.pi
 
 
@@ -93,6 +94,7 @@ class Airframe:
         self._limits = [1.0] * n
         self._laws: list[DegradationLaw] = ["cap"] * n
         self._body = RigidBody(vehicle, prop_thrust_scales)
+        self._accel_enu = [0.0, 0.0, 0.0]  # low-passed world acceleration (the accelerometer's view of it)
         self.contact = bool(self.x[S.Z] <= 0.0)
         if self.contact:
             self.x[S.Z] = 0.0
@@ -170,9 +172,29 @@ class Airframe:
         ext = self._update_gust(dt)
         if self.contact:
             ext = None  # the ground takes the gust
+        v_before = (float(self.x[S.VX]), float(self.x[S.VY]), float(self.x[S.VZ]))
         x = body.rk4(self.x.tolist(), u, dt, body.gyro_radps(rpm), None if ext is None else ext.tolist())
         self.x = np.array(x)
-        return self._ground(u[0])
+        touchdown = self._ground(u[0])
+        # the acceleration of the step, ground reaction included, through the IMU's low-pass filter
+        k = dt / (IMU_FILTER_S + dt)
+        for i, before in enumerate(v_before):
+            self._accel_enu[i] += k * ((float(self.x[S.VX + i]) - before) / dt - self._accel_enu[i])
+        return touchdown
+
+    def specific_force_frd(self) -> tuple[float, float, float]:
+        """What an accelerometer reads (m/s^2, body FRD): acceleration minus gravity, in the body frame. At rest
+        on the ground or hovering: (0, 0, -g)."""
+        ax, ay, az = self._accel_enu
+        az += self.vehicle.gravity_mps2
+        roll, pitch, yaw = float(self.x[S.ROLL]), float(self.x[S.PITCH]), float(self.x[S.YAW])
+        cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), \
+            math.sin(yaw)
+        # FLU body = R^T (world), R = Rz(yaw) Ry(pitch) Rx(roll) as companion.frames.rotation_from_euler
+        fx = cy * cp * ax + sy * cp * ay - sp * az
+        fy = (cy * sp * sr - sy * cr) * ax + (sy * sp * sr + cy * cr) * ay + cp * sr * az
+        fz = (cy * sp * cr + sy * sr) * ax + (sy * sp * cr - cy * sr) * ay + cp * cr * az
+        return fx, -fy, -fz
 
     def _ground(self, thrust_n: float) -> Touchdown | None:
         x = self.x

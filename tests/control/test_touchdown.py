@@ -167,3 +167,39 @@ def test_a_free_vehicle_under_low_thrust_falls_and_is_not_carried() -> None:
         thrust = 0.52 * 0.8
         down += (1.0 - 0.8) * 9.81 / RATE_HZ * 0.9  # 90 % of the free-fall gain (drag)
         assert det.update(t, (0.0, 0.0, down), 0.05, 3.5, False, 0.0, thrust, 0.52) is None
+
+
+def fly_with_imu(
+    up_force: list[float], thrusts: list[float], rng: np.random.Generator, height_m: float = 2.0
+) -> tuple[Contact | None, float]:
+    """A steady 0.2 m/s descent estimate (the EKF sees no stop) with accelerometer samples at 50 Hz."""
+    det = ContactDetector(CFG)
+    t = 0.0
+    for f, thrust in zip(up_force, thrusts, strict=True):
+        t += 1.0 / RATE_HZ
+        det.update(t, (0.0, 0.0, 0.2), 0.02, height_m, True, 0.2, thrust, HOVER)
+        c = det.update_imu(t, (0.0, 0.0, -(f + rng.normal(0.0, 0.05))))
+        if c is not None:
+            return c, t
+    return None, t
+
+
+def test_the_touchdown_jolt_is_felt_at_once() -> None:
+    # fake at a 0.17 m/s touchdown: one 20 ms sample at 16.4 m/s^2, then 11.2, then g: the ground took ~0.15 m/s
+    g = CFG.gravity_mps2
+    force = [g] * 100 + [16.4, 11.2] + [g] * 50
+    contact, t = fly_with_imu(force, [HOVER] * len(force), np.random.default_rng(2))
+    assert contact is not None and contact.cue == "touch"
+    assert abs(t - 101 / RATE_HZ) < 1e-9  # the jolt's own sample
+    # the same jolt well above the ground window (a bump in flight, a bird) is not a contact
+    assert fly_with_imu(force, [HOVER] * len(force), np.random.default_rng(2), height_m=10.0)[0] is None
+
+
+def test_gusts_and_a_thrust_cut_are_not_a_touch() -> None:
+    g = CFG.gravity_mps2
+    rng = np.random.default_rng(3)
+    # a 1.5 m/s^2 updraft for 2 s: below the per-sample threshold, never summed
+    assert fly_with_imu([g] * 50 + [g + 1.5] * 100 + [g] * 50, [HOVER] * 200, rng)[0] is None
+    # the command drops to half of hover; the rotors keep the thrust up for ~0.1 s: the lag window covers it
+    lag = [g * (0.5 + 0.5 * math.exp(-k / (RATE_HZ * 0.04))) for k in range(50)]
+    assert fly_with_imu([g] * 50 + lag, [HOVER] * 50 + [HOVER / 2] * 50, rng)[0] is None

@@ -275,3 +275,26 @@ def test_gust_is_a_seeded_ornstein_uhlenbeck_acceleration(vehicles: list[Vehicle
     assert not np.array_equal(a, series(4))
     calm = Airframe(vehicles[0], hover_state((0.0, 0.0, 10.0)), np.random.default_rng(0))
     assert calm._update_gust(0.004) is None
+
+
+def test_the_accelerometer_reads_specific_force(s500: Vehicle) -> None:
+    # free fall (motors stopped, in the air): weightless; resting on the ground: -g on FRD z; the landing's jolt
+    # shows as more than g for a moment
+    from companion.model.dynamics import hover_state
+    from companion.sim.vehicle import Airframe
+
+    af = Airframe(s500, hover_state((0.0, 0.0, 3.0)), np.random.default_rng(0))
+    dt = 1.0 / 250.0
+    for _ in range(50):
+        af.step([0.0] * 4, False, dt)
+    assert np.allclose(af.specific_force_frd(), (0.0, 0.0, 0.0), atol=0.05)
+    peak = 0.0
+    while not af.contact:
+        af.step([0.0] * 4, False, dt)
+    for _ in range(10):
+        af.step([0.0] * 4, False, dt)
+        peak = max(peak, -af.specific_force_frd()[2])
+    assert peak > 3 * s500.gravity_mps2  # a 7 m/s touchdown stopped in one step
+    for _ in range(100):
+        af.step([0.0] * 4, False, dt)
+    assert np.allclose(af.specific_force_frd(), (0.0, 0.0, -s500.gravity_mps2), atol=0.05)
