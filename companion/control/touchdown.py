@@ -16,8 +16,9 @@ thrust, all of which react within a few samples of the contact:
 - **touch** (accelerometer): the jolt of the touchdown. The specific force along the body's thrust axis beyond
   what the highest thrust commanded within the rotors' lag could produce is the push of something else; summed
   over ``TOUCH_WINDOW_S`` (samples beyond ``TOUCH_EXCESS_MPS2`` only, so a gust never adds up) it is the speed the
-  ground took away. A touchdown at the final descent's 0.2 m/s gives ~0.13 m/s in one 20 ms sample on the fake;
-  it needs neither the velocity estimate nor the altitude;
+  ground took away. A touchdown at the final descent's 0.2 m/s gives ~0.13 m/s in one 20 ms sample on the fake.
+  Only once the final descent is established (as for the stall): at the end of a faster descent the drag and
+  the braking read as more than the thrust (PX4 SITL: a false touch 3.2 m up);
 - **floor**: the last resort, when the estimate does not show the stop at all (PX4's SIH holds a vehicle with
   hover thrust on its ground without a jolt in the velocity estimate): the estimated height went below the site
   by more than the estimate's possible error (``floor_m``).
@@ -177,7 +178,7 @@ class ContactDetector:
             return None
         dt = min(t_s - self._last_imu_s, MAX_IMU_GAP_S)
         self._last_imu_s = t_s
-        if not self._in_window or not self._commands:
+        if not (self._in_window and self._established) or not self._commands:
             self._jolts.clear()
             return None
         possible = max(share for _, share in self._commands) * self._c.gravity_mps2

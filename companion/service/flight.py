@@ -172,13 +172,13 @@ class ActiveFlight:
         )
         roll, pitch = att.euler_ned_rad[0], att.euler_ned_rad[1]
         tilt = math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))
+        imu = self._hub.imu.latest
         if self.contact is None:
             height = -kin.position_ned_m[2] - self.ground_z_m
             self._contact.update(
                 stamped.t_s, kin.velocity_ned_mps, tilt, height, self.status.descent_speed_mps > 0.0,
                 self.status.descent_speed_mps, self.last_thrust, self.status.hover_thrust,
             )
-            imu = self._hub.imu.latest
             if imu is not None:
                 self._contact.update_imu(imu.t_s, imu.value.accel_frd_mps2)
             self.contact = self._contact.contact
@@ -192,6 +192,7 @@ class ActiveFlight:
             "setpoint", now, roll_rad=sp.roll_rad, pitch_rad=sp.pitch_rad, yaw_rad=sp.yaw_rad, thrust=sp.thrust,
             yaw_torque=sp.yaw_torque, reference_enu_m=list(self.status.reference_m),
             position_error_m=self.status.position_error_m, hover_thrust=self.status.hover_thrust,
+            specific_force_frd_mps2=None if imu is None else list(imu.value.accel_frd_mps2),
         )
         return sp
 
