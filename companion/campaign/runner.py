@@ -61,8 +61,9 @@ def _ray_results(cases: list[Case], address: str) -> Iterator[Rows]:
         import ray
     except ImportError:
         raise InputError("--ray: Ray is not installed (pip install 'companion[cluster]')") from None
-    ray.init(address=None if address == RAY_LOCAL else address, logging_level=logging.WARNING,
-             log_to_driver=False)
+    local = address == RAY_LOCAL
+    ray.init(address=None if local else address, logging_level=logging.WARNING, log_to_driver=False,
+             **({"include_dashboard": False} if local else {}))
     try:
         task = ray.remote(num_cpus=1)(_quiet_fly_case)
         pending = [task.remote(c) for c in cases]

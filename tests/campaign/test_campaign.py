@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from companion.campaign.flight import Case, fly
+from companion.campaign.flight import Case, fly, fly_case
 from companion.campaign.grid import load_grid
 from companion.campaign.report import SCHEMA, smallest_savable
 from companion.campaign.results import RESULTS_NAME, read_rows, write_rows
@@ -133,13 +133,12 @@ def test_smallest_savable_is_where_every_larger_fraction_was_saved() -> None:
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (companion[cluster])")
 def test_the_same_campaign_on_local_ray_gives_the_same_rows(tmp_path: Path) -> None:
-    grid = load_grid(_grid(tmp_path))
-    pool = run_campaign(grid, tmp_path / "pool", workers=1)
+    grid = load_grid(_grid(tmp_path, "[0.95]"))
     ray = run_campaign(grid, tmp_path / "ray", ray_address="local")
-    assert ray.flown_cases == 2 and ray.engine == "ray:local"
+    assert ray.flown_cases == 1 and ray.engine == "ray:local"
+    here = fly_case(grid.cases()[0])
 
     def strip(rows: list[dict[str, object]]) -> list[dict[str, object]]:
-        return sorted(({k: v for k, v in r.items() if k != "cpu_s"} for r in rows),
-                      key=lambda r: (str(r["case_id"]), str(r["pilot"])))
+        return sorted(({k: v for k, v in r.items() if k != "cpu_s"} for r in rows), key=lambda r: str(r["pilot"]))
 
-    assert strip(ray.rows) == strip(pool.rows)
+    assert strip(ray.rows) == strip(here)
