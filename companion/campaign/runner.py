@@ -63,7 +63,7 @@ def _ray_results(cases: list[Case], address: str) -> Iterator[Rows]:
         raise InputError("--ray: Ray is not installed (pip install 'companion[cluster]')") from None
     local = address == RAY_LOCAL
     ray.init(address=None if local else address, logging_level=logging.WARNING, log_to_driver=False,
-             **({"include_dashboard": False} if local else {}))
+             include_dashboard=False if local else None)
     try:
         task = ray.remote(num_cpus=1)(_quiet_fly_case)
         pending = [task.remote(c) for c in cases]
