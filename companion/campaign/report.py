@@ -116,9 +116,10 @@ def plot_map(rows: list[dict[str, Any]], path: Path) -> None:
     panels = sorted({(r["law"], r["telemetry"]) for r in rows})
     fractions = sorted({r["fraction"] for r in rows})
     altitudes = sorted({r["altitude_m"] for r in rows})
-    fig, axes = plt.subplots(len(panels), len(PILOTS), squeeze=False,
-                             figsize=(1.0 + 0.55 * len(fractions) * len(PILOTS), 0.6 + 1.6 * len(panels)
-                                      + 0.25 * len(altitudes) * len(panels)))
+    panel_w = 1.2 + 0.3 * len(fractions)
+    panel_h = 1.0 + 0.35 * len(altitudes)
+    fig, axes = plt.subplots(len(panels), len(PILOTS), squeeze=False, layout="constrained",
+                             figsize=(len(PILOTS) * panel_w + 1.2, len(panels) * panel_h + 0.5))
     image = None
     for i, (law, telemetry) in enumerate(panels):
         for j, pilot in enumerate(PILOTS):
@@ -133,9 +134,9 @@ def plot_map(rows: list[dict[str, Any]], path: Path) -> None:
                         continue
                     n_saved = sum(saved(r) for r in cell)
                     share[a][f] = n_saved / len(cell)
-                    ax.text(f, a, f"{n_saved}/{len(cell)}", ha="center", va="center", fontsize=7)
+                    ax.text(f, a, f"{n_saved}/{len(cell)}", ha="center", va="center", fontsize=6)
             image = ax.imshow(share, origin="lower", aspect="auto", cmap="RdYlGn", vmin=0.0, vmax=1.0)
-            ax.set_xticks(range(len(fractions)), [f"{x:g}" for x in fractions], fontsize=7)
+            ax.set_xticks(range(len(fractions)), [f"{x:g}" for x in fractions], fontsize=7, rotation=90)
             ax.set_yticks(range(len(altitudes)), [f"{a:g}" for a in altitudes], fontsize=7)
             ax.set_title(f"{PILOT_TITLES[pilot]}: {law}, {telemetry}", fontsize=9)
             ax.set_xlabel("motor limit (fraction)", fontsize=8)
