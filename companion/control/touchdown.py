@@ -14,11 +14,14 @@ thrust, all of which react within a few samples of the contact:
   descent as a free vehicle must (PX4 SITL, spinning on SIH's ground: the estimate read a climb while the command
   was at 40 % of hover, with no other cue firing);
 - **touch** (accelerometer): the jolt of the touchdown. The specific force along the body's thrust axis beyond
-  what the highest thrust commanded within the rotors' lag could produce is the push of something else; summed
-  over ``TOUCH_WINDOW_S`` (samples beyond ``TOUCH_EXCESS_MPS2`` only, so a gust never adds up) it is the speed the
-  ground took away. A touchdown at the final descent's 0.2 m/s gives ~0.13 m/s in one 20 ms sample on the fake.
-  Only once the final descent is established (as for the stall): at the end of a faster descent the drag and
-  the braking read as more than the thrust (PX4 SITL: a false touch 3.2 m up);
+  what the highest thrust commanded within the rotors' lag could produce is the push of something else; its
+  departures from its own running mean beyond ``TOUCH_EXCESS_MPS2`` (a jolt; a gust is gentler), summed over
+  ``TOUCH_WINDOW_S``, are the speed the ground took away. The
+  threshold adapts to the accelerometer's noise (``TOUCH_SIGMAS`` of it, never below ``TOUCH_IMPULSE_MPS``): a
+  touchdown at the final descent's 0.2 m/s gives ~0.15 m/s on the fake (noise 0.05 m/s^2), while PX4 SITL's
+  IMU (SIH, ~1 m/s^2 of noise at 50 Hz) leaves it a threshold of ~0.2 m/s, so there it only catches firmer
+  touchdowns. Only once the final descent is established (as for the stall): at the end of a faster descent the
+  drag and the braking read as more than the thrust (PX4 SITL: a false touch 3.2 m up);
 - **floor**: the last resort, when the estimate does not show the stop at all (PX4's SIH holds a vehicle with
   hover thrust on its ground without a jolt in the velocity estimate): the estimated height went below the site
   by more than the estimate's possible error (``floor_m``).
@@ -52,9 +55,12 @@ CARRIED_THRUST_FRACTION = 0.9  # a command under this share of hover ...
 CARRIED_TIME_S = 1.0  # ... for this long would speed a free vehicle's descent by (1 - share) g per second;
 CARRIED_GAIN_SHARE = 0.5  # gaining less than this share of that, the ground carries the vehicle
 HISTORY_S = 0.5  # speed history kept for the contact speeds
-TOUCH_EXCESS_MPS2 = 2.0  # a sample counts when its specific force is this far beyond the thrust's (gusts: ~1)
-TOUCH_IMPULSE_MPS = 0.06  # ... and the counted excess over TOUCH_WINDOW_S adds up to this speed
+TOUCH_EXCESS_MPS2 = 2.0  # a sample counts when it departs this far from the mean (a jolt, not a gust: ~1) ...
+TOUCH_IMPULSE_MPS = 0.06  # ... and the counted speed change over TOUCH_WINDOW_S is at least this ...
+TOUCH_SIGMAS = 5.0  # ... and at least this many standard deviations of the accelerometer's noise over it
 TOUCH_WINDOW_S = 0.1
+TOUCH_NOISE_TIME_S = 2.0  # the excess's running mean and spread forget over this long
+TOUCH_MIN_SAMPLES = 25  # samples of spread before the cue may fire
 MAX_IMU_GAP_S = 0.05  # a sample stands for at most this long (a gap in the stream adds nothing)
 MOTOR_LAG_S = 0.15  # ~4 motor time constants: the highest command within it bounds the thrust now
 
@@ -89,7 +95,10 @@ class ContactDetector:
         self._stall_since: float | None = None
         self._commands: deque[tuple[float, float]] = deque()  # t, command over hover (within MOTOR_LAG_S)
         self._in_window = False  # the latest estimate was low enough to look for contact
-        self._jolts: deque[tuple[float, float]] = deque()  # t, counted excess x its duration
+        self._jolts: deque[tuple[float, float, float]] = deque()  # t, (excess - mean) x dt, dt
+        self._excess_mean = 0.0
+        self._excess_var = 0.0
+        self._excess_n = 0
         self._last_imu_s = -math.inf
         self.contact: Contact | None = None
 
@@ -178,16 +187,22 @@ class ContactDetector:
             return None
         dt = min(t_s - self._last_imu_s, MAX_IMU_GAP_S)
         self._last_imu_s = t_s
-        if not (self._in_window and self._established) or not self._commands:
-            self._jolts.clear()
+        if not self._commands:
             return None
-        possible = max(share for _, share in self._commands) * self._c.gravity_mps2
-        excess = -accel_frd_mps2[2] - possible
-        if excess > TOUCH_EXCESS_MPS2:
-            self._jolts.append((t_s, excess * dt))
+        excess = -accel_frd_mps2[2] - max(share for _, share in self._commands) * self._c.gravity_mps2
+        deviation = excess - self._excess_mean
+        self._jolts.append((t_s, deviation * dt if deviation > TOUCH_EXCESS_MPS2 else 0.0, dt))
         while self._jolts and self._jolts[0][0] <= t_s - TOUCH_WINDOW_S:
             self._jolts.popleft()
-        if sum(j for _, j in self._jolts) < TOUCH_IMPULSE_MPS:
+        # the threshold from the spread so far (the jolt itself must not raise it), then learn from this sample
+        spread = math.sqrt(self._excess_var * sum(d * d for _, _, d in self._jolts))
+        threshold = max(TOUCH_IMPULSE_MPS, TOUCH_SIGMAS * spread)
+        k = min(1.0, dt / TOUCH_NOISE_TIME_S)
+        self._excess_mean += k * deviation
+        self._excess_var += k * (deviation * deviation - self._excess_var)
+        self._excess_n += 1
+        armed = self._in_window and self._established and self._excess_n >= TOUCH_MIN_SAMPLES
+        if not armed or sum(j for _, j, _ in self._jolts) < threshold:
             return None
         return self._found(t_s, "touch")
 

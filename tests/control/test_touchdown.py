@@ -170,7 +170,8 @@ def test_a_free_vehicle_under_low_thrust_falls_and_is_not_carried() -> None:
 
 
 def fly_with_imu(
-    up_force: list[float], thrusts: list[float], rng: np.random.Generator, height_m: float = 2.0
+    up_force: list[float], thrusts: list[float], rng: np.random.Generator, height_m: float = 2.0,
+    noise_mps2: float = 0.05,
 ) -> tuple[Contact | None, float]:
     """A steady 0.2 m/s descent estimate (the EKF sees no stop) with accelerometer samples at 50 Hz."""
     det = ContactDetector(CFG)
@@ -178,7 +179,7 @@ def fly_with_imu(
     for f, thrust in zip(up_force, thrusts, strict=True):
         t += 1.0 / RATE_HZ
         det.update(t, (0.0, 0.0, 0.2), 0.02, height_m, True, 0.2, thrust, HOVER)
-        c = det.update_imu(t, (0.0, 0.0, -(f + rng.normal(0.0, 0.05))))
+        c = det.update_imu(t, (0.0, 0.0, -(f + rng.normal(0.0, noise_mps2))))
         if c is not None:
             return c, t
     return None, t
@@ -203,3 +204,14 @@ def test_gusts_and_a_thrust_cut_are_not_a_touch() -> None:
     # the command drops to half of hover; the rotors keep the thrust up for ~0.1 s: the lag window covers it
     lag = [g * (0.5 + 0.5 * math.exp(-k / (RATE_HZ * 0.04))) for k in range(50)]
     assert fly_with_imu([g] * 50 + lag, [HOVER] * 50 + [HOVER / 2] * 50, rng)[0] is None
+
+
+def test_a_noisy_accelerometer_raises_the_bar() -> None:
+    # PX4 SITL's IMU (SIH): ~1 m/s^2 of noise at 50 Hz. A minute of it in the final descent is no touch ...
+    g = CFG.gravity_mps2
+    rng = np.random.default_rng(4)
+    assert fly_with_imu([g] * 3000, [HOVER] * 3000, rng, noise_mps2=1.0)[0] is None
+    # ... while a firm touchdown (0.4 m/s stopped within two samples) still is
+    force = [g] * 200 + [g + 12.0, g + 8.0] + [g] * 20
+    contact, _ = fly_with_imu(force, [HOVER] * len(force), rng, noise_mps2=1.0)
+    assert contact is not None and contact.cue == "touch"
