@@ -56,14 +56,22 @@ def _pool_results(cases: list[Case], workers: int) -> Iterator[Rows]:
                 fut.cancel()
 
 
-def _ray_results(cases: list[Case], address: str) -> Iterator[Rows]:
+def _connect_ray(address: str) -> Any:
+    """``ray``, initialised: a local instance (``local``) or the cluster at ``address``; errors name ``--ray``."""
     try:
         import ray
     except ImportError:
         raise InputError("--ray: Ray is not installed (pip install 'companion[cluster]')") from None
     local = address == RAY_LOCAL
-    ray.init(address=None if local else address, logging_level=logging.WARNING, log_to_driver=False,
-             include_dashboard=False if local else None)
+    try:
+        ray.init(address=None if local else address, logging_level=logging.WARNING, log_to_driver=False,
+                 include_dashboard=False if local else None)
+    except (ConnectionError, ValueError, RuntimeError) as e:
+        raise InputError(f"--ray {address}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    return ray
+
+
+def _ray_results(ray: Any, cases: list[Case]) -> Iterator[Rows]:
     try:
         task = ray.remote(num_cpus=1)(_quiet_fly_case)
         pending = [task.remote(c) for c in cases]
@@ -93,6 +101,7 @@ def default_workers() -> int:
 def run_campaign(grid: Grid, out: Path, workers: int | None = None, ray_address: str | None = None,
                  progress: ProgressFn | None = None) -> CampaignRun:
     """Fly every case of ``grid`` not yet in ``out/results.parquet``; the file is rewritten every few seconds."""
+    ray = _connect_ray(ray_address) if ray_address is not None else None  # before anything is written
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULTS_NAME
     previous = read_rows(path)
@@ -103,7 +112,7 @@ def run_campaign(grid: Grid, out: Path, workers: int | None = None, ray_address:
     n_workers = workers if workers is not None else default_workers()
     engine = f"ray:{ray_address}" if ray_address is not None else "pool"
     log.info("%d cases to fly, %d already in %s (%s)", len(todo), skipped, path, engine)
-    results = _ray_results(todo, ray_address) if ray_address is not None else _pool_results(todo, n_workers)
+    results = _ray_results(ray, todo) if ray is not None else _pool_results(todo, n_workers)
     t0 = time.perf_counter()
     last_save = t0
     done = 0
