@@ -6,7 +6,9 @@ vehicle on the ground for 10-56 s. The cues here use the velocity estimate, the 
 thrust, all of which react within a few samples of the contact:
 
 - **stall**: the final descent was established, the tracker keeps asking to descend with at most hover thrust,
-  and the vertical speed has stalled: in free air less than hover thrust cannot stop a descent;
+  its reference at or below the vehicle, and the vertical speed has stalled: in free air less than hover thrust
+  cannot stop a descent (PX4 SITL: a vehicle that had sunk below its reference and was braked towards it stalled
+  2.6 m up with the command 3 % under a hover estimate 2 % high: a false stall, before the reference mattered);
 - **impact**: the descent speed collapses faster than the commanded thrust could brake it;
 - **upset**: the vehicle tilts beyond anything the tracker commands (it tipped over on the ground, or hit
   something);
@@ -121,9 +123,11 @@ class ContactDetector:
 
     def update(
         self, t_s: float, velocity_ned_mps: tuple[float, float, float], tilt_rad: float, height_est_m: float,
-        descending: bool, descent_speed_mps: float, thrust: float, hover_thrust: float,
+        descending: bool, descent_speed_mps: float, thrust: float, hover_thrust: float, pulled_down: bool = True,
     ) -> Contact | None:
-        """One sample: ``descending`` = the tracker is asking to descend at ``descent_speed_mps`` right now."""
+        """One sample: ``descending`` = the tracker is asking to descend at ``descent_speed_mps`` right now;
+        ``pulled_down`` = its reference is at or below the vehicle (a vehicle below its reference is being braked
+        towards it: a slower descent then is the tracker's doing, not the ground's)."""
         if self.contact is not None:
             return None
         down = velocity_ned_mps[2]
@@ -170,7 +174,7 @@ class ContactDetector:
                 self._established = True
             peak = max((h[1] for h in self._history if h[0] >= settled_from), default=0.0)
             slow = max(STALL_SPEED_FRACTION * descent_speed_mps, STALL_DROP_FRACTION * peak)
-            stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust
+            stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust and pulled_down
             if self._established and stalled:
                 self._stall_since = t_s if self._stall_since is None else self._stall_since
                 if t_s - self._stall_since >= STALL_TIME_S:

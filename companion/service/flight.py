@@ -178,6 +178,7 @@ class ActiveFlight:
             self._contact.update(
                 stamped.t_s, kin.velocity_ned_mps, tilt, height, self.status.descent_speed_mps > 0.0,
                 self.status.descent_speed_mps, self.last_thrust, self.status.hover_thrust,
+                pulled_down=self.status.reference_m[2] <= -kin.position_ned_m[2],
             )
             if imu is not None:
                 self._contact.update_imu(imu.t_s, imu.value.accel_frd_mps2)

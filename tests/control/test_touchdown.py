@@ -215,3 +215,20 @@ def test_a_noisy_accelerometer_raises_the_bar() -> None:
     force = [g] * 200 + [g + 12.0, g + 8.0] + [g] * 20
     contact, _ = fly_with_imu(force, [HOVER] * len(force), rng, noise_mps2=1.0)
     assert contact is not None and contact.cue == "touch"
+
+
+def test_a_vehicle_braked_towards_its_reference_above_is_no_stall() -> None:
+    # PX4 SITL: sunk below its reference, the vehicle was braked towards it and its descent stalled in the air
+    # with the command under a hover estimate 2 % high: not the ground while the reference is above it
+    det = ContactDetector(CFG)
+    t = 0.0
+    for k in range(150):
+        t = k / RATE_HZ
+        down = 0.3 if k < 50 else 0.02
+        thrust = HOVER if k < 50 else 0.97 * HOVER
+        assert det.update(t, (0.0, 0.0, down), 0.02, 2.2, True, 0.3, thrust, HOVER, pulled_down=k < 50) is None
+    # the reference comes down past the vehicle: now a stall is the ground
+    contact = None
+    for k in range(150, 170):
+        contact = contact or det.update(k / RATE_HZ, (0.0, 0.0, 0.02), 0.02, 2.2, True, 0.3, 0.97 * HOVER, HOVER)
+    assert contact is not None and contact.cue == "stall"
