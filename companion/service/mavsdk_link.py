@@ -108,9 +108,10 @@ class _Batches:
     :meth:`push` (any thread) queues ``(deliver, value)``; only when no drain is pending does it wake the loop
     (``call_soon_threadsafe``). A drain that delivered something schedules the next one ``period_s`` later
     instead of waiting for a wakeup, so a steady stream costs one loop wakeup per period, whatever its rate; a
-    drain that finds nothing disarms, and the next sample wakes the loop at once. A second sample of one stream
-    in a batch is delivered on the next loop iteration, after the readers of the first have run (the hub keeps
-    only the latest value). The lock covers only the queue-and-arm decision, so there is one drain chain.
+    drain that finds nothing disarms, and the next sample wakes the loop at once. A batch is delivered one sample
+    per loop iteration: the readers of each sample run before the next one (the hub keeps only the latest
+    value), and a timer that falls due (the setpoint stream) waits for one sample's handlers, never a batch's.
+    The lock covers only the queue-and-arm decision, so there is one drain chain.
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, period_s: float) -> None:
@@ -118,12 +119,11 @@ class _Batches:
         self._period_s = period_s
         self._lock = threading.Lock()
         self._pending: deque[tuple[Deliver, Any]] = deque()
-        self._seen: set[Deliver] = set()
         self._armed = False
         self._closed = False
         self._timer: asyncio.TimerHandle | None = None
         self.delivered = 0
-        self.drains = 0
+        self.batches = 0  # loop wakeups (or drain timers) that delivered samples
 
     def push(self, deliver: Deliver, value: Any) -> None:
         with self._lock:
@@ -144,32 +144,33 @@ class _Batches:
             self._timer.cancel()
 
     def _drain(self) -> None:
+        """A wakeup or the period's timer: start a batch (or disarm when nothing came)."""
         self._timer = None
         if self._closed:
             return
-        self.drains += 1
-        pending, seen = self._pending, self._seen
-        seen.clear()
-        delivered = 0
-        while pending:
-            deliver, value = pending[0]
-            if deliver in seen:
-                self._loop.call_soon(self._drain)  # the rest after this batch's readers
-                self.delivered += delivered
+        with self._lock:
+            if not self._pending:
+                self._armed = False
                 return
-            pending.popleft()
-            seen.add(deliver)
-            delivered += 1
+        self.batches += 1
+        self._next()
+
+    def _next(self) -> None:
+        """Deliver one sample; the rest of the batch on the next loop iteration, then wait a period."""
+        if self._closed:
+            return
+        pending = self._pending
+        if pending:
+            deliver, value = pending.popleft()
+            self.delivered += 1
             try:
                 deliver(value)
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not stop the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
-        self.delivered += delivered
-        with self._lock:
-            if not delivered and not pending:
-                self._armed = False
-                return
-        self._timer = self._loop.call_later(self._period_s, self._drain)
+        if pending:
+            self._loop.call_soon(self._next)
+        else:
+            self._timer = self._loop.call_later(self._period_s, self._drain)
 
 
 class _KeepThreadState:

@@ -59,8 +59,8 @@ async def test_distinct_streams_share_one_drain() -> None:
     batches.close()
     assert len(got) == 100
     assert got[:5] == ["a0", "b0", "c0", "d0", "e0"]
-    # 100 samples of 5 streams at 4 bursts per period: far fewer loop wakeups than samples
-    assert batches.drains < 60
+    # 100 samples of 5 streams in 20 bursts, 4 bursts per period: one wakeup or timer per period, not per sample
+    assert batches.batches < 20
 
 
 async def test_a_reader_sees_every_sample_of_a_stream_even_two_in_one_batch() -> None:
@@ -147,14 +147,14 @@ async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
     await link.request_rates(50.0, 50.0)
     assert dict(calls) == {
         "position_velocity_ned": MONITOR_STATE_RATE_HZ, "attitude_euler": MONITOR_STATE_RATE_HZ,
-        "actuator_output_status": 50.0, "command 511 291": 20000.0, "command 511 290": 20000.0,
+        "imu": MONITOR_STATE_RATE_HZ, "actuator_output_status": 50.0, "command 511 291": 20000.0, "command 511 290": 20000.0,
     }
     calls.clear()
     await link.start_offboard()
     assert link._raise_rates is not None
     await link._raise_rates
     assert calls[0] == ("command 176 1", 6.0)  # DO_SET_MODE OFFBOARD (disarmed here), then the full rates
-    assert dict(calls[1:]) == {"position_velocity_ned": 50.0, "attitude_euler": 50.0}
+    assert dict(calls[1:]) == {"position_velocity_ned": 50.0, "attitude_euler": 50.0, "imu": 50.0}
     calls.clear()
     await link.request_rates(50.0, 50.0)  # asked again while flying: full rate stays
     assert dict(calls)["position_velocity_ned"] == 50.0
