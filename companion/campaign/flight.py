@@ -116,9 +116,11 @@ async def _until_settled(fake: FakeAutopilot, case: Case, done: Callable[[], boo
         await asyncio.sleep(SAMPLE_PERIOD_S)
 
 
-async def _fly(case: Case, pilot: Pilot, vehicle: Vehicle, fake_cfg: FakeConfig) -> dict[str, Any]:
+async def _fly(
+    case: Case, pilot: Pilot, vehicle: Vehicle, fake_cfg: FakeConfig, flown: Vehicle | None = None
+) -> dict[str, Any]:
     loop = asyncio.get_running_loop()
-    fake = FakeAutopilot(vehicle, fake_cfg)
+    fake = FakeAutopilot(flown or vehicle, fake_cfg)
     await fake.start(udp=False)
     t0 = loop.time()
     truth = _Truth()
@@ -189,13 +191,17 @@ def _row(case: Case, pilot: Pilot, fake: FakeAutopilot, result: _ServiceView | N
     }
 
 
-def fly(case: Case, pilot: Pilot, vehicle: Vehicle | None = None, fake_cfg: FakeConfig | None = None) -> dict[str, Any]:
+def fly(
+    case: Case, pilot: Pilot, vehicle: Vehicle | None = None, fake_cfg: FakeConfig | None = None,
+    flown: Vehicle | None = None,
+) -> dict[str, Any]:
     """Fly ``case`` with ``pilot`` in simulated time; one results row (inputs, outcome, figures, CPU seconds).
 
-    ``fake_cfg`` replaces the case's fake (:func:`fake_config`), e.g. for a comparison without estimator biases.
+    ``fake_cfg`` replaces the case's fake (:func:`fake_config`), e.g. for a comparison without estimator biases;
+    ``flown`` is the vehicle the fake flies when it is not the profile the service is given (``vehicle``).
     """
     t_cpu = time.process_time()
-    row = run_virtual(_fly(case, pilot, vehicle or load_profile(case.profile), fake_cfg or fake_config(case)))
+    row = run_virtual(_fly(case, pilot, vehicle or load_profile(case.profile), fake_cfg or fake_config(case), flown))
     row["cpu_s"] = time.process_time() - t_cpu
     return row
 
