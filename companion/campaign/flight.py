@@ -156,12 +156,14 @@ class _ServiceView:
     reason: str
     detected_s: float | None
     engaged_s: float | None
+    calibrated_thrust_to_weight: float | None  # the vehicle as the service measured it before the fault
 
     @classmethod
     def of(cls, svc: CompanionService, task: asyncio.Task[ServiceResult]) -> _ServiceView:
         r = svc.result
         outcome = r.outcome if task.done() else svc.machine.state.value.lower()
-        return cls(outcome, r.reason, r.detected_s, r.engaged_s)
+        tw = None if r.calibration is None else r.calibration.thrust_to_weight
+        return cls(outcome, r.reason, r.detected_s, r.engaged_s, tw)
 
 
 def _latency(t_s: float | None, onset_s: float) -> float | None:
@@ -182,6 +184,7 @@ def _row(case: Case, pilot: Pilot, fake: FakeAutopilot, result: _ServiceView | N
         "service_reason": result.reason if result is not None else None,
         "detection_latency_s": _latency(result.detected_s, onset) if result is not None else None,
         "engage_latency_s": _latency(result.engaged_s, onset) if result is not None else None,
+        "calibrated_thrust_to_weight": result.calibrated_thrust_to_weight if result is not None else None,
         "impact_vertical_mps": float(first.data["speed_mps"]) if first is not None else None,
         "impact_horizontal_mps": float(first.data["horizontal_speed_mps"]) if first is not None else None,
         "distance_from_site_m": math.hypot(float(x[S.X]), float(x[S.Y])),

@@ -28,11 +28,14 @@ SCHEMA = pa.schema([
     ("observe_s", pa.float64()), ("max_flight_s", pa.float64()),
     ("outcome", pa.string()), ("service_outcome", pa.string()), ("service_reason", pa.string()),
     ("detection_latency_s", pa.float64()), ("engage_latency_s", pa.float64()),
+    ("calibrated_thrust_to_weight", pa.float64()),
     ("impact_vertical_mps", pa.float64()), ("impact_horizontal_mps", pa.float64()),
     ("distance_from_site_m", pa.float64()), ("max_tilt_deg", pa.float64()), ("max_spin_dps", pa.float64()),
     ("flight_s", pa.float64()), ("cpu_s", pa.float64()),
 ])
 RESULTS_NAME = "results.parquet"
+# columns added after the first results files were written: an older file reads them as null
+LATER_COLUMNS = frozenset({"calibrated_thrust_to_weight"})
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
@@ -44,9 +47,10 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
     except (OSError, pa.ArrowException) as e:
         raise InputError(f"{path}: not a readable results file ({e})") from None
     missing = set(SCHEMA.names) - set(table.column_names)
-    if missing:
-        raise InputError(f"{path}: not a campaign results file (no column {sorted(missing)[0]})")
-    return table.select(SCHEMA.names).to_pylist()  # type: ignore[no-any-return]
+    if missing - LATER_COLUMNS:
+        raise InputError(f"{path}: not a campaign results file (no column {sorted(missing - LATER_COLUMNS)[0]})")
+    rows: list[dict[str, Any]] = table.select([n for n in SCHEMA.names if n not in missing]).to_pylist()
+    return [{**r, **dict.fromkeys(missing)} for r in rows]
 
 
 def finished_cases(rows: Iterable[dict[str, Any]]) -> set[str]:
