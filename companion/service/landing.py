@@ -11,6 +11,7 @@ import asyncio
 import concurrent.futures
 import dataclasses
 import logging
+import math
 import multiprocessing
 import signal
 from collections.abc import Callable, Sequence
@@ -39,6 +40,9 @@ MAX_PLAN_THRUST_FRACTION = 0.95  # the planner never plans with more of the enve
 GENTLE_MARGIN = 1.25
 GENTLE_SPEED_MPS = 6.0
 GENTLE_DESCENT_MPS = 1.0
+# Without a plan the descent goes only as fast as the thrust beyond the weight can still brake to the final
+# descent's speed within this share of the final descent's height (a vehicle 2 % above hover: ~0.8 m/s).
+NO_PLAN_BRAKE_SHARE = 0.5
 WARM_UP_START_M = (0.0, 0.0, 5.0)
 WARM_UP_TARGET_M = (2.0, 0.0, 0.0)
 WARM_UP_DEADLINE_S = 0.2
@@ -113,6 +117,15 @@ def planning_vehicle(vehicle: Vehicle, envelope: Envelope) -> Vehicle:
         lim, max_horizontal_speed_mps=min(lim.max_horizontal_speed_mps, GENTLE_SPEED_MPS),
         max_descent_speed_mps=min(lim.max_descent_speed_mps, GENTLE_DESCENT_MPS),
     ))
+
+
+def no_plan_descent_speed(envelope: Envelope, final_speed_mps: float, final_height_m: float,
+                          gravity_mps2: float) -> float:
+    """How fast to descend with no plan (see NO_PLAN_BRAKE_SHARE): between the final descent's speed and
+    ``GENTLE_DESCENT_MPS``."""
+    excess_mps2 = max(envelope.thrust_margin - 1.0, 0.0) * gravity_mps2
+    brakeable = math.sqrt(final_speed_mps**2 + 2.0 * excess_mps2 * NO_PLAN_BRAKE_SHARE * final_height_m)
+    return min(GENTLE_DESCENT_MPS, max(final_speed_mps, brakeable))
 
 
 def _plan_in_worker(vehicle: Vehicle, request: PlanRequest, tuning: PlannerTuning) -> Plan:

@@ -48,12 +48,12 @@ from companion.service.flight import CONTINUE as CONTINUE_VERDICT
 from companion.service.flight import ActiveFlight, FlightSpec, WatchInputs, verdict
 from companion.service.hub import TelemetryHub, Topic
 from companion.service.landing import (
-    GENTLE_DESCENT_MPS,
     FallbackError,
     Landing,
     LandingPlanner,
     StartState,
     estimated_limits,
+    no_plan_descent_speed,
     planning_limits,
     process_pool,
     sharp,
@@ -632,8 +632,11 @@ class CompanionService:
             self.machine.go(State.PLAN, f"limits {[round(e, 2) for e in limits]}: {decision.reason}")
             landing = await self._plan_or_descend(limits, decision, held)
             if landing is None:
-                flight.descend_here(GENTLE_DESCENT_MPS, self.cfg.tracking.final_descent_height_m,
-                                    estimated_limits(report))
+                t = self.cfg.tracking
+                best = compute_envelope(self._calibrated.flown, estimated_limits(report), decision.yaw_mode)
+                speed = no_plan_descent_speed(best, t.final_descent_speed_mps, t.final_descent_height_m,
+                                              self.vehicle.gravity_mps2)
+                flight.descend_here(speed, t.final_descent_height_m, estimated_limits(report))
                 self.machine.go(State.TRACK, "no feasible plan, PX4's LAND could not hold the vehicle: straight "
                                              "down where it is")
             else:
