@@ -36,6 +36,9 @@ FloatArray = npt.NDArray[np.float64]
 HORIZONTAL_PAUSE_FACTOR = 2.0  # a final descent pauses only when sideways motion exceeds twice its limit
 HOLD_HORIZON_S = 1e6  # a hold reference never "ends" (which would start the final descent)
 DESCENT_MIN_S = 0.1  # a descent reference from (or below) its end still spans a sampling interval
+# follow_down keeps the reference at most this far above the vehicle: enough to brake on, and a reference that is
+# not dragged along by every dip of the altitude estimate goes on below a vehicle standing on the ground
+FOLLOW_DOWN_SLACK_M = 0.3
 
 
 @dataclass(frozen=True)
@@ -110,8 +113,9 @@ class TrackerGains:
     final_horizontal_speed_mps: float = 0.3  # no descending below the plan's end while moving faster sideways
     altitude_error_m: float = 1.0  # how far PX4's altitude estimate may be off near the ground
     max_descent_accel_mps2: float = 6.0  # never ask for more downward acceleration than this
-    # the reference never stays above the vehicle: for a vehicle at full thrust that fell behind its descent
-    # (climbing back is beyond it; pressing for it holds full thrust on the ground after a touchdown)
+    # the reference never stays far above the vehicle (FOLLOW_DOWN_SLACK_M): for a vehicle at full thrust that fell
+    # behind its descent (climbing back is beyond it; pressing for it holds full thrust on the ground after a
+    # touchdown)
     follow_down: bool = False
 
 
@@ -205,10 +209,10 @@ class Tracker:
         self._horizontal_speed = float(math.hypot(v[0], v[1]))
         g = self._g
         if g.follow_down and self._descent_z is not None:
-            self._descent_z = min(self._descent_z, float(p[2]))
+            self._descent_z = min(self._descent_z, float(p[2]) + FOLLOW_DOWN_SLACK_M)
         p_ref, v_ref, a_ref, descending = self._reference(t_s, dt)
         if g.follow_down:
-            p_ref[2] = min(p_ref[2], float(p[2]))
+            p_ref[2] = min(p_ref[2], float(p[2]) + FOLLOW_DOWN_SLACK_M)
         e_p, e_v = p_ref - p, v_ref - v
         kp = np.array([g.kp_horizontal, g.kp_horizontal, g.kp_vertical])
         kd = np.array([g.kd_horizontal, g.kd_horizontal, g.kd_vertical])

@@ -25,7 +25,7 @@ from companion.profile import Vehicle
 from companion.service.hub import TelemetryHub
 from companion.service.landing import Landing
 from companion.service.record import FlightRecord
-from companion.service.telemetry import FlightStatus
+from companion.service.telemetry import FlightStatus, Imu
 
 IDLE_THRUST = 0.0  # after contact: PX4 keeps armed motors at idle
 # Without a plan (none was feasible) nothing is kept in reserve: the tracker may ask for the envelope's whole
@@ -157,6 +157,11 @@ class ActiveFlight:
             self._sizer = self._torque_sizer(weak, float(min(limits)))
             self._tracker.set_thrust_norm_ceiling(self._sizer.max_collective)
 
+    def on_imu(self, t_s: float, imu: Imu) -> None:
+        """An accelerometer sample (hub clock): the contact detector's touch cue sees every one."""
+        if self.contact is None:
+            self._contact.update_imu(t_s, imu.accel_frd_mps2)
+
     # -- the streamer's tick -------------------------------------------------------------------------------
 
     def setpoint(self, _t_stream_s: float) -> AttitudeSetpoint | None:
@@ -180,8 +185,6 @@ class ActiveFlight:
                 self.status.descent_speed_mps, self.last_thrust, self.status.hover_thrust,
                 pulled_down=self.status.reference_m[2] <= -kin.position_ned_m[2],
             )
-            if imu is not None:
-                self._contact.update_imu(imu.t_s, imu.value.accel_frd_mps2)
             self.contact = self._contact.contact
         if self.contact is not None:
             sp = dataclasses.replace(sp, roll_rad=0.0, pitch_rad=0.0, thrust=IDLE_THRUST, yaw_torque=None)

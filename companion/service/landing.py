@@ -41,8 +41,11 @@ GENTLE_MARGIN = 1.25
 GENTLE_SPEED_MPS = 6.0
 GENTLE_DESCENT_MPS = 1.0
 # Without a plan the descent goes only as fast as the thrust beyond the weight can still brake to the final
-# descent's speed within this share of the final descent's height (a vehicle 2 % above hover: ~0.8 m/s).
+# descent's speed within this share of the final descent's height (a vehicle 2 % above hover: ~0.8 m/s), and no
+# slower than NO_PLAN_MIN_SPEED_MPS: a vehicle the conservative estimate cannot hover may still just hover, and
+# creeping down at the final descent's speed from 20 m would take over a minute and a half at full thrust.
 NO_PLAN_BRAKE_SHARE = 0.5
+NO_PLAN_MIN_SPEED_MPS = 0.5
 WARM_UP_START_M = (0.0, 0.0, 5.0)
 WARM_UP_TARGET_M = (2.0, 0.0, 0.0)
 WARM_UP_DEADLINE_S = 0.2
@@ -121,11 +124,11 @@ def planning_vehicle(vehicle: Vehicle, envelope: Envelope) -> Vehicle:
 
 def no_plan_descent_speed(envelope: Envelope, final_speed_mps: float, final_height_m: float,
                           gravity_mps2: float) -> float:
-    """How fast to descend with no plan (see NO_PLAN_BRAKE_SHARE): between the final descent's speed and
-    ``GENTLE_DESCENT_MPS``."""
+    """How fast to descend with no plan (see NO_PLAN_BRAKE_SHARE): between ``NO_PLAN_MIN_SPEED_MPS`` (or the
+    final descent's speed, if faster) and ``GENTLE_DESCENT_MPS``."""
     excess_mps2 = max(envelope.thrust_margin - 1.0, 0.0) * gravity_mps2
     brakeable = math.sqrt(final_speed_mps**2 + 2.0 * excess_mps2 * NO_PLAN_BRAKE_SHARE * final_height_m)
-    return min(GENTLE_DESCENT_MPS, max(final_speed_mps, brakeable))
+    return min(GENTLE_DESCENT_MPS, max(final_speed_mps, NO_PLAN_MIN_SPEED_MPS, brakeable))
 
 
 def _plan_in_worker(vehicle: Vehicle, request: PlanRequest, tuning: PlannerTuning) -> Plan:

@@ -65,7 +65,7 @@ from companion.service.params import ParamGuard
 from companion.service.record import FlightRecord
 from companion.service.sites import resolve_sites
 from companion.service.streamer import SetpointStreamer
-from companion.service.telemetry import ActuatorOutputs, HomePosition, Kinematics, RawMessage
+from companion.service.telemetry import ActuatorOutputs, HomePosition, Imu, Kinematics, RawMessage
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -204,6 +204,7 @@ class CompanionService:
         self.result = ServiceResult()
         self.machine = StateMachine(self.now, self._on_transition)
         self._hover_thrust = DEFAULT_HOVER_THRUST
+        self._active: ActiveFlight | None = None  # the landing being flown
         self._link: Link | None = None
         self._hub: TelemetryHub | None = None
         self._params: ParamGuard | None = None
@@ -287,6 +288,7 @@ class CompanionService:
                 tg.create_task(self._feed(hub.esc_info, self._on_esc_info)),
                 tg.create_task(self._feed(hub.kinematics, self._on_kinematics)),
                 tg.create_task(self._feed(hub.home, self._on_home)),
+                tg.create_task(self._feed(hub.imu, self._on_imu)),
                 tg.create_task(self._watchdog_pings()),
             ]
             try:
@@ -352,6 +354,11 @@ class CompanionService:
         if sample is not None:
             self._detector.update_esc_info(sample)
             self._record.write("esc_info", t_s, fields=dict(fields or {}))
+
+    def _on_imu(self, imu: Imu, t_s: float) -> None:
+        """Every accelerometer sample to the landing's contact detector (the jolt of a touchdown is one sample)."""
+        if self._active is not None:
+            self._active.on_imu(t_s + self._t0, imu)
 
     def _on_home(self, home: HomePosition, t_s: float) -> None:
         self._home_lat_lon = (home.lat_deg, home.lon_deg)
@@ -612,6 +619,7 @@ class CompanionService:
         relax = asyncio.create_task(self._relax_yaw(decision))  # parameters and setpoints in the same instant
         status = self.hub.status.value
         mode_before = "UNKNOWN" if status is None else status.flight_mode
+        self._active = flight
         try:
             self.result.yaw_level = decision.level.value
             await self._engage(stream, streamer)
@@ -663,6 +671,7 @@ class CompanionService:
                 task.cancel()
             await asyncio.gather(*pending, return_exceptions=True)
             stream_stop.set()
+            self._active = None
             ended = await asyncio.gather(stream, return_exceptions=True)
             self.result.setpoints_sent = streamer.stats.sent
             self.result.setpoint_interval_p50_s = streamer.stats.percentile(50)

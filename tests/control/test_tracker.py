@@ -116,4 +116,4 @@ def test_follow_down_never_asks_a_sinking_vehicle_to_climb_back(s500: Vehicle) -
     sp_follow, status = following.update(0.0, here, sinking, 0.0)
     assert sp_plain.thrust > 1.4 * TRUE_HOVER
     assert TRUE_HOVER < sp_follow.thrust < 1.15 * TRUE_HOVER  # only the 0.5 m/s sink is braked
-    assert status.reference_m[2] == pytest.approx(6.0)
+    assert status.reference_m[2] == pytest.approx(6.3)  # FOLLOW_DOWN_SLACK_M above it
