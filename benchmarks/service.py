@@ -7,8 +7,8 @@ For each scenario (the paper's start point, landing site at home) it prints
 - setpoint interval median / p99 over the whole landing and while a replan was computing,
 - the service process's CPU (share of one core) while monitoring and while landing, its main thread's wakeups
   per second (voluntary context switches: each is one return from the event loop's epoll wait), the CPU per
-  telemetry sample of the streams it subscribes to (ATTITUDE, LOCAL_POSITION_NED, ACTUATOR_OUTPUT_STATUS,
-  ESC_STATUS, ESC_INFO at the rates it asked the fake for) and its RSS (/proc).
+  telemetry sample of the streams it subscribes to (ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU,
+  ACTUATOR_OUTPUT_STATUS, ESC_STATUS, ESC_INFO at the rates it asked the fake for) and its RSS (/proc).
 
 ``--soak-s S`` instead runs the service on a healthy vehicle for S seconds (monitoring only) and prints RSS
 every minute, its growth after the first minute, CPU, wakeups and the CPU of each of the process's busy threads.
@@ -48,8 +48,8 @@ SCENARIOS: dict[str, tuple[ScheduledFault, ...]] = {
 }
 TICK = os.sysconf("SC_CLK_TCK")
 # the MAVLink messages behind the streams the MAVSDK link subscribes to (MAVSDK derives the rest from these)
-SUBSCRIBED_MSG_IDS = {"ATTITUDE": 30, "LOCAL_POSITION_NED": 32, "ACTUATOR_OUTPUT_STATUS": 375, "ESC_STATUS": 291,
-                      "ESC_INFO": 290}
+SUBSCRIBED_MSG_IDS = {"ATTITUDE": 30, "LOCAL_POSITION_NED": 32, "HIGHRES_IMU": 105, "ACTUATOR_OUTPUT_STATUS": 375,
+                      "ESC_STATUS": 291, "ESC_INFO": 290}
 SOAK_WARM_UP_S = 60.0  # RSS growth is counted from here (imports, MAVSDK buffers and pools settle first)
 SOAK_PRINT_EVERY_S = 60.0
 

@@ -74,7 +74,7 @@ ESC_STATUS_ID = 291
 # SET_ATTITUDE_TARGET type_mask: ignore body roll/pitch rates (bits 0, 1); bit 2 ignores the yaw rate.
 TYPE_MASK_ATTITUDE = 0b0000_0111
 TYPE_MASK_ATTITUDE_YAW_TORQUE = 0b0000_0011
-DRAIN_PERIOD_S = 0.01  # while samples keep coming, the loop takes them every 10 ms (50 Hz streams: <= 1 each)
+DRAIN_PERIOD_S = 0.01  # until setpoints stream, the loop takes samples every 10 ms (50 Hz streams: <= 1 each)
 MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first setpoint (sink cue: 0.3 s window)
 
 
@@ -111,12 +111,13 @@ class _Batches:
     drain that finds nothing disarms, and the next sample wakes the loop at once. A batch is delivered one sample
     per loop iteration: the readers of each sample run before the next one (the hub keeps only the latest
     value), and a timer that falls due (the setpoint stream) waits for one sample's handlers, never a batch's.
-    The lock covers only the queue-and-arm decision, so there is one drain chain.
+    With ``period_s`` 0 (while setpoints stream) a batch's end disarms at once: samples go to the loop as they
+    come. The lock covers only the queue-and-arm decision, so there is one drain chain.
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, period_s: float) -> None:
         self._loop = loop
-        self._period_s = period_s
+        self.period_s = period_s  # 0: a batch's end goes straight back to waking on the next sample
         self._lock = threading.Lock()
         self._pending: deque[tuple[Deliver, Any]] = deque()
         self._armed = False
@@ -169,8 +170,14 @@ class _Batches:
                 log.debug("dropped malformed telemetry sample: %s", e)
         if pending:
             self._loop.call_soon(self._next)
+        elif self.period_s > 0.0:
+            self._timer = self._loop.call_later(self.period_s, self._drain)
         else:
-            self._timer = self._loop.call_later(self._period_s, self._drain)
+            with self._lock:
+                if self._pending:  # pushed since the check above
+                    self._loop.call_soon(self._next)
+                else:
+                    self._armed = False
 
 
 class _KeepThreadState:
@@ -442,6 +449,10 @@ class MavsdkLink:
         """One SET_ATTITUDE_TARGET; refuses anything non-finite or out of range."""
         if not sp.is_finite() or not 0.0 <= sp.thrust <= 1.0:
             raise LinkError(f"refusing to send invalid setpoint {sp}")
+        if self.batches is not None and self.batches.period_s:
+            # setpoints stream: samples go to the loop as they come, so no drain timer's batch lands on a setpoint
+            # tick (coalescing cost 1-2 ms of setpoint p99 here); monitoring is where the wakeups add up
+            self.batches.period_s = 0.0
         q = frames.quat_from_euler((sp.roll_rad, sp.pitch_rad, sp.yaw_rad))
         torque = sp.yaw_torque
         fields = {

@@ -9,6 +9,7 @@ import time
 from types import SimpleNamespace
 from typing import Any
 
+from companion.control.setpoint import AttitudeSetpoint
 from companion.service.hub import TelemetryHub, Topic
 from companion.service.mavsdk_link import MONITOR_STATE_RATE_HZ, MavsdkLink, _Batches
 from companion.service.telemetry import RawMessage
@@ -147,7 +148,8 @@ async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
     await link.request_rates(50.0, 50.0)
     assert dict(calls) == {
         "position_velocity_ned": MONITOR_STATE_RATE_HZ, "attitude_euler": MONITOR_STATE_RATE_HZ,
-        "imu": MONITOR_STATE_RATE_HZ, "actuator_output_status": 50.0, "command 511 291": 20000.0, "command 511 290": 20000.0,
+        "imu": MONITOR_STATE_RATE_HZ, "actuator_output_status": 50.0,
+        "command 511 291": 20000.0, "command 511 290": 20000.0,
     }
     calls.clear()
     await link.start_offboard()
@@ -178,3 +180,35 @@ async def test_samples_carry_their_arrival_time_not_their_drain_time() -> None:
     latest = hub.esc_status.latest
     assert latest is not None and latest.seq == 3
     assert abs(latest.t_s - arrivals[-1]) < 1e-3
+
+
+async def test_while_setpoints_stream_samples_are_not_held_for_a_period() -> None:
+    loop = asyncio.get_running_loop()
+    slow = 0.2  # a drain period far longer than the gap between two samples
+    got: list[float] = []
+    link = MavsdkLink("udpin://127.0.0.1:14599", TelemetryHub.create(loop.time), clock=loop.time)
+    link.batches = _Batches(loop, slow)
+    sent: list[Any] = []
+
+    async def send_message(msg: Any) -> None:
+        sent.append(msg)
+
+    link._direct = SimpleNamespace(send_message=send_message)
+    pushed = []
+    for k in range(2):  # monitoring: the second sample waits for the drain timer
+        pushed.append(loop.time())
+        link.batches.push(lambda _v: got.append(loop.time()), k)
+        await asyncio.sleep(0.03)
+    await asyncio.sleep(slow)
+    assert got[1] - pushed[1] > 0.1
+    await link.send_setpoint(AttitudeSetpoint(0.0, 0.0, 0.0, 0.5))
+    assert sent and link.batches.period_s == 0.0
+    await asyncio.sleep(slow)  # let the monitoring chain's last timer run out
+    got.clear()
+    pushed.clear()
+    for k in range(3):  # flying: each sample as it comes
+        pushed.append(loop.time())
+        link.batches.push(lambda _v: got.append(loop.time()), k)
+        await asyncio.sleep(0.03)
+    link.batches.close()
+    assert len(got) == 3 and max(g - p for g, p in zip(got, pushed, strict=True)) < 0.02
