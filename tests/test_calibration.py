@@ -166,3 +166,34 @@ def test_scaled_vehicle(s500: Vehicle) -> None:
 
     with pytest.raises(ConfigError, match="cannot fly"):
         scaled_vehicle(s500, 2.5, 1.0)
+
+
+def test_a_vehicle_that_flies_weaker_than_planned_is_reestimated(s500: Vehicle) -> None:
+    # healthy flight calibrates the profile; after the fault the vehicle lifts like one 15 % weaker (a payload
+    # picked up, a prop damaged with the motor): the divergence's re-estimate plans with that, once
+    from companion.service.calibrated import CalibratedVehicle
+    from companion.service.config import CalibrationSettings
+    from companion.service.record import FlightRecord
+
+    clock = [0.0]
+    lines: list[tuple[str, dict[str, object]]] = []
+
+    class Record(FlightRecord):
+        def write(self, kind: str, t_s: float, **fields: object) -> None:
+            lines.append((kind, fields))
+
+    cv = CalibratedVehicle(s500, CalibrationSettings(), Record(None), lambda: clock[0])
+    rng = np.random.default_rng(8)
+    for k in range(10):
+        clock[0] = fly(cv.calibrator, s500, 1.0, rng, t0_s=float(k))
+        cv.refresh()
+    assert cv.calibration is not None
+    planned = cv.flown.thrust_coeff
+    cv.freeze((1.0, 1.0, 1.0, 1.0))
+    assert not cv.reestimate()  # nothing flown since the fault yet
+    weaker = scaled_vehicle(s500, thrust_scale=0.85)
+    clock[0] = fly(cv.calibrator, weaker, 6.0, rng, t0_s=clock[0] + 0.02)
+    assert cv.reestimate()
+    assert cv.flown.thrust_coeff < 0.9 * planned
+    assert [kind for kind, f in lines if kind == "event" and f.get("what") == "recalibrated"] == ["event"]
+    assert not cv.reestimate()  # the same evidence again changes nothing
