@@ -135,6 +135,10 @@ class SafetyConfig(_Strict):
     min_altitude_to_act_m: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 1.5
     # below this thrust/weight (degraded envelope) the vehicle lands below instead of flying to a site
     min_transit_margin: Annotated[float, Field(ge=1.0, le=2.0, allow_inf_nan=False)] = 1.15
+    # below this thrust/weight (and PX4's LAND could not hold it) no plan is flown: the vehicle goes straight down
+    # on all the thrust there is (SITL cap 0.4, T/W 1.05: a plan keeping its reserves hit at 4.8-6.6 m/s, the
+    # straight descent at 0.8 m/s)
+    no_plan_below_margin: Annotated[float, Field(ge=1.0, le=2.0, allow_inf_nan=False)] = 1.10
     # SIGTERM while flying: finish the landing when it fits in this budget and PX4's LAND could not hold the
     # vehicle; the whole stop (landing or LAND, disarm, parameters) stays within it. Below TimeoutStopSec.
     stop_timeout_s: Annotated[float, Field(ge=10.0, le=600.0, allow_inf_nan=False)] = 100.0

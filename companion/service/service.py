@@ -645,8 +645,8 @@ class CompanionService:
                 speed = no_plan_descent_speed(best, t.final_descent_speed_mps, t.final_descent_height_m,
                                               self.vehicle.gravity_mps2)
                 flight.descend_here(speed, t.final_descent_height_m, estimated_limits(report))
-                self.machine.go(State.TRACK, "no feasible plan, PX4's LAND could not hold the vehicle: straight "
-                                             "down where it is")
+                self.machine.go(State.TRACK, "no plan (none feasible, or too thin an envelope), PX4's LAND could "
+                                             "not hold the vehicle: straight down where it is")
             else:
                 flight.switch(landing)
                 self.machine.go(State.TRACK, f"plan to {landing.plan.request.target_m} in "
@@ -748,16 +748,23 @@ class CompanionService:
     async def _plan_or_descend(
         self, limits: tuple[float, ...], decision: YawDecision, held: _HeldWatch
     ) -> Landing | None:
-        """The first plan; None (descend where the vehicle is) when there is none and PX4 could not do better."""
-        try:
+        """The first plan; None (descend where the vehicle is) when there is none, or the envelope is too thin for
+        a plan's reserves (``safety.no_plan_below_margin``), and PX4 could not do better."""
+        if self._px4_can_hold(limits):
             return await self._while_held(self._plan(limits, decision), held)
-        except FallbackError as fb:
-            if fb.stand_down or self._px4_can_hold(limits):
-                raise
-            log.error("%s, and PX4's LAND could not hold this vehicle: descending straight down where it is",
-                      fb.reason)
-            self._record.write("event", self.now(), what="no_plan", reason=fb.reason)
-            return None
+        margin = compute_envelope(self._calibrated.flown, limits, decision.yaw_mode).thrust_margin
+        if margin < self.cfg.safety.no_plan_below_margin:
+            reason = f"thrust margin {margin:.2f} < {self.cfg.safety.no_plan_below_margin:.2f}: too thin for a plan"
+        else:
+            try:
+                return await self._while_held(self._plan(limits, decision), held)
+            except FallbackError as fb:
+                if fb.stand_down:
+                    raise
+                reason = fb.reason
+        log.error("%s, and PX4's LAND could not hold this vehicle: descending straight down where it is", reason)
+        self._record.write("event", self.now(), what="no_plan", reason=reason)
+        return None
 
     async def _track(
         self, flight: ActiveFlight, stream: asyncio.Task[None], stop: asyncio.Event, offboard_seen: bool = False,

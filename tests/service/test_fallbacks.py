@@ -282,7 +282,7 @@ def test_dead_planner_worker_descends_where_px4_could_not_hold(s500: Vehicle) ->
 
     s = run_scripted(s500, pool=BrokenAfterWarmUp, during=pilot_takes_it_later)
     track = next(t for t in s.result.transitions if t.new is State.TRACK)
-    assert "no feasible plan" in track.reason and "straight down" in track.reason
+    assert "straight down" in track.reason
     assert "land" not in s.methods()
     t0 = track_at[0]
     streamed = [sp for t, sp in s.link.setpoints if t0 + 0.5 < t < t0 + 2.5]
