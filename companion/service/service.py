@@ -205,6 +205,7 @@ class CompanionService:
         self.machine = StateMachine(self.now, self._on_transition)
         self._hover_thrust = DEFAULT_HOVER_THRUST
         self._active: ActiveFlight | None = None  # the landing being flown
+        self._can_hold: dict[tuple[Vehicle, tuple[float, ...]], bool] = {}  # see _px4_can_hold
         self._link: Link | None = None
         self._hub: TelemetryHub | None = None
         self._params: ParamGuard | None = None
@@ -515,8 +516,14 @@ class CompanionService:
             self.result.params_restored = True
 
     def _px4_can_hold(self, limits: tuple[float, ...]) -> bool:
-        """Whether PX4's own LAND (yaw held) could hold this vehicle up: then handing over is a sane end."""
-        return compute_envelope(self._calibrated.flown, limits, "held").thrust_margin >= PX4_HOLD_MARGIN
+        """Whether PX4's own LAND (yaw held) could hold this vehicle up: then handing over is a sane end (asked
+        every watch tick: the answer is kept per vehicle and limits)."""
+        key = (self._calibrated.flown, limits)
+        can = self._can_hold.get(key)
+        if can is None:
+            can = compute_envelope(self._calibrated.flown, limits, "held").thrust_margin >= PX4_HOLD_MARGIN
+            self._can_hold[key] = can
+        return can
 
     def _holding(self) -> bool:
         kin = self.hub.kinematics.value

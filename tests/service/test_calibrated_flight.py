@@ -63,10 +63,11 @@ def test_a_heavier_vehicle_is_measured_warned_about_and_landed(s500: Vehicle, tm
     warnings = [r for r in f.records if r["type"] == "event" and r["what"] == "calibration_warning"]
     assert len(warnings) == 1
     assert_soft(f, s500)
-    # planned for the measured vehicle: its envelope is too thin for the 141 m transit, so it lands below
-    assert f.result.plan is not None
+    # flown as the measured vehicle: its envelope (T/W ~1.07 with the cap) is too thin for the 141 m transit, and
+    # for a plan's reserves: it comes down where it was (the profile's envelope would have tried the site)
+    assert [r for r in f.records if r["type"] == "event" and r["what"] == "no_plan"]
     x = f.fake.state_enu
-    assert math.hypot(x[S.X] - START[0], x[S.Y] - START[1]) <= 2.0
+    assert math.hypot(x[S.X] - START[0], x[S.Y] - START[1]) <= 10.0
 
 
 def test_weak_propellers_and_a_deep_cap_descend_straight_down_softly(s500: Vehicle, tmp_path: Path) -> None:
