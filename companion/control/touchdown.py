@@ -42,6 +42,9 @@ STALL_SPEED_FRACTION = 0.3  # descent below this share of the commanded descent 
 STALL_DROP_FRACTION = 0.5  # ... or below this share of the fastest descent of the last HISTORY_S (PX4's estimate
 # creeps on at 0.1-0.2 m/s on the ground while the vehicle spins: SITL); slowing a descent that much takes thrust
 # above hover, so with at most hover thrust it is the ground
+# the drop criterion only holds for a descent near the commanded speed: a vehicle braking from a much faster one
+# (no plan, full thrust, SITL outputs-only cap 0.6: 0.8 -> 0.4 m/s) halves its speed in the air
+STALL_PEAK_FACTOR = 2.0
 STALL_TIME_S = 0.2  # ... once it lasted this long
 ESTABLISHED_FRACTION = 0.6  # the descent counts as established once it reached this share of the command ...
 ESTABLISH_MIN_S = 0.5  # ... after being commanded for this long (what is left of an earlier motion does not count)
@@ -173,7 +176,9 @@ class ContactDetector:
             if t_s >= settled_from and down >= ESTABLISHED_FRACTION * descent_speed_mps:
                 self._established = True
             peak = max((h[1] for h in self._history if h[0] >= settled_from), default=0.0)
-            slow = max(STALL_SPEED_FRACTION * descent_speed_mps, STALL_DROP_FRACTION * peak)
+            slow = STALL_SPEED_FRACTION * descent_speed_mps
+            if peak <= STALL_PEAK_FACTOR * descent_speed_mps:  # halving a descent much faster than asked for is braking
+                slow = max(slow, STALL_DROP_FRACTION * peak)
             stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust and pulled_down
             if self._established and stalled:
                 self._stall_since = t_s if self._stall_since is None else self._stall_since

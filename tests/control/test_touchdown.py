@@ -232,3 +232,13 @@ def test_a_vehicle_braked_towards_its_reference_above_is_no_stall() -> None:
     for k in range(150, 170):
         contact = contact or det.update(k / RATE_HZ, (0.0, 0.0, 0.02), 0.02, 2.2, True, 0.3, 0.97 * HOVER, HOVER)
     assert contact is not None and contact.cue == "stall"
+
+
+def test_braking_from_a_fast_descent_is_no_stall() -> None:
+    # no plan, full thrust: the vehicle came down at 0.8 m/s and brakes to the final descent's 0.2 in the air,
+    # with the command under a hover estimate that is a little high: halving its speed is not the ground
+    det = ContactDetector(CFG)
+    for k in range(120):
+        down = max(0.2, 0.8 - 0.6 * max(k - 40, 0) / 40)
+        c = det.update(k / RATE_HZ, (0.0, 0.0, down), 0.02, 3.0, True, 0.2, 0.97 * HOVER, HOVER)
+        assert c is None, k
