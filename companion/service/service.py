@@ -752,6 +752,11 @@ class CompanionService:
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
 
+    def _too_thin_for_a_plan(self, limits: tuple[float, ...], decision: YawDecision) -> float | None:
+        """The envelope's thrust margin when it is below ``safety.no_plan_below_margin``, else None."""
+        margin = compute_envelope(self._calibrated.flown, limits, decision.yaw_mode).thrust_margin
+        return margin if margin < self.cfg.safety.no_plan_below_margin else None
+
     async def _plan_or_descend(
         self, limits: tuple[float, ...], decision: YawDecision, held: _HeldWatch
     ) -> Landing | None:
@@ -759,8 +764,8 @@ class CompanionService:
         a plan's reserves (``safety.no_plan_below_margin``), and PX4 could not do better."""
         if self._px4_can_hold(limits):
             return await self._while_held(self._plan(limits, decision), held)
-        margin = compute_envelope(self._calibrated.flown, limits, decision.yaw_mode).thrust_margin
-        if margin < self.cfg.safety.no_plan_below_margin:
+        margin = self._too_thin_for_a_plan(limits, decision)
+        if margin is not None:
             reason = f"thrust margin {margin:.2f} < {self.cfg.safety.no_plan_below_margin:.2f}: too thin for a plan"
         else:
             try:
@@ -843,8 +848,16 @@ class CompanionService:
                 w.replan = await self._recover_after_link_loss(flight, w.replan)
                 if status is None or status.flight_mode != "OFFBOARD":
                     v = CONTINUE_VERDICT  # PX4 has the vehicle until it shows OFFBOARD again: nothing to replan
-            if w.planless and v.action in ("replan", "replan_below") and new_fault is None:
-                v = CONTINUE_VERDICT
+            if w.planless and v.action in ("replan", "replan_below"):
+                if new_fault is not None and self._too_thin_for_a_plan(new_fault, flight.decision) is not None:
+                    # a new (or newly flagged) fault on a vehicle already too thin for a plan: fly on, all out,
+                    # within the new limits (SITL cap 0.4: a replan to the spot below, with reserves, hit at 5 m/s)
+                    decision = self._yaw_decision(new_fault)
+                    flight.weaken(new_fault, decision,
+                                  compute_envelope(self._calibrated.flown, new_fault, decision.yaw_mode))
+                    v = CONTINUE_VERDICT
+                elif new_fault is None:
+                    v = CONTINUE_VERDICT
             if v.action == "replan_below" and w.replan is None and w.diverged_replans >= MAX_DIVERGED_REPLANS:
                 raise FallbackError(v.reason)  # landings below diverged in turn: it is PX4's turn now
             if v.action in ("replan", "replan_below") and w.replan is None and self._in_final_approach(flight):

@@ -133,3 +133,16 @@ def test_a_worn_propeller_is_found_and_flown_as_weaker(s500: Vehicle, tmp_path: 
     planned = f.result.plan.request.motor_limits
     assert planned[1] < 0.6 * math.sqrt(expected[1]) + 0.02  # the cap, times the prop's share
     assert_soft(f, s500)
+
+
+def test_a_new_fault_during_the_straight_descent_flies_on_without_a_plan(s500: Vehicle, tmp_path: Path) -> None:
+    # too thin for a plan from the start; then motor 1 weakens too: no replan with reserves, the descent goes on
+    # within the new limits
+    true = scaled_vehicle(s500, thrust_scale=0.85)
+    faults = (*cap(0.5), ScheduledFault(FAULT_AT_S + 6.0, 1, 0.8, "scale"))
+    f = fly_virtual(s500, faults, flown=true, record_path=tmp_path / "flight.jsonl")
+    assert [r for r in f.records if r["type"] == "event" and r["what"] == "no_plan"]
+    reports_after = [r for r in f.records if r["type"] == "report" and r["t_s"] > FAULT_AT_S + 6.0]
+    assert reports_after and 1 in reports_after[-1]["report"]["degraded_motors"]
+    assert [r for r in f.records if r["type"] == "plan"] == []
+    assert f.result.outcome == "landed"
