@@ -87,14 +87,15 @@ class ActiveFlight:
     ) -> Tracker:
         self._sizer = None
         if self.decision.level is YawLevel.TORQUE:
-            weak = int(np.argmin(self.limits)) + 1
-            self._sizer = self._torque_sizer(weak, float(min(self.limits)))
+            self._sizer = self._torque_sizer(self.limits)
         return Tracker(
             self._vehicle, envelope, ref, hover, self._gains, ground_z_m=ground_z_m,
             max_thrust_n=ceiling_n, max_thrust_norm=1.0 if self._sizer is None else self._sizer.max_collective,
         )
 
-    def _torque_sizer(self, weak: int, limit_e: float) -> YawTorqueSizer:
+    def _torque_sizer(self, limits: tuple[float, ...]) -> YawTorqueSizer:
+        """The yaw torque for the weakest motor (no reserves while flying without a plan)."""
+        weak, limit_e = int(np.argmin(limits)) + 1, float(min(limits))
         if self._all_out:
             return YawTorqueSizer(self._vehicle, weak, limit_e, **ALL_OUT_TORQUE)
         return YawTorqueSizer(self._vehicle, weak, limit_e)
@@ -153,8 +154,7 @@ class ActiveFlight:
         self._tracker.set_envelope(envelope)
         self._sizer = None
         if decision.level is YawLevel.TORQUE:
-            weak = int(np.argmin(limits)) + 1
-            self._sizer = self._torque_sizer(weak, float(min(limits)))
+            self._sizer = self._torque_sizer(limits)
             self._tracker.set_thrust_norm_ceiling(self._sizer.max_collective)
 
     def on_imu(self, t_s: float, imu: Imu) -> None:

@@ -762,16 +762,15 @@ class CompanionService:
     ) -> Landing | None:
         """The first plan; None (descend where the vehicle is) when there is none, or the envelope is too thin for
         a plan's reserves (``safety.no_plan_below_margin``), and PX4 could not do better."""
-        if self._px4_can_hold(limits):
-            return await self._while_held(self._plan(limits, decision), held)
-        margin = self._too_thin_for_a_plan(limits, decision)
+        px4_can_hold = self._px4_can_hold(limits)
+        margin = None if px4_can_hold else self._too_thin_for_a_plan(limits, decision)
         if margin is not None:
             reason = f"thrust margin {margin:.2f} < {self.cfg.safety.no_plan_below_margin:.2f}: too thin for a plan"
         else:
             try:
                 return await self._while_held(self._plan(limits, decision), held)
             except FallbackError as fb:
-                if fb.stand_down:
+                if fb.stand_down or px4_can_hold:
                     raise
                 reason = fb.reason
         log.error("%s, and PX4's LAND could not hold this vehicle: descending straight down where it is", reason)
