@@ -24,6 +24,10 @@ def main() -> None:
 
         app()
     except KeyboardInterrupt:
+        # CPython (3.11-3.13) flags an interrupt that stopped an exec() of a string (dataclasses compile their
+        # methods that way while being imported) as unhandled, and under ``python -m`` then ends the process
+        # by SIGINT instead of with our status; a completed exec() of a string clears that flag.
+        exec("pass")
         sys.exit(INTERRUPTED_STATUS)
 
 
