@@ -13,14 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 from pathlib import Path
 
-from companion.errors import CompanionError
-from companion.profile import load_profile
+from companion.sitl.bench import add_profile_option, open_lab, profile_path
 from companion.sitl.cases import CASES, CaseResult, run_case
-from companion.sitl.process import Px4Build
 
 COLUMNS = ("case", "inst/sys", "detect s", "engaged s", "contact s", "svc touchdown s", "h at svc td m",
            "PX4 alt err m", "v m/s", "h m/s", "site m", "max tilt deg", "max spin deg/s", "disarm s", "outcome",
@@ -55,22 +52,19 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--case", action="append", choices=[c.name for c in CASES], help="run only this case")
     parser.add_argument("--instance", type=int, default=1, help="PX4 instance for the cases (default 1)")
-    parser.add_argument("--profile", type=Path, default=Path(__file__).resolve().parent.parent / "profiles/s500.toml")
+    add_profile_option(parser)
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     parser.add_argument("--keep", type=Path, help="keep each case's run folder (PX4 log, service log, record) here")
     args = parser.parse_args()
-    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        build = Px4Build.required()
-        vehicle = load_profile(args.profile)
-    except CompanionError as e:
-        print(f"error: {e}", file=sys.stderr)
+    lab = open_lab(args)
+    if lab is None:
         return 2
+    build, vehicle = lab
     chosen = [c for c in CASES if not args.case or c.name in args.case]
     results: list[CaseResult] = []
     for case in chosen:
         print(f"{case.name} ...", file=sys.stderr, flush=True)
-        results.append(run_case(case, build, vehicle, args.profile.resolve(), args.instance, args.keep))
+        results.append(run_case(case, build, vehicle, profile_path(args), args.instance, args.keep))
         print(table(results[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps([r.to_dict() for r in results], indent=1))

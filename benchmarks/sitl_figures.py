@@ -34,11 +34,12 @@ from typing import Any
 
 from companion.errors import CompanionError
 from companion.frames import quat_from_euler
-from companion.profile import Vehicle, load_profile
+from companion.profile import Vehicle
 from companion.sitl import analysis
+from companion.sitl.bench import add_profile_option, open_lab
 from companion.sitl.gcs import GcsLink
 from companion.sitl.params import sitl_params
-from companion.sitl.process import Px4Build, onboard_listen_port, onboard_remote_port
+from companion.sitl.process import onboard_listen_port, onboard_remote_port
 from companion.sitl.recording import EscSample, OutputsSample, between
 from companion.sitl.session import (
     MSG_ACTUATOR_OUTPUT_STATUS,
@@ -315,19 +316,16 @@ def offboard(session: SitlSession, vehicle: Vehicle) -> dict[str, Any]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--instance", type=int, default=1)
-    parser.add_argument("--profile", type=Path, default=Path(__file__).resolve().parent.parent / "profiles/s500.toml")
+    add_profile_option(parser)
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "data" / "sitl_figures.json")
     parser.add_argument("--merge", action="store_true", help="update the experiments of an existing --out file")
     parser.add_argument("--only", choices=["healthy", "offboard", *FAULTS, *(f"{k} yaw zeroed" for k in YAW_ZEROED)],
                         action="append", help="run only these experiments")
     args = parser.parse_args()
-    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        build = Px4Build.required()
-        vehicle = load_profile(args.profile)
-    except CompanionError as e:
-        print(f"error: {e}", file=sys.stderr)
+    lab = open_lab(args)
+    if lab is None:
         return 2
+    build, vehicle = lab
     command = "COMPANION_PX4_BIN=<build>/bin/px4 python " + shlex.join(["benchmarks/sitl_figures.py", *sys.argv[1:]])
     doc: dict[str, Any] = {
         "schema": SCHEMA,
