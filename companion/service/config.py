@@ -45,6 +45,9 @@ class ConnectionConfig(_Strict):
     autopilot_timeout_s: Positive = 10.0
     link_lost_s: Positive = 1.5  # no telemetry for this long while flying = link lost
     ride_out_s: Positive = 10.0  # a lost link is ridden out this long (streaming on) before the fallback
+    # after its own link-loss fallback, take the vehicle back when the link returns and it is still airborne in
+    # the fallback's (or PX4's failsafe's) mode, not in one a pilot or GCS chose
+    resume_after_link_loss: bool = True
 
     _url = field_validator("url")(check_url)
 

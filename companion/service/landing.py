@@ -52,12 +52,14 @@ WARM_UP_DEADLINE_S = 0.2
 
 
 class FallbackError(CompanionError):
-    """Leave the landing: hand the vehicle to PX4 (``stand_down`` = the pilot has it, command nothing)."""
+    """Leave the landing: hand the vehicle to PX4 (``stand_down`` = the pilot has it, command nothing;
+    ``link_lost`` = the link to PX4 was lost: the landing may be resumed when it returns)."""
 
-    def __init__(self, reason: str, stand_down: bool = False) -> None:
+    def __init__(self, reason: str, stand_down: bool = False, link_lost: bool = False) -> None:
         super().__init__(reason)
         self.reason = reason
         self.stand_down = stand_down
+        self.link_lost = link_lost
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,10 @@
 """The decision state machine: named states, legal transitions, every transition logged and recorded.
 
 MONITOR -> DEGRADED -> ENGAGE -> PLAN -> TRACK -> TOUCHDOWN -> DONE, with FALLBACK reachable from every state
-(and ending in DONE): the vehicle is held offboard (ENGAGE) before the landing is planned, so the sink is
-arrested while the planner works. A dry run goes DEGRADED -> PLAN -> MONITOR after logging the plan it would
-have flown. Replanning in flight is an event inside TRACK: the setpoint stream never pauses for it.
+(and ending in DONE, or in ENGAGE again when a link-loss fallback is resumed): the vehicle is held offboard
+(ENGAGE) before the landing is planned, so the sink is arrested while the planner works. A dry run goes
+DEGRADED -> PLAN -> MONITOR after logging the plan it would have flown. Replanning in flight is an event inside
+TRACK: the setpoint stream never pauses for it.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ _ALLOWED: dict[State, frozenset[State]] = {
     State.ENGAGE: frozenset({State.PLAN}),
     State.TRACK: frozenset({State.TOUCHDOWN}),
     State.TOUCHDOWN: frozenset({State.DONE}),
-    State.FALLBACK: frozenset({State.DONE}),
+    State.FALLBACK: frozenset({State.DONE, State.ENGAGE}),  # ENGAGE: resumed after a link-loss fallback
     State.DONE: frozenset(),
 }
 

@@ -45,7 +45,7 @@ from companion.profile import Vehicle
 from companion.service.calibrated import CalibratedVehicle
 from companion.service.config import ServiceConfig
 from companion.service.flight import CONTINUE as CONTINUE_VERDICT
-from companion.service.flight import ActiveFlight, FlightSpec, WatchInputs, verdict
+from companion.service.flight import STALE_FOR_DECISIONS_S, ActiveFlight, FlightSpec, WatchInputs, verdict
 from companion.service.hub import TelemetryHub, Topic
 from companion.service.landing import (
     FallbackError,
@@ -75,6 +75,11 @@ TICK_S = 0.05  # the decision loop's period
 SETTLE_POLL_S = 0.025
 # Offboard-loss actions that leave a companion without RC in trouble (0 Position, 1 Altitude, 2 Manual ...).
 SAFE_OFFBOARD_LOSS_ACTIONS = {4: "Land", 5: "Hold", 3: "Return"}
+# the mode PX4's offboard-loss failsafe (COM_OBL_RC_ACT) switches to, and the fallback's own command: a vehicle
+# found in one of these when the link returns is still PX4's automatic handling, not a pilot's choice
+OFFBOARD_LOSS_MODES = {4: "LAND", 5: "HOLD", 3: "RETURN_TO_LAUNCH"}
+FALLBACK_MODES = {"land": "LAND", "hold": "HOLD"}
+MAX_RESUMES = 3  # link-loss fallbacks resumed per landing; a link flapping more often leaves it to PX4
 HOVER_THRUST_BOUNDS = (0.1, 0.8)  # PX4's own range for MPC_THR_HOVER
 DEFAULT_HOVER_THRUST = 0.5
 HOLDING_SINK_MPS = 0.5  # the hold keeps the vehicle: waiting for a sharper estimate costs no height
@@ -214,6 +219,8 @@ class CompanionService:
         self._stop_requested_at: float | None = None
         self._feed_errors = 0
         self._reengage_requested_at = -math.inf
+        self._offboard_loss_action: int | None = None  # PX4's COM_OBL_RC_ACT, once read
+        self._resumes = 0
         self._sink_history: deque[tuple[float, float]] = deque()  # (t, down speed) over SINK_WINDOW_S
         self._last_feed_error_log = -math.inf
 
@@ -394,21 +401,35 @@ class CompanionService:
             if report is None:
                 return
             handled = planning_limits(report)
+            if await self._act_or_fall_back(report, stop):
+                return
+
+    async def _act_or_fall_back(self, report: DetectionReport, stop: asyncio.Event) -> bool:
+        """:meth:`_act`, every exception ending in the fallback; a link-loss fallback may be resumed (the landing
+        flown again from where the vehicle is) when the link returns. True when it ended the run."""
+        resuming = False
+        while True:
             try:
-                finished = await self._act(report, stop)
+                return await (self._resume(stop) if resuming else self._act(report, stop))
             except FallbackError as fb:
-                await self._fallback(fb)
-                return
+                failure = fb
             except LinkError as e:
-                await self._fallback(FallbackError(f"link error: {e}"))
-                return
+                failure = FallbackError(f"link error: {e}")
             except Exception as e:
                 log.exception("unexpected error while acting")
                 self.result.error = repr(e)
-                await self._fallback(FallbackError(f"internal error: {e!r}"))
-                return
-            if finished:
-                return
+                failure = FallbackError(f"internal error: {e!r}")
+            resuming = await self._fallback(failure, stop)
+            if not resuming:
+                return True
+
+    async def _resume(self, stop: asyncio.Event) -> bool:
+        """Fly the landing again after a link-loss fallback: hold where the vehicle is, then plan from there."""
+        report = self._acting_report() or self.result.report
+        assert report is not None  # a fallback only follows a detection
+        limits = self._calibrated.limits(planning_limits(report))
+        await self._fly(limits, self._yaw_decision(limits), report, stop)
+        return True
 
     async def _read_px4_params(self, first: bool = False) -> None:
         """Read the parameters the service relies on; warn where PX4 would fight it (again every 30 s)."""
@@ -427,6 +448,7 @@ class CompanionService:
             log.warning("could not read PX4's yaw parameters (%s); they will be read when needed", e)
         changed = first or hover != self._hover_thrust
         self._hover_thrust = hover
+        self._offboard_loss_action = action
         if first or changed:
             if action not in SAFE_OFFBOARD_LOSS_ACTIONS:
                 log.warning("COM_OBL_RC_ACT=%d: on offboard loss PX4 would switch to a manual-pilot mode; a companion "
@@ -833,7 +855,7 @@ class CompanionService:
             if v.action == "contact":
                 return
             if v.action == "fallback":
-                raise FallbackError(v.reason)
+                raise FallbackError(v.reason, link_lost=age > cfg.connection.link_lost_s)
             if v.action == "stand_down":
                 raise FallbackError(v.reason, stand_down=True)
             if v.action == "ride_out":
@@ -842,7 +864,7 @@ class CompanionService:
                     log.warning("%s: riding it out (PX4's LAND could not hold this vehicle)", v.reason)
                     self._record.write("event", self.now(), what="link_lost")
                 elif self.now() - w.link_lost_since > cfg.connection.ride_out_s:
-                    raise FallbackError(f"link lost for {self.now() - w.link_lost_since:.1f} s")
+                    raise FallbackError(f"link lost for {self.now() - w.link_lost_since:.1f} s", link_lost=True)
             if recovering:  # for the whole window: PX4's heartbeat (1 Hz) shows its failsafe mode late
                 w.replan = await self._recover_after_link_loss(flight, w.replan)
                 if status is None or status.flight_mode != "OFFBOARD":
@@ -946,8 +968,9 @@ class CompanionService:
         log.info("landed%s", " (crash)" if self.result.crash else "")
         self.machine.go(State.DONE, "landed and disarmed" if disarmed else "landed (still armed)")
 
-    async def _fallback(self, fb: FallbackError) -> None:
-        """Hand the vehicle to PX4: LAND (or Hold), or nothing at all if the pilot took over; then restore."""
+    async def _fallback(self, fb: FallbackError, stop: asyncio.Event | None = None) -> bool:
+        """Hand the vehicle to PX4: LAND (or Hold), or nothing at all if the pilot took over; then restore. True
+        (nothing restored) when a link-loss fallback is to be resumed: the link came back in time."""
         self.machine.go(State.FALLBACK, fb.reason)
         self.result.reason = fb.reason
         self.result.outcome = "stood_down" if fb.stand_down else "fallback"
@@ -961,6 +984,54 @@ class CompanionService:
         asked = self._stop_requested_at
         if asked is not None:
             wait = max(self.cfg.safety.stop_timeout_s - STOP_MARGIN_S - (self.now() - asked), 1.0)
-        disarmed = await self.hub.status.wait_for(lambda s: not s.armed, min(wait, FALLBACK_DISARM_WAIT_S))
+        wait = min(wait, FALLBACK_DISARM_WAIT_S)
+        resumable = (fb.link_lost and not fb.stand_down and stop is not None and asked is None
+                     and self.cfg.connection.resume_after_link_loss and self._resumes < MAX_RESUMES)
+        if resumable and stop is not None:
+            started = self.now()
+            if await self._link_back_to_resume(stop, wait):
+                self._resumes += 1
+                self.result.reengaged += 1
+                self.result.outcome, self.result.reason = "idle", ""
+                self._record.write("event", self.now(), what="reengaged", after="fallback", reason=fb.reason)
+                return True
+            wait = max(wait - (self.now() - started), 0.0)
+        disarmed = await self.hub.status.wait_for(lambda s: not s.armed, wait)
         self.result.params_restored = await self.params.restore()
         self.machine.go(State.DONE, "disarmed" if disarmed else "gave up waiting for disarm")
+        return False
+
+    def _automatic_modes(self) -> frozenset[str]:
+        """The modes PX4 is in of its own accord after a link-loss fallback (the fallback's, its failsafe's)."""
+        failsafe = OFFBOARD_LOSS_MODES.get(self._offboard_loss_action if self._offboard_loss_action is not None
+                                           else -1)
+        return frozenset({FALLBACK_MODES[self.cfg.safety.fallback], *((failsafe,) if failsafe else ())})
+
+    async def _link_back_to_resume(self, stop: asyncio.Event, timeout_s: float) -> bool:
+        """Wait for the link to return while the vehicle is still airborne; True when it did and PX4 is in one of
+        :meth:`_automatic_modes` (a heartbeat after the link's return shows it); False on disarm, stop, a mode a
+        pilot or GCS chose, or the timeout."""
+        deadline = self.now() + timeout_s
+        back_at: float | None = None
+        while self.now() < deadline and not stop.is_set():
+            status = self.hub.status.value
+            if status is not None and not status.armed:
+                return False
+            fresh = self.hub.kinematics.age_s() < STALE_FOR_DECISIONS_S
+            if not fresh:
+                back_at = None
+            elif back_at is None:
+                back_at = self.now()
+                log.warning("link back after the fallback")
+                self._record.write("event", self.now(), what="link_back")
+            elif status is not None and self.hub.status.age_s() < self.now() - back_at:
+                if status.flight_mode not in self._automatic_modes():
+                    log.warning("PX4 is in %s (a pilot's or GCS's choice): not taking the vehicle back",
+                                status.flight_mode)
+                    return False
+                if not self._airborne():
+                    return False
+                log.warning("link back, vehicle airborne in %s: resuming the landing", status.flight_mode)
+                return True
+            await asyncio.sleep(TICK_S)
+        return False

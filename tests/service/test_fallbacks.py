@@ -13,6 +13,7 @@ import concurrent.futures
 import gc
 import json
 import logging
+import math
 from collections.abc import Callable, Coroutine
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from test_e2e_simtime import (
 )
 
 from companion.errors import LinkError
+from companion.model import S
 from companion.model.motor import pwm_from_command
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
@@ -41,6 +43,7 @@ from companion.service.scripted_link import DEFAULT_PARAMS, ScriptedLink, script
 from companion.service.service import CompanionService, ServiceResult
 from companion.service.telemetry import Kinematics, RawMessage
 from companion.sim.config import ScheduledFault
+from companion.sim.modes import FlightMode
 from companion.sim.vehicle import hover_command
 from companion.sim.virtual_time import InlineExecutor, run_virtual
 
@@ -474,6 +477,47 @@ def test_link_stall_mid_landing_is_ridden_out(s500: Vehicle) -> None:
     assert [e.data["action"] for e in f.fake.events_of("failsafe")] == ["land"]  # PX4's offboard-loss failsafe
     assert f.result.reengaged >= 1  # taken back from PX4's LAND, which cannot hold this vehicle
     assert_soft_landing(f, s500)
+
+
+def stall_into_the_fallback(pilot_mode: FlightMode | None = None) -> Callable[[SimFlight], Coroutine[Any, Any, None]]:
+    """The link goes down in TRACK: the service falls back (at once where PX4's LAND can hold the vehicle), then
+    the link returns while the vehicle is still in the air (after a pilot chose ``pilot_mode``, if given)."""
+
+    async def stall(f: SimFlight) -> None:
+        await f.in_state(State.TRACK)
+        await asyncio.sleep(2.0)
+        f.fake.set_link(False)
+        await f.in_state(State.FALLBACK)
+        await asyncio.sleep(0.5)
+        if pilot_mode is not None:
+            f.fake.pilot_mode(pilot_mode)
+        await asyncio.sleep(0.5)
+        f.fake.set_link(True)
+
+    return stall
+
+
+def test_own_link_loss_fallback_is_resumed_when_the_link_returns(s500: Vehicle) -> None:
+    # scale 0.8: PX4's LAND can hold the vehicle, so a lost link hands over at once; the link's return gives it back
+    f = fly_virtual(s500, SCALE_0_8, during=stall_into_the_fallback())
+    assert f.result.outcome == "landed", (f.result.reason, f.states())
+    assert f.result.reason == ""
+    states = f.states()
+    assert states[states.index(State.FALLBACK):][:2] == [State.FALLBACK, State.ENGAGE]
+    assert f.result.reengaged >= 1
+    assert_soft_landing(f, s500)
+    x = f.fake.state_enu
+    assert math.hypot(x[S.X], x[S.Y]) <= 1.0  # at the site, not where PX4's LAND had it
+    assert f.result.params_restored
+
+
+def test_own_link_loss_fallback_is_not_resumed_after_a_pilot_took_the_vehicle(s500: Vehicle) -> None:
+    f = fly_virtual(s500, SCALE_0_8, during=stall_into_the_fallback(FlightMode.POSITION))
+    assert f.result.outcome == "fallback", (f.result.reason, f.states())
+    states = f.states()
+    assert State.ENGAGE not in states[states.index(State.FALLBACK):]
+    assert f.result.reengaged == 0
+    assert f.result.params_restored
 
 
 def stop_in_track(delay_s: float) -> Callable[[SimFlight], Coroutine[Any, Any, None]]:
