@@ -3,7 +3,8 @@
 The SITL figures come from ``benchmarks/data/sitl_figures.json`` (``benchmarks/sitl_figures.py``). The fake
 runs in this process (``FakeAutopilot``), spawned at 20 m in Hold over home; after a settle time the weak motor
 is set through its Python API (``set_motor_limit``), with PX4's yaw feedback zeroed 1 s before where the
-scenario says so, and the true state is sampled every 10 ms on the fake's clock. Printed: metric, SITL, fake,
+scenario says so, and the true state is sampled every 10 ms on the fake's clock; the healthy hover compares
+the IMU noise of HIGHRES_IMU and the true tilt. Printed: metric, SITL, fake,
 ratio, and whether the fake is within the target (20 %, or 0.2 s / 0.2 m/s / 0.2 m absolute for small values).
 The scenarios live in :mod:`companion.sitl.fidelity` and run in simulated time.
 
@@ -43,7 +44,7 @@ def report(args: argparse.Namespace) -> int:
               f"{'yes' if r['within'] else 'NO'} |")
     ok = sum(r["within"] for r in rows)
     print(f"\n{ok} of {len(rows)} metrics within target (20 %, or 0.2 s / 0.2 m/s / 0.2 m / 2 deg / 10 deg/s / "
-          "20 us / 50 rpm)")
+          "20 us / 50 rpm / 0.1 m/s^2 / 0.01 rad/s)")
     return 0
 
 

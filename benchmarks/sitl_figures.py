@@ -7,7 +7,9 @@ Scripted on the GCS link, judged on SIH's ground truth (HIL_STATE_QUATERNION, ~1
 - the same with PX4's yaw feedback zeroed 1 s before the fault (caps 0.6 / 0.5): spin rate, altitude change;
 - a healthy flight: hover PWM and rpm, HEARTBEAT latency of DO_SET_MODE Hold and Land, land detector after a
   normal LAND (contact -> ON_GROUND, -> disarm), ESC_STATUS / ACTUATOR_OUTPUT_STATUS inter-arrival and value
-  steps on the onboard link at the default rate and after SET_MESSAGE_INTERVAL 50 Hz.
+  steps on the onboard link at the default rate and after SET_MESSAGE_INTERVAL 50 Hz; in the hover, the
+  accelerometer and gyro noise of HIGHRES_IMU on the onboard link (what a companion's MAVSDK ``Telemetry.imu``
+  reads) and the truth's tilt (max and standard deviation of roll and pitch).
 
 Usage: ``COMPANION_PX4_BIN=.../bin/px4 python benchmarks/sitl_figures.py [--instance 1] [--out FILE]``
 (about 8 min of real time). Writes JSON (``companion.sitl_figures/1``) with the commands and PX4's version;
@@ -28,6 +30,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -40,7 +43,7 @@ from companion.sitl.bench import add_profile_option, open_lab
 from companion.sitl.gcs import GcsLink
 from companion.sitl.params import sitl_params
 from companion.sitl.process import onboard_listen_port, onboard_remote_port
-from companion.sitl.recording import EscSample, OutputsSample, between
+from companion.sitl.recording import EscSample, OutputsSample, Series, TruthSample, Vec3, between
 from companion.sitl.session import (
     MSG_ACTUATOR_OUTPUT_STATUS,
     MSG_ESC_STATUS,
@@ -194,6 +197,45 @@ def _streams(onboard: GcsLink, t0_s: float, t1_s: float) -> dict[str, Any]:
             "ACTUATOR_OUTPUT_STATUS": _stream_stats([s.t_s for s in outs], [s.values for s in outs])}
 
 
+@dataclass(frozen=True)
+class ImuSample:
+    """HIGHRES_IMU: specific force [m/s^2] and angular rate [rad/s], body FRD."""
+
+    t_s: float
+    accel_mps2: Vec3
+    gyro_radps: Vec3
+
+
+class ImuLink(GcsLink):
+    """A GCS link that also keeps PX4's HIGHRES_IMU samples."""
+
+    def __init__(self, port: int, bind_port: int = 0) -> None:
+        super().__init__(port, bind_port=bind_port)
+        self.imu: Series[ImuSample] = Series()
+        self._handlers["HIGHRES_IMU"] = self._on_imu
+
+    def _on_imu(self, msg: Any, t_s: float) -> None:
+        self.imu.append(ImuSample(t_s, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
+
+
+def _std(values: list[float]) -> float | None:
+    return statistics.pstdev(values) if len(values) > 1 else None
+
+
+def hover_noise(imu: list[ImuSample], truth: list[TruthSample]) -> dict[str, Any]:
+    """Per-axis noise of the IMU samples and the truth's tilt over one hover window."""
+    out: dict[str, Any] = {"imu_samples": len(imu)}
+    if len(imu) > 1:
+        out["imu_rate_hz"] = _r((len(imu) - 1) / (imu[-1].t_s - imu[0].t_s), 1)
+        out["accel_mean_mps2"] = [_r(statistics.fmean(s.accel_mps2[i] for s in imu), 3) for i in range(3)]
+        out["accel_std_mps2"] = [_r(_std([s.accel_mps2[i] for s in imu]), 3) for i in range(3)]
+        out["gyro_std_radps"] = [_r(_std([s.gyro_radps[i] for s in imu]), 4) for i in range(3)]
+    if len(truth) > 1:
+        out["max_tilt_deg"] = _r(math.degrees(max(analysis.tilt_rad(s) for s in truth)), 2)
+        out["tilt_std_deg"] = [_r(math.degrees(_std([s.euler_rad[i] for s in truth]) or 0.0), 2) for i in range(2)]
+    return out
+
+
 def _mode_latency(session: SitlSession, mode: Px4Mode) -> dict[str, float | None]:
     t_sent = session.set_mode(mode)
     ack = session.link.ack_time(176)
@@ -209,11 +251,14 @@ def healthy(session: SitlSession, vehicle: Vehicle, instance: int) -> dict[str, 
         "hover_outputs_pwm": _mean_outputs(rec.outputs.snapshot(), t - HOVER_WINDOW_S / 2, HOVER_WINDOW_S / 2),
         "hover_rpm": _mean_rpm(rec.esc.snapshot(), t - HOVER_WINDOW_S / 2, HOVER_WINDOW_S / 2),
     }
-    with GcsLink(onboard_listen_port(instance), bind_port=onboard_remote_port(instance)) as onboard:
+    onboard = ImuLink(onboard_listen_port(instance), bind_port=onboard_remote_port(instance))
+    with onboard:
         onboard.connect(10.0)
         t0 = time.time()
         time.sleep(STREAM_WINDOW_S)
-        out["onboard_default"] = _streams(onboard, t0, time.time())
+        t1 = time.time()
+        out["onboard_default"] = _streams(onboard, t0, t1)
+        out["hover_noise"] = hover_noise(between(onboard.imu.snapshot(), t0, t1), between(rec.truth.snapshot(), t0, t1))
         onboard.set_message_rate(MSG_ESC_STATUS, STREAM_RATE_HZ)
         onboard.set_message_rate(MSG_ACTUATOR_OUTPUT_STATUS, STREAM_RATE_HZ)
         time.sleep(1.0)

@@ -3,7 +3,9 @@
 The SITL figures are measured by ``benchmarks/sitl_figures.py`` (stored in ``benchmarks/data/sitl_figures.json``).
 The fake flies each scenario in this process: spawned at 20 m in Hold over home, the weak motor set through its
 Python API after a settle time (PX4's yaw feedback zeroed 1 s before where the scenario says so), the true state
-sampled every 10 ms on the fake's clock. Under :func:`companion.sim.virtual_time.run_virtual` a scenario takes a
+sampled every 10 ms on the fake's clock. The healthy hover compares the noise of the accelerometer and gyro in
+HIGHRES_IMU (what a companion's MAVSDK ``Telemetry.imu`` reads, 50 Hz on PX4's onboard link) and the truth's
+tilt over the same window as SITL's. Under :func:`companion.sim.virtual_time.run_virtual` a scenario takes a
 few seconds of CPU; ``benchmarks/fake_vs_sitl.py`` prints the table and a default-run test keeps the fake from
 drifting away from the stored figures.
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import statistics
 from typing import Any
 
 from companion.profile import Vehicle
@@ -26,7 +29,16 @@ YAW_ZERO_LEAD_S = 1.0
 SAMPLE_S = 0.01
 OBSERVE_S = 15.0
 REL_TARGET = 0.2
-ABS_TARGET = {"s": 0.2, "mps": 0.2, "m": 0.2, "deg": 2.0, "dps": 10.0, "pwm": 20.0, "rpm": 50.0}
+HOVER_WINDOW_S = 6.0  # benchmarks/sitl_figures.py: STREAM_WINDOW_S, the first window on the onboard link
+IMU_RATE_HZ = 50.0  # PX4's HIGHRES_IMU on the onboard link
+ABS_TARGET = {"s": 0.2, "mps": 0.2, "m": 0.2, "deg": 2.0, "dps": 10.0, "pwm": 20.0, "rpm": 50.0, "mps2": 0.1,
+              "radps": 0.01}
+AXES = "xyz"
+HOVER_METRICS = (
+    *((f"accel_std_{a}_mps2", "mps2") for a in AXES),
+    *((f"gyro_std_{a}_radps", "radps") for a in AXES),
+    ("max_tilt_deg", "deg"),
+)
 METRICS = (  # (key in the figures, unit)
     ("sink_mps_at_1s", "mps"),
     ("sink_mps_at_2s", "mps"),
@@ -94,6 +106,43 @@ async def fake_scenario(vehicle: Vehicle, motor: int, efficiency: float, law: st
     return out
 
 
+def _std(values: list[float]) -> float:
+    return statistics.pstdev(values)
+
+
+async def fake_hover(vehicle: Vehicle) -> dict[str, Any]:
+    """The fake hovering in Hold: its HIGHRES_IMU samples at PX4's onboard rate and its true tilt."""
+    cfg = FakeConfig(spawn_enu_m=(0.0, 0.0, ALTITUDE_M))
+    accel: list[tuple[float, float, float]] = []
+    gyro: list[tuple[float, float, float]] = []
+    tilt_rad = 0.0
+    async with FakeAutopilot(vehicle, cfg) as fake:
+        await asyncio.sleep(SETTLE_S)
+        t0 = fake.sim_time_s
+        while fake.sim_time_s - t0 < HOVER_WINDOW_S:
+            msg = fake.telemetry.build("HIGHRES_IMU", fake.snapshot(fake.sim_time_s))
+            assert msg is not None  # the fake always has an IMU sample
+            accel.append((msg.xacc, msg.yacc, msg.zacc))
+            gyro.append((msg.xgyro, msg.ygyro, msg.zgyro))
+            tilt_rad = max(tilt_rad, analysis.tilt_rad(_truth(0.0, fake)))
+            await asyncio.sleep(1.0 / IMU_RATE_HZ)
+    out: dict[str, Any] = {"max_tilt_deg": math.degrees(tilt_rad)}
+    for i, a in enumerate(AXES):
+        out[f"accel_std_{a}_mps2"] = _std([s[i] for s in accel])
+        out[f"gyro_std_{a}_radps"] = _std([s[i] for s in gyro])
+    return out
+
+
+def sitl_hover_metrics(noise: dict[str, Any]) -> dict[str, Any]:
+    """``healthy.hover_noise`` of the figures under the metric names of :data:`HOVER_METRICS`."""
+    out: dict[str, Any] = {"max_tilt_deg": noise.get("max_tilt_deg")}
+    for i, a in enumerate(AXES):
+        for kind, unit in (("accel", "mps2"), ("gyro", "radps")):
+            values = noise.get(f"{kind}_std_{unit}")
+            out[f"{kind}_std_{a}_{unit}"] = None if values is None else values[i]
+    return out
+
+
 def sitl_metrics(exp: dict[str, Any]) -> dict[str, Any]:
     out = dict(exp)
     i = exp["fault"]["motor"] - 1
@@ -111,9 +160,10 @@ def within(sitl: float, fake: float, unit: str) -> bool:
     return abs(fake - sitl) <= max(REL_TARGET * abs(sitl), ABS_TARGET[unit])
 
 
-def compare(name: str, sitl: dict[str, Any], fake: dict[str, Any]) -> list[dict[str, Any]]:
+def compare(name: str, sitl: dict[str, Any], fake: dict[str, Any],
+            metrics: tuple[tuple[str, str], ...] = METRICS) -> list[dict[str, Any]]:
     rows = []
-    for key, unit in METRICS:
+    for key, unit in metrics:
         s, f = sitl.get(key), fake.get(key)
         if s is None and f is None:
             continue
@@ -123,11 +173,13 @@ def compare(name: str, sitl: dict[str, Any], fake: dict[str, Any]) -> list[dict[
     return rows
 
 
-
-
 async def compare_all(vehicle: Vehicle, figures: dict[str, Any], only: list[str] | None = None) -> list[dict[str, Any]]:
-    """Every fault experiment of the stored figures, flown on the fake and compared metric by metric."""
+    """Every fault experiment of the stored figures, flown on the fake and compared metric by metric, and the
+    healthy hover's sensor noise and tilt where the figures have them."""
     rows: list[dict[str, Any]] = []
+    noise = figures["experiments"].get("healthy", {}).get("hover_noise")
+    if noise is not None and (not only or "healthy" in only):
+        rows += compare("healthy", sitl_hover_metrics(noise), await fake_hover(vehicle), HOVER_METRICS)
     for name, exp in figures["experiments"].items():
         if "fault" not in exp or (only and name not in only):
             continue
