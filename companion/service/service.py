@@ -221,6 +221,7 @@ class CompanionService:
         self._reengage_requested_at = -math.inf
         self._offboard_loss_action: int | None = None  # PX4's COM_OBL_RC_ACT, once read
         self._resumes = 0
+        self._ground_z_m = 0.0  # the ground level of the latest landing flown (home's until a plan names a site)
         self._sink_history: deque[tuple[float, float]] = deque()  # (t, down speed) over SINK_WINDOW_S
         self._last_feed_error_log = -math.inf
 
@@ -701,6 +702,7 @@ class CompanionService:
             await asyncio.gather(*pending, return_exceptions=True)
             stream_stop.set()
             self._active = None
+            self._ground_z_m = flight.ground_z_m
             ended = await asyncio.gather(stream, return_exceptions=True)
             self.result.setpoints_sent = streamer.stats.sent
             self.result.setpoint_interval_p50_s = streamer.stats.percentile(50)
@@ -881,7 +883,8 @@ class CompanionService:
                     v = CONTINUE_VERDICT
             if v.action == "replan_below" and w.replan is None and w.diverged_replans >= MAX_DIVERGED_REPLANS:
                 raise FallbackError(v.reason)  # landings below diverged in turn: it is PX4's turn now
-            if v.action in ("replan", "replan_below") and w.replan is None and self._in_final_approach(flight):
+            replanning = v.action in ("replan", "replan_below") and w.replan is None
+            if replanning and self._in_final_approach(flight.ground_z_m):
                 # too low for a plan to help (or to be feasible): straight down from where the vehicle is
                 log.warning("%s in the final approach: descending where the vehicle is", v.reason)
                 flight.hold_here()
@@ -909,9 +912,9 @@ class CompanionService:
                 w.replan = None
             await asyncio.sleep(TICK_S)
 
-    def _in_final_approach(self, flight: ActiveFlight) -> bool:
+    def _in_final_approach(self, ground_z_m: float) -> bool:
         kin = self.hub.kinematics.value
-        return kin is not None and -kin.position_ned_m[2] - flight.ground_z_m < self.cfg.tracking.final_descent_height_m
+        return kin is not None and -kin.position_ned_m[2] - ground_z_m < self.cfg.tracking.final_descent_height_m
 
     async def _replan(
         self, limits: tuple[float, ...], decision: YawDecision, below: bool, below_allowed: bool
@@ -985,7 +988,11 @@ class CompanionService:
         if asked is not None:
             wait = max(self.cfg.safety.stop_timeout_s - STOP_MARGIN_S - (self.now() - asked), 1.0)
         wait = min(wait, FALLBACK_DISARM_WAIT_S)
-        resumable = (fb.link_lost and not fb.stand_down and stop is not None and asked is None
+        # only where PX4's LAND cannot hold the vehicle: where it can, its LAND is a soft end, and taking back a
+        # vehicle it has brought down to a few metres, sinking, leaves the tracker too little to steer with
+        flown = self.result.report
+        resumable = (fb.link_lost and not fb.stand_down and stop is not None and asked is None and flown is not None
+                     and not self._px4_can_hold(self._calibrated.limits(planning_limits(flown)))
                      and self.cfg.connection.resume_after_link_loss and self._resumes < MAX_RESUMES)
         if resumable and stop is not None:
             started = self.now()
@@ -1029,8 +1036,8 @@ class CompanionService:
                     log.warning("PX4 is in %s (a pilot's or GCS's choice): not taking the vehicle back",
                                 status.flight_mode)
                     return False
-                if not self._airborne():
-                    return False
+                if not self._airborne() or self._in_final_approach(self._ground_z_m):
+                    return False  # that low, PX4's LAND finishes the descent as well as a plan would
                 log.warning("link back, vehicle airborne in %s: resuming the landing", status.flight_mode)
                 return True
             await asyncio.sleep(TICK_S)

@@ -13,7 +13,6 @@ import concurrent.futures
 import gc
 import json
 import logging
-import math
 from collections.abc import Callable, Coroutine
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -32,7 +31,6 @@ from test_e2e_simtime import (
 )
 
 from companion.errors import LinkError
-from companion.model import S
 from companion.model.motor import pwm_from_command
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
@@ -480,44 +478,57 @@ def test_link_stall_mid_landing_is_ridden_out(s500: Vehicle) -> None:
 
 
 def stall_into_the_fallback(pilot_mode: FlightMode | None = None) -> Callable[[SimFlight], Coroutine[Any, Any, None]]:
-    """The link goes down in TRACK: the service falls back (at once where PX4's LAND can hold the vehicle), then
-    the link returns while the vehicle is still in the air (after a pilot chose ``pilot_mode``, if given)."""
+    """The link goes down in TRACK for longer than the ride-out (0.5 s here): the service falls back; the link
+    returns as it does, with the vehicle in PX4's failsafe LAND (after a pilot chose ``pilot_mode``, if given)."""
 
     async def stall(f: SimFlight) -> None:
         await f.in_state(State.TRACK)
         await asyncio.sleep(2.0)
         f.fake.set_link(False)
-        await f.in_state(State.FALLBACK)
-        await asyncio.sleep(0.5)
         if pilot_mode is not None:
+            await asyncio.sleep(1.5)
             f.fake.pilot_mode(pilot_mode)
-        await asyncio.sleep(0.5)
+        await f.in_state(State.FALLBACK)
         f.fake.set_link(True)
 
     return stall
 
 
+RIDE_OUT_0_5 = {"connection.ride_out_s": 0.5}
+
+
 def test_own_link_loss_fallback_is_resumed_when_the_link_returns(s500: Vehicle) -> None:
-    # scale 0.8: PX4's LAND can hold the vehicle, so a lost link hands over at once; the link's return gives it back
-    f = fly_virtual(s500, SCALE_0_8, during=stall_into_the_fallback())
+    # cap 0.6: PX4's LAND cannot hold this vehicle; taken back after ~1.5 s of it, the vehicle is landed
+    f = fly_virtual(s500, CAP_0_6, during=stall_into_the_fallback(), overrides=RIDE_OUT_0_5)
     assert f.result.outcome == "landed", (f.result.reason, f.states())
     assert f.result.reason == ""
     states = f.states()
     assert states[states.index(State.FALLBACK):][:2] == [State.FALLBACK, State.ENGAGE]
     assert f.result.reengaged >= 1
-    assert_soft_landing(f, s500)
-    x = f.fake.state_enu
-    assert math.hypot(x[S.X], x[S.Y]) <= 1.0  # at the site, not where PX4's LAND had it
+    assert f.fake.events_of("crash") == [] and not f.fake.armed
+    assert f.touchdown_speed() < 1.0  # PX4's LAND had it sinking for a while: above the 0.5 m/s of a plan
     assert f.result.params_restored
+    left = fly_virtual(s500, CAP_0_6, during=stall_into_the_fallback(),
+                       overrides={**RIDE_OUT_0_5, "connection.resume_after_link_loss": False})
+    assert left.result.reengaged == 0
+    assert left.touchdown_speed() > 3.0 * f.touchdown_speed()  # left in PX4's LAND, it falls
 
 
 def test_own_link_loss_fallback_is_not_resumed_after_a_pilot_took_the_vehicle(s500: Vehicle) -> None:
-    f = fly_virtual(s500, SCALE_0_8, during=stall_into_the_fallback(FlightMode.POSITION))
+    f = fly_virtual(s500, CAP_0_6, during=stall_into_the_fallback(FlightMode.POSITION), overrides=RIDE_OUT_0_5)
     assert f.result.outcome == "fallback", (f.result.reason, f.states())
     states = f.states()
     assert State.ENGAGE not in states[states.index(State.FALLBACK):]
     assert f.result.reengaged == 0
     assert f.result.params_restored
+
+
+def test_own_link_loss_fallback_is_not_resumed_where_px4_lands_the_vehicle(s500: Vehicle) -> None:
+    # scale 0.8: PX4's LAND holds this vehicle and lands it where it is
+    f = fly_virtual(s500, SCALE_0_8, during=stall_into_the_fallback(), overrides=RIDE_OUT_0_5)
+    assert f.result.outcome == "fallback", (f.result.reason, f.states())
+    assert f.result.reengaged == 0
+    assert f.fake.events_of("crash") == [] and not f.fake.armed
 
 
 def stop_in_track(delay_s: float) -> Callable[[SimFlight], Coroutine[Any, Any, None]]:
