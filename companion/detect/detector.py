@@ -39,7 +39,7 @@ from companion.detect.outputs import OutputsEvidence, OutputsView
 from companion.detect.rpm import RpmEvidence, RpmView
 from companion.detect.samples import ActuatorSample, EscInfoSample, EscSample, Sample
 from companion.errors import InputError
-from companion.model.motor import DegradationLaw
+from companion.model.motor import DegradationLaw, rpm_from_command
 from companion.profile import Vehicle
 
 logger = logging.getLogger(__name__)
@@ -168,10 +168,12 @@ class MotorDetector:
         if len(sample.commands) < self.n or len(sample.running) < self.n:
             raise InputError(f"actuator sample has {len(sample.commands)} outputs, the vehicle {self.n} motors")
         self._last_actuators_s = sample.t_s
+        # each command's healthy speed, once for both paths (a stopped or unknown output: the idle speed)
+        speeds = rpm_from_command([0.0 if math.isnan(c) else c for c in sample.commands], self.vehicle)
         if self.config.use_rpm:
-            self._rpm.on_actuators(sample)
+            self._rpm.on_actuators(sample, speeds)
         if self.config.use_outputs:
-            self._outputs.on_actuators(sample)
+            self._outputs.on_actuators(sample, speeds)
 
     def update_esc(self, sample: EscSample) -> None:
         if not self.config.use_rpm:
@@ -247,9 +249,7 @@ class MotorDetector:
             # fresh rpm that fits the curve outranks the outputs' inference (which assumes attitude control)
             r = _from_outputs(i, ov, cfg)
         elif rv.state == "healthy":
-            r = _from_rpm(i, rv, "healthy")
-            if ov.state == "healthy":
-                r = replace(r, evidence=("rpm", "outputs"))
+            r = _from_rpm(i, rv, "healthy", ("rpm", "outputs") if ov.state == "healthy" else ("rpm",))
         elif ov.state == "healthy":
             r = _from_outputs(i, ov, cfg)
         else:
@@ -265,7 +265,7 @@ def _blank(i: int, kind: MotorKind) -> MotorReport:
     return MotorReport(i + 1, kind, None, 0.0, 1.0, None, "lower_bound", None, 0.0, None, None, ())
 
 
-def _from_rpm(i: int, rv: RpmView, kind: MotorKind) -> MotorReport:
+def _from_rpm(i: int, rv: RpmView, kind: MotorKind, evidence: tuple[Evidence, ...] = ("rpm",)) -> MotorReport:
     est = rv.estimate
     if est is None:
         return _blank(i, kind)
@@ -281,7 +281,7 @@ def _from_rpm(i: int, rv: RpmView, kind: MotorKind) -> MotorReport:
         confidence=rv.confidence,
         onset_s=rv.onset_s,
         detected_s=rv.detected_s,
-        evidence=("rpm",),
+        evidence=evidence,
     )
 
 

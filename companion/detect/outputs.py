@@ -56,6 +56,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -119,6 +120,10 @@ class OutputsView:
     detected_s: float | None
 
 
+# (t_end, dt, the held commands, their w(c)^2, |Omega| [rad/s]) of one interval between two samples
+_Segment = tuple[float, float, tuple[float, ...], list[float], float]
+
+
 @dataclass
 class _Pair:
     a: int
@@ -139,6 +144,8 @@ class _Pair:
 
 
 class OutputsEvidence:
+    """The detector of the module doc, on plain floats: a sample moves a handful of scalars per motor."""
+
     def __init__(self, vehicle: Vehicle, config: DetectorConfig, n_motors: int) -> None:
         self.vehicle = vehicle
         self.config = config
@@ -146,46 +153,52 @@ class OutputsEvidence:
         self.pairs = [_Pair(a, b, *pair_bounds(vehicle, config, a), deque()) for a, b in diagonal_pairs(vehicle)]
         self.span = vehicle.max_rpm**2 - vehicle.idle_rpm**2
         # (t_end, dt, held commands, their w(c)^2, |Omega| [rad/s]): the last outputs_window_s
-        self.segments: deque[tuple[float, float, FloatArray, FloatArray, float]] = deque()
-        self.rpm_to_radps = self.vehicle.yaw_sign * (2.0 * math.pi / 60.0)
-        self.sum = np.zeros(n_motors)
+        self.segments: deque[_Segment] = deque()
+        self.rpm_to_radps = (self.vehicle.yaw_sign * (2.0 * math.pi / 60.0)).tolist()
+        self.sum = [0.0] * n_motors
         self.total_s = 0.0
         self.flying_s = 0.0
-        self.last: tuple[float, FloatArray] | None = None
+        self.last: tuple[float, tuple[float, ...], list[float]] | None = None  # t, commands, their healthy rpm
+        self._reached: list[float] | None = None  # per motor: its mean command's speed / max_rpm (for the views)
 
     def _restart(self) -> None:
         self.segments.clear()
-        self.sum[:] = 0.0
+        self.sum = [0.0] * self.n
         self.total_s = 0.0
         self.last = None
+        self._reached = None
 
-    def on_actuators(self, sample: ActuatorSample) -> None:
+    def on_actuators(self, sample: ActuatorSample, speeds: FloatArray) -> None:
+        """``speeds``: each command's healthy steady-state rpm (:func:`~companion.model.motor.rpm_from_command`)."""
         cfg = self.config
         t = sample.t_s
-        c = np.array(sample.commands[: self.n], dtype=np.float64)
-        if not all(sample.running[: self.n]) or np.isnan(c).any():
+        n = self.n
+        c = sample.commands[:n]
+        if not all(sample.running[:n]) or any(math.isnan(x) for x in c):
             self._restart()
             return
         if self.last is not None and t <= self.last[0]:
             return  # not newer: the adapter orders the stream, a replay may not
         if self.last is None or t - self.last[0] > _MAX_GAP_S:
             self._restart()
-            self.last = (t, c)
+            self.last = (t, c, speeds[:n].tolist())
             return
-        t_prev, c_prev = self.last
+        t_prev, c_prev, w_prev = self.last
         dt = t - t_prev
-        self.last = (t, c)
-        speeds = rpm_from_command(c_prev, self.vehicle)
-        rpm2 = speeds**2
-        self.segments.append((t, dt, c_prev, rpm2, abs(float(speeds @ self.rpm_to_radps))))
-        self.sum += c_prev * dt
+        self.last = (t, c, speeds[:n].tolist())
+        rpm2 = [w * w for w in w_prev]
+        omega = abs(sum(w * k for w, k in zip(w_prev, self.rpm_to_radps, strict=True)))
+        self.segments.append((t, dt, c_prev, rpm2, omega))
+        acc = [s + x * dt for s, x in zip(self.sum, c_prev, strict=True)]
         self.total_s += dt
-        while self.segments and self.segments[0][0] <= t - cfg.outputs_window_s:
+        while self.segments[0][0] <= t - cfg.outputs_window_s:
             _, dt_old, c_old, _, _ = self.segments.popleft()
-            self.sum -= c_old * dt_old
+            acc = [s - x * dt_old for s, x in zip(acc, c_old, strict=True)]
             self.total_s -= dt_old
-        mean = self.sum / self.total_s
-        if self.total_s < 0.8 * cfg.outputs_window_s or mean.mean() < cfg.outputs_min_command:
+        self.sum = acc
+        self._reached = None
+        mean = [s / self.total_s for s in acc]
+        if self.total_s < 0.8 * cfg.outputs_window_s or sum(mean) / n < cfg.outputs_min_command:
             return
         self.flying_s += dt
         omega_max = max(seg[4] for seg in self.segments)
@@ -203,9 +216,9 @@ class OutputsEvidence:
         p: _Pair,
         t: float,
         dt: float,
-        c_prev: FloatArray,
-        rpm2: FloatArray,
-        mean: FloatArray,
+        c_prev: Sequence[float],
+        rpm2: Sequence[float],
+        mean: Sequence[float],
         threshold: float,
         may_trip: bool,
     ) -> None:
@@ -256,7 +269,7 @@ class OutputsEvidence:
         tail = np.cumsum(excess[::-1])[::-1]
         return float(times[tail.size - 1 - int(np.argmax(tail[::-1]))])
 
-    def _accumulate(self, p: _Pair, dt: float, c: FloatArray, rpm2: FloatArray) -> None:
+    def _accumulate(self, p: _Pair, dt: float, c: Sequence[float], rpm2: Sequence[float]) -> None:
         assert p.weak is not None
         partner = p.b if p.weak == p.a else p.a
         keep = math.exp(-dt / self.config.outputs_estimate_tau_s)
@@ -283,6 +296,9 @@ class OutputsEvidence:
         if self.flying_s <= 0.0 or self.total_s <= 0.0 or not any(i in (p.a, p.b) for p in self.pairs):
             return OutputsView("none", None, 0.0, None, None)
         # balanced at its command: the motor gives what its partner does, so it reaches about that speed
-        lo = float(rpm_from_command(self.sum[i] / self.total_s, self.vehicle)) / self.vehicle.max_rpm
+        if self._reached is None:  # every motor's at once, until the next sample
+            mean = [s / self.total_s for s in self.sum]
+            self._reached = (rpm_from_command(mean, self.vehicle) / self.vehicle.max_rpm).tolist()
+        lo = self._reached[i]
         conf = 0.3 * (1.0 - math.exp(-self.flying_s / 5.0))
         return OutputsView("healthy", OutputsEstimate(None, lo, 1.0, False), conf, None, None)

@@ -52,14 +52,14 @@ import logging
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from companion.detect.config import DetectorConfig
 from companion.detect.samples import ActuatorSample, EscSample
-from companion.model.motor import DegradationLaw, lag_step, rpm_from_command
+from companion.model.motor import DegradationLaw, lag_step
 from companion.profile import Vehicle
 
 logger = logging.getLogger(__name__)
@@ -92,22 +92,22 @@ class RpmView:
     detected_s: float | None
 
 
-@dataclass
-class _Snapshot:
+class _Snapshot(NamedTuple):
     t_s: float
     w: FloatArray  # (n, G) lag states of the cap hypotheses; the last column is the healthy model
     target: FloatArray  # (n, G) their held targets
-    running: npt.NDArray[np.bool_]  # (n,)
+    target_healthy: tuple[float, ...]  # the last column, as floats
+    running: tuple[bool, ...]
 
 
-@dataclass(frozen=True)
-class _Evidence:
-    """One ESC sample of one motor: measured rpm, its sigma and every hypothesis' standing prediction."""
+class _Evidence(NamedTuple):
+    """One ESC sample of all motors: measured rpm, its sigma and every hypothesis' standing prediction."""
 
     t_s: float
-    rpm: float
-    sigma: float
-    pred: FloatArray  # (2G,)
+    rpm: tuple[float, ...]
+    sigma: tuple[float, ...]
+    pred: FloatArray  # (n, 2G)
+    used: tuple[bool, ...]  # the motors this sample was evidence for
 
 
 @dataclass(frozen=True)
@@ -126,8 +126,7 @@ class _Sudden:
 class _Track:
     """Per-motor detection state."""
 
-    flags: deque[bool]
-    history: deque[_Evidence]  # to restart L at the onset
+    flags: deque[FloatArray]  # the scores of the last debounce_n samples (row: the motor)
     state: RpmState = "none"
     sudden: _Sudden | None = None  # the spin-down correction of the hypotheses after a trip
     latched: Estimate | None = None
@@ -137,6 +136,9 @@ class _Track:
 
 
 class RpmEvidence:
+    """The estimator of the module doc. Every hypothesis of every motor is one column of an (n, 2G) array and one
+    sample updates them all with a fixed handful of array operations; per-motor Python work is a few scalars."""
+
     def __init__(self, vehicle: Vehicle, config: DetectorConfig, n_motors: int) -> None:
         self.vehicle = vehicle
         self.config = config
@@ -151,28 +153,35 @@ class RpmEvidence:
         self.C = np.zeros((n_motors, 2 * self.g))
         self.C_start = np.full((n_motors, 2 * self.g), math.nan)
         self.degraded_candidates = self.e_all < config.degraded_below
-        self.n_eff = np.zeros(n_motors)
-        self.t_last = np.full(n_motors, math.nan)
-        self.running_since = np.full(n_motors, math.nan)
+        self.n_eff = [0.0] * n_motors
+        self.t_last = [-math.inf] * n_motors  # never: no memory to discount
+        self.running_since = [math.nan] * n_motors
         self.snapshots: deque[_Snapshot] = deque(maxlen=_SNAPSHOTS)
-        self.tracks = [_Track(flags=deque(maxlen=config.debounce_n), history=deque()) for _ in range(n_motors)]
+        self.history: deque[_Evidence] = deque()  # to restart L at the onset
+        self.tracks = [_Track(flags=deque(maxlen=config.debounce_n)) for _ in range(n_motors)]
         self._lag_gain = config.lag_uncertainty_frac + config.timing_jitter_s / vehicle.motor_time_constant_s
+        self._estimates: list[Estimate] | None = None  # of every motor's L, until L changes
 
     # ---- inputs ---------------------------------------------------------------------------------------------
 
-    def on_actuators(self, sample: ActuatorSample) -> None:
+    def on_actuators(self, sample: ActuatorSample, speeds: FloatArray) -> None:
+        """``speeds``: each command's healthy steady-state rpm (:func:`~companion.model.motor.rpm_from_command`
+        of the commands, NaN read as 0)."""
         t = sample.t_s
         last = self.snapshots[-1] if self.snapshots else None
         if last is not None and t <= last.t_s:
             return  # the lag model cannot be rewound; the adapter already orders each stream
-        c = np.array(sample.commands[: self.n], dtype=np.float64)
-        running = np.array(sample.running[: self.n], dtype=bool) & ~np.isnan(c)
-        target = np.where(running, rpm_from_command(np.nan_to_num(c), self.vehicle), 0.0)
-        w = np.zeros((self.n, self.g)) if last is None else lag_step(last.w, last.target, t - last.t_s, self.vehicle)
-        self.snapshots.append(_Snapshot(t, w, np.minimum(target[:, None], self.caps[None, :]), running))
-        started = running & np.isnan(self.running_since)
-        self.running_since[started] = t
-        self.running_since[~running] = math.nan
+        n = self.n
+        running = tuple(r and not math.isnan(c) for c, r in zip(sample.commands[:n], sample.running[:n], strict=True))
+        target = np.minimum(np.where(running, speeds[:n], 0.0)[:, None], self.caps)
+        w = np.zeros((n, self.g)) if last is None else lag_step(last.w, last.target, t - last.t_s, self.vehicle)
+        self.snapshots.append(_Snapshot(t, w, target, tuple(target[:, -1].tolist()), running))
+        since = self.running_since
+        for i in range(n):
+            if not running[i]:
+                since[i] = math.nan
+            elif math.isnan(since[i]):
+                since[i] = t
 
     def on_esc(self, sample: EscSample) -> None:
         cfg = self.config
@@ -180,39 +189,63 @@ class RpmEvidence:
         snap = next((s for s in reversed(self.snapshots) if s.t_s <= t), None)
         if snap is None or t - snap.t_s > cfg.actuator_timeout_s:
             return
-        m = np.full(self.n, math.nan)
+        n, g = self.n, self.g
+        m = [math.nan] * n
         for k, rpm in enumerate(sample.rpm):
-            if 0 <= sample.index + k < self.n:
+            if 0 <= sample.index + k < n:
                 m[sample.index + k] = rpm
-        use = ~np.isnan(m) & snap.running & (t - self.running_since >= cfg.arm_grace_s)
-        if not use.any():
+        grace, since = cfg.arm_grace_s, self.running_since
+        # NaN compares False: no rpm, or not running (running_since NaN)
+        used = tuple(snap.running[i] and not math.isnan(m[i]) and t - since[i] >= grace for i in range(n))
+        if not any(used):
             return
         w = lag_step(snap.w, snap.target, t - snap.t_s, self.vehicle)
-        w_h = w[:, -1]
-        pred = np.concatenate([w, self.e_grid[None, :] * w_h[:, None]], axis=1)
-        gap = np.abs(snap.target[:, -1] - w_h)
-        sigma = np.sqrt((cfg.rpm_noise_frac * m) ** 2 + cfg.rpm_noise_abs_rpm**2 + (self._lag_gain * gap) ** 2)
-        ell = self._truncated((m[:, None] - pred) / sigma[:, None])
-        for k, tr in enumerate(self.tracks):
-            if tr.sudden is not None:
-                ell[k] = self._score(t, float(m[k]), float(sigma[k]), pred[k], tr.sudden)
-        lam = np.exp(-np.maximum(np.nan_to_num(t - self.t_last[use], nan=np.inf), 0.0) / cfg.memory_s)
-        self.L[use] = lam[:, None] * self.L[use] + ell[use]
-        self.n_eff[use] = lam * self.n_eff[use] + 1.0
-        self.t_last[use] = t
-        c_new = self.C[use] + (ell[use, self.healthy : self.healthy + 1] - ell[use]) - cfg.cusum_drift
+        pred = np.empty((n, 2 * g))
+        pred[:, :g] = w
+        np.multiply(self.e_grid, w[:, -1:], out=pred[:, g:])
+        sigma, lam = [], []
+        for i, (rpm, target, speed) in enumerate(zip(m, snap.target_healthy, w[:, -1].tolist(), strict=True)):
+            noise, lag = cfg.rpm_noise_frac * rpm, self._lag_gain * abs(target - speed)
+            sigma.append(math.sqrt(noise * noise + cfg.rpm_noise_abs_rpm**2 + lag * lag))
+            lam.append(math.exp(-max(t - self.t_last[i], 0.0) / cfg.memory_s))  # never seen: 0
+        m_col, sigma_col, lam_col = np.array((m, sigma, lam))[:, :, None]
+        ell = self._truncated((m_col - pred) / sigma_col)
+        for i, tr in enumerate(self.tracks):
+            if tr.sudden is not None and used[i]:
+                ell[i] = self._score(t, m[i], sigma[i], pred[i], tr.sudden)
+        # the motors this sample is evidence for: all of them (views, updated in place) or some (copies)
+        rows = slice(None) if all(used) else np.flatnonzero(used)
+        ell_u = ell[rows]
+        likelihood = self.L[rows]
+        likelihood *= lam_col[rows]
+        likelihood += ell_u
+        self.L[rows] = likelihood
+        self._estimates = None
+        cusum = self.C[rows]
+        cusum += ell_u[:, self.healthy : self.healthy + 1] - ell_u
+        cusum -= cfg.cusum_drift
         # a run starts at the first sample that lifts C above one sample's worth of noise; cap hypotheses
         # above the motor's speed score exactly like "healthy", so C can rest at a small value for long
-        start = self.C_start[use]
-        start = np.where(c_new <= cfg.sample_deficit, math.nan, np.where(np.isnan(start), t, start))
-        self.C_start[use] = start
-        self.C[use] = np.maximum(c_new, 0.0)
-        for i in np.flatnonzero(use):
-            self.tracks[i].history.append(_Evidence(t, float(m[i]), float(sigma[i]), pred[i].copy()))
-            self._step(int(i), t, ell[i])
+        start = self.C_start[rows]
+        self.C_start[rows] = np.where(cusum <= cfg.sample_deficit, math.nan, np.where(np.isnan(start), t, start))
+        np.maximum(cusum, 0.0, out=cusum)
+        self.C[rows] = cusum
+        history = self.history
+        history.append(_Evidence(t, tuple(m), tuple(sigma), pred, used))
+        while t - history[0].t_s > cfg.history_s:
+            history.popleft()
+        # the largest CUSUM of any hypothesis bounds that of the degraded ones: most samples stop there
+        for i, peak in zip(np.flatnonzero(used).tolist(), cusum.max(axis=1).tolist(), strict=True):
+            self.n_eff[i] = lam[i] * self.n_eff[i] + 1.0
+            self.t_last[i] = t
+            self._step(i, t, ell, peak)
 
     def _truncated(self, r: FloatArray) -> FloatArray:
-        return np.asarray(0.5 * np.minimum(r * r, self.config.residual_clip**2), dtype=np.float64)
+        """``min(r^2, clip^2) / 2``, in place (``r`` is a temporary)."""
+        np.multiply(r, r, out=r)
+        np.minimum(r, self.config.residual_clip**2, out=r)
+        r *= 0.5
+        return r
 
     def _score(self, t: float, rpm: float, sigma: float, pred: FloatArray, sudden: _Sudden | None) -> FloatArray:
         """Every hypothesis' score for one sample of one motor; with a sudden fault, its rotor's spin-down from
@@ -224,20 +257,20 @@ class RpmEvidence:
 
     # ---- per-motor state machine ------------------------------------------------------------------------
 
-    def _step(self, i: int, t: float, ell: FloatArray) -> None:
+    def _step(self, i: int, t: float, ell: FloatArray, peak: float) -> None:
+        """One sample of motor ``i``: ``ell`` the sample's scores (row i), ``peak`` motor i's largest CUSUM."""
         cfg = self.config
         tr = self.tracks[i]
-        deg = self.degraded_candidates
-        tr.flags.append(bool(ell[self.healthy] - ell[deg].min() > cfg.sample_deficit))
-        while tr.history and t - tr.history[0].t_s > cfg.history_s:
-            tr.history.popleft()
+        tr.flags.append(ell)
         if tr.sudden is not None and t - tr.sudden.t0_s > 10.0 * self.vehicle.motor_time_constant_s:
             tr.sudden = None  # the spin-down is over: the standing hypotheses hold again
         if tr.state != "degraded":
             tr.state = "healthy"
-            cusum = np.where(deg, self.C[i], 0.0)
+            if peak <= cfg.glr_on:
+                return
+            cusum = np.where(self.degraded_candidates, self.C[i], 0.0)
             j = int(np.argmax(cusum))
-            if cusum[j] <= cfg.glr_on or sum(tr.flags) < cfg.debounce_k:
+            if cusum[j] <= cfg.glr_on or self._favouring(i) < cfg.debounce_k:
                 return
             onset = float(self.C_start[i, j])
             sudden = self._sudden_at(i, onset)
@@ -245,6 +278,7 @@ class RpmEvidence:
             est = self._estimate(row)
             if est.hi < cfg.degraded_below:
                 self.L[i], self.n_eff[i] = row, n_eff
+                self._estimates = None
                 tr.state, tr.latched, tr.onset_s, tr.detected_s = "degraded", est, onset, t
                 tr.sudden = sudden
                 tr.peak_glr = float(cusum[j])
@@ -262,22 +296,27 @@ class RpmEvidence:
         elif tr.latched is not None and row[tr.latched.index] - row[self.healthy] > cfg.glr_on:
             self._clear(i, t, "reached well above its latched limit")
 
+    def _favouring(self, i: int) -> int:
+        """How many of motor i's last ``debounce_n`` samples favour a degraded hypothesis by ``sample_deficit``."""
+        deg, h, deficit = self.degraded_candidates, self.healthy, self.config.sample_deficit
+        return sum(bool(ell[i, h] - ell[i, deg].min() > deficit) for ell in self.tracks[i].flags)
+
     def _sudden_at(self, i: int, onset_s: float) -> _Sudden | None:
         """The fault struck after the last sample before the onset, where the rotor still ran at the healthy
         speed: every hypothesis starts from there (scoring against hypotheses that had always been degraded
         reads the rotor's spin-down, a few lags long, as a milder fault)."""
-        last = next((ev for ev in reversed(self.tracks[i].history) if ev.t_s < onset_s), None)
+        last = next((ev for ev in reversed(self.history) if ev.used[i] and ev.t_s < onset_s), None)
         if last is None:
             return None
-        return _Sudden(last.t_s, last.pred[self.healthy] - last.pred)
+        return _Sudden(last.t_s, last.pred[i, self.healthy] - last.pred[i])
 
     def _likelihood_since(
         self, i: int, t: float, onset_s: float, sudden: _Sudden | None
     ) -> tuple[FloatArray, float]:
         """L and n_eff from the evidence since the onset only (pre-fault data fit "healthy", not the fault)."""
-        since = [ev for ev in self.tracks[i].history if ev.t_s >= onset_s]
+        since = [ev for ev in self.history if ev.used[i] and ev.t_s >= onset_s]
         w = np.exp(-(t - np.array([ev.t_s for ev in since])) / self.config.memory_s)
-        ell = np.array([self._score(ev.t_s, ev.rpm, ev.sigma, ev.pred, sudden) for ev in since])
+        ell = np.array([self._score(ev.t_s, ev.rpm[i], ev.sigma[i], ev.pred[i], sudden) for ev in since])
         return w @ ell, float(w.sum())
 
     def _clear(self, i: int, t: float, why: str) -> None:
@@ -290,32 +329,35 @@ class RpmEvidence:
     # ---- outputs --------------------------------------------------------------------------------------------
 
     def estimate(self, i: int) -> Estimate:
-        return self._estimate(self.L[i])
+        if self._estimates is None:
+            self._estimates = self._estimate_rows(self.L)
+        return self._estimates[i]
 
     def _estimate(self, row: FloatArray) -> Estimate:
+        return self._estimate_rows(row[None, :])[0]
+
+    def _estimate_rows(self, rows: FloatArray) -> list[Estimate]:
+        """The estimate of each row of negative log-likelihoods (m, 2G), all rows at once."""
         cfg = self.config
-        dl = row - row.min()
-        inside = dl <= cfg.interval_delta
-        j = int(np.argmin(row))
-        law = _LAWS[j // self.g]
-        k = j % self.g
-        e, sigma = float(self.e_grid[k]), cfg.e_step / math.sqrt(12.0)
-        if 0 < k < self.g - 1:
-            lm, l0, lp = row[j - 1], row[j], row[j + 1]
-            curv = lm - 2.0 * l0 + lp
-            if curv > 1e-9:
-                e += cfg.e_step * float(np.clip(0.5 * (lm - lp) / curv, -0.5, 0.5))
-                sigma = max(sigma, cfg.e_step / math.sqrt(curv))
+        g = self.g
+        inside = rows - rows.min(axis=1)[:, None] <= cfg.interval_delta
+        lo = np.where(inside, self.e_all, math.inf).min(axis=1).tolist()
+        hi = np.where(inside, self.e_all, -math.inf).max(axis=1).tolist()
+        measured = (~inside[:, self.healthy]).tolist()
         half = 0.5 * cfg.e_step  # the grid's own resolution
-        return Estimate(
-            e=e,
-            law=law,
-            lo=max(0.0, float(self.e_all[inside].min()) - half),
-            hi=min(1.0, float(self.e_all[inside].max()) + half),
-            sigma=sigma,
-            measured=not bool(inside[self.healthy]),
-            index=j,
-        )
+        out = []
+        for r, j in enumerate(rows.argmin(axis=1).tolist()):
+            k = j % g
+            e, sigma = float(self.e_grid[k]), cfg.e_step / math.sqrt(12.0)
+            if 0 < k < g - 1:
+                lm, l0, lp = rows[r, j - 1 : j + 2].tolist()
+                curv = lm - 2.0 * l0 + lp
+                if curv > 1e-9:
+                    e += cfg.e_step * min(max(0.5 * (lm - lp) / curv, -0.5), 0.5)
+                    sigma = max(sigma, cfg.e_step / math.sqrt(curv))
+            out.append(Estimate(e, _LAWS[j // g], max(0.0, lo[r] - half), min(1.0, hi[r] + half), sigma,
+                                measured[r], j))
+        return out
 
     def view(self, i: int) -> RpmView:
         tr = self.tracks[i]
