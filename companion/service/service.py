@@ -97,6 +97,7 @@ REENGAGE_WINDOW_S = 3.0  # a mode change seen this soon after the link came back
 FEED_ERROR_LOG_S = 5.0
 WORSE_BY = 0.05  # a motor estimate must drop this much below the handled one to count as a new fault
 PX4_HOLD_MARGIN = 1.05  # PX4's own LAND needs this x weight with yaw held to hold a weak vehicle
+STOP_POLL_S = 0.5  # how often a wait for disarm looks for a stop request
 STOP_MARGIN_S = 15.0  # of the stop budget kept for LAND, disarm and restoring parameters
 
 
@@ -1003,10 +1004,25 @@ class CompanionService:
                 self._record.write("event", self.now(), what="reengaged", after="fallback", reason=fb.reason)
                 return True
             wait = max(wait - (self.now() - started), 0.0)
-        disarmed = await self.hub.status.wait_for(lambda s: not s.armed, wait)
+        disarmed = await self._wait_for_disarm(wait, stop)
         self.result.params_restored = await self.params.restore()
         self.machine.go(State.DONE, "disarmed" if disarmed else "gave up waiting for disarm")
         return False
+
+    async def _wait_for_disarm(self, timeout_s: float, stop: asyncio.Event | None) -> bool:
+        """Wait for PX4 to disarm; a stop request (SIGTERM) arriving meanwhile cuts the wait to what is left of
+        ``safety.stop_timeout_s`` less the margin for restoring the parameters."""
+        deadline = self.now() + timeout_s
+        while True:
+            if stop is not None and stop.is_set():
+                if self._stop_requested_at is None:
+                    self._stop_requested_at = self.now()
+                deadline = min(deadline, self._stop_requested_at + self.cfg.safety.stop_timeout_s - STOP_MARGIN_S)
+            left = deadline - self.now()
+            if left <= 0.0:
+                return False
+            if await self.hub.status.wait_for(lambda s: not s.armed, min(left, STOP_POLL_S)) is not None:
+                return True
 
     def _automatic_modes(self) -> frozenset[str]:
         """The modes PX4 is in of its own accord after a link-loss fallback (the fallback's, its failsafe's)."""

@@ -29,7 +29,7 @@ from companion.service.config import LandingSite, ServiceConfig, with_overrides
 from companion.service.link import Connector
 from companion.service.machine import State
 from companion.service.record import FlightRecord
-from companion.service.service import TICK_S, CompanionService, ServiceResult
+from companion.service.service import STOP_MARGIN_S, TICK_S, CompanionService, ServiceResult
 from companion.sim import FakeAutopilot, FakeConfig
 from companion.sim.config import NoiseConfig, ScheduledFault
 from companion.sim.inprocess import inprocess_connector
@@ -301,10 +301,14 @@ def test_pilot_mode_change_while_held_before_the_plan_stands_down(s500: Vehicle,
         await f.in_state(State.ENGAGE)
         f.fake.pilot_mode(FlightMode.POSITION)
 
-    overrides = {"detection.settle_s": 2.0, "detection.settle_held_s": 5.0, "detection.max_interval": 0.001}
+    # the pilot hovers on: the service waits for the disarm until stopped (then within its stop budget)
+    overrides = {"detection.settle_s": 2.0, "detection.settle_held_s": 5.0, "detection.max_interval": 0.001,
+                 "safety.stop_timeout_s": 20.0}
     f = fly_virtual(s500, SCALE_0_8, during=pilot, record_path=tmp_path / "flight.jsonl", start=LOW_START,
-                    overrides=overrides)
+                    overrides=overrides, timeout_s=10.0)
     assert f.result.outcome == "stood_down", (f.result.reason, f.states())
+    assert f.transition_s(State.DONE) == pytest.approx(10.0 + 20.0 - STOP_MARGIN_S, abs=1.0)
+    assert f.result.params_restored
     assert State.TRACK not in f.states()
     stood_down = f.transition_s(State.FALLBACK)
     assert [sp for sp in f.setpoints() if sp["t_s"] > stood_down + TICK_S] == []
