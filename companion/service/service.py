@@ -30,8 +30,6 @@ from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import TypeVar
 
-import numpy as np
-
 from companion.calibration import Calibration
 from companion.control.touchdown import ContactConfig
 from companion.control.tracker import TrackerGains
@@ -62,6 +60,7 @@ from companion.service.link import Connector, Link
 from companion.service.machine import State, StateMachine, Transition
 from companion.service.notify import SystemdNotifier
 from companion.service.params import ParamGuard
+from companion.service.px4_settings import Px4Settings, read_px4_settings
 from companion.service.record import FlightRecord
 from companion.service.sites import resolve_sites
 from companion.service.streamer import SetpointStreamer
@@ -74,14 +73,10 @@ T = TypeVar("T")
 TICK_S = 0.05  # the decision loop's period
 SETTLE_POLL_S = 0.025
 # Offboard-loss actions that leave a companion without RC in trouble (0 Position, 1 Altitude, 2 Manual ...).
-SAFE_OFFBOARD_LOSS_ACTIONS = {4: "Land", 5: "Hold", 3: "Return"}
-# the mode PX4's offboard-loss failsafe (COM_OBL_RC_ACT) switches to, and the fallback's own command: a vehicle
-# found in one of these when the link returns is still PX4's automatic handling, not a pilot's choice
-OFFBOARD_LOSS_MODES = {4: "LAND", 5: "HOLD", 3: "RETURN_TO_LAUNCH"}
+# the fallback's own command: a vehicle found in it (or in PX4's offboard-loss failsafe mode) when the link returns
+# is still PX4's automatic handling, not a pilot's choice
 FALLBACK_MODES = {"land": "LAND", "hold": "HOLD"}
 MAX_RESUMES = 3  # link-loss fallbacks resumed per landing; a link flapping more often leaves it to PX4
-HOVER_THRUST_BOUNDS = (0.1, 0.8)  # PX4's own range for MPC_THR_HOVER
-DEFAULT_HOVER_THRUST = 0.5
 HOLDING_SINK_MPS = 0.5  # the hold keeps the vehicle: waiting for a sharper estimate costs no height
 SINK_WINDOW_S = 0.3  # the vertical motion that corroborates outputs-only evidence
 PARAM_REFRESH_S = 30.0  # re-read the PX4 parameters the service relies on this often while monitoring
@@ -209,7 +204,7 @@ class CompanionService:
 
         self.result = ServiceResult()
         self.machine = StateMachine(self.now, self._on_transition)
-        self._hover_thrust = DEFAULT_HOVER_THRUST
+        self._px4 = Px4Settings()  # until read
         self._active: ActiveFlight | None = None  # the landing being flown
         self._can_hold: dict[tuple[Vehicle, tuple[float, ...]], bool] = {}  # see _px4_can_hold
         self._link: Link | None = None
@@ -220,7 +215,6 @@ class CompanionService:
         self._stop_requested_at: float | None = None
         self._feed_errors = 0
         self._reengage_requested_at = -math.inf
-        self._offboard_loss_action: int | None = None  # PX4's COM_OBL_RC_ACT, once read
         self._resumes = 0
         self._ground_z_m = 0.0  # the ground level of the latest landing flown (home's until a plan names a site)
         self._sink_history: deque[tuple[float, float]] = deque()  # (t, down speed) over SINK_WINDOW_S
@@ -435,12 +429,8 @@ class CompanionService:
 
     async def _read_px4_params(self, first: bool = False) -> None:
         """Read the parameters the service relies on; warn where PX4 would fight it (again every 30 s)."""
-        link = self.link
         try:
-            hover = float(np.clip(await link.get_param("MPC_THR_HOVER"), *HOVER_THRUST_BOUNDS))
-            loss_t = await link.get_param("COM_OF_LOSS_T")
-            action = int(await link.get_param("COM_OBL_RC_ACT"))
-            act_fail = int(await link.get_param("COM_ACT_FAIL_ACT"))
+            px4 = await read_px4_settings(self.link)
         except LinkError as e:
             log.warning("could not read PX4 parameters (%s); using %s", e, "defaults" if first else "the last values")
             return
@@ -448,19 +438,17 @@ class CompanionService:
             await self.params.prefetch(param_changes(YawLevel.TORQUE))
         except LinkError as e:
             log.warning("could not read PX4's yaw parameters (%s); they will be read when needed", e)
-        changed = first or hover != self._hover_thrust
-        self._hover_thrust = hover
-        self._offboard_loss_action = action
-        if first or changed:
-            if action not in SAFE_OFFBOARD_LOSS_ACTIONS:
-                log.warning("COM_OBL_RC_ACT=%d: on offboard loss PX4 would switch to a manual-pilot mode; a companion "
-                            "without RC needs 4 (Land)", action)
-            if act_fail != 0:
-                log.warning("COM_ACT_FAIL_ACT=%d: PX4 will take over on its own motor-failure flag", act_fail)
-            log.info("PX4: MPC_THR_HOVER=%.2f COM_OF_LOSS_T=%.1f s COM_OBL_RC_ACT=%d", hover, loss_t, action)
+        changed = first or px4 != self._px4
+        self._px4 = px4
+        if changed:
+            for warning in px4.warnings():
+                log.warning("%s", warning)
+            log.info("PX4: MPC_THR_HOVER=%.2f COM_OF_LOSS_T=%.1f s COM_OBL_RC_ACT=%d", px4.hover_thrust,
+                     px4.offboard_loss_s, px4.offboard_loss_action)
             self._record.write("event", self.now(), what="preflight" if first else "params_refreshed",
-                               hover_thrust=hover, offboard_loss_s=loss_t, offboard_loss_action=action,
-                               actuator_failure_action=act_fail)
+                               hover_thrust=px4.hover_thrust, offboard_loss_s=px4.offboard_loss_s,
+                               offboard_loss_action=px4.offboard_loss_action,
+                               actuator_failure_action=px4.actuator_failure_action)
 
     def _airborne(self) -> bool:
         st, kin = self.hub.status.value, self.hub.kinematics.value
@@ -636,7 +624,7 @@ class CompanionService:
         envelope = compute_envelope(vehicle, limits, decision.yaw_mode)
         ceiling = max(envelope.max_thrust_n,
                       compute_envelope(vehicle, estimated_limits(report), decision.yaw_mode).max_thrust_n)
-        hover = self._calibrated.hover_command or self._hover_thrust
+        hover = self._calibrated.hover_command or self._px4.hover_thrust
         # until the first plan names a site, the ground is taken at home's level (the EKF origin)
         flight = ActiveFlight(
             FlightSpec(vehicle, self._gains, self._contact_config()), self.hub, self._record, self.now,
@@ -1026,8 +1014,7 @@ class CompanionService:
 
     def _automatic_modes(self) -> frozenset[str]:
         """The modes PX4 is in of its own accord after a link-loss fallback (the fallback's, its failsafe's)."""
-        failsafe = OFFBOARD_LOSS_MODES.get(self._offboard_loss_action if self._offboard_loss_action is not None
-                                           else -1)
+        failsafe = self._px4.offboard_loss_mode
         return frozenset({FALLBACK_MODES[self.cfg.safety.fallback], *((failsafe,) if failsafe else ())})
 
     async def _link_back_to_resume(self, stop: asyncio.Event, timeout_s: float) -> bool:
