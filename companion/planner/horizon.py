@@ -8,8 +8,9 @@ back, stop: no net motion). The chromosome holds control knots as fractions of w
 along-track acceleration and braking, cruise speed; across-track acceleration; descent speed, downward and
 upward acceleration; when the descent starts within the slack the horizontal leg leaves; how early the
 horizontal leg ends inside the flare; a stretch of the final time; the climb while speeding up and the lift
-while braking (vertical thrust that the tilt bound turns into horizontal acceleration); the two boosts; and the
-detour's offset, centre and span. The knots fix every pulse width and the final time (the shortest the knots
+while braking (vertical thrust that the tilt bound turns into horizontal acceleration); the two boosts; the
+*lag* of the speed-up behind the drop into the descent (when the descent is critical); and the detour's offset,
+centre and span. The knots fix every pulse width and the final time (the shortest the knots
 allow, times ``1 + stretch``). Horizontal pulses ramp as fast as the turn-rate bound allows at their level.
 
 The six free pulse *levels* are then solved, not searched: with eq. (4)'s drag fed forward the vehicle flies
@@ -51,21 +52,24 @@ FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 # genes: accel, brake, cruise, across, descent, down, up, delay, early, stretch, climb, lift, boost at the start,
-# boost at the end; with zones in the way also the lateral detour's offset, centre and span
-_LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-_HI = np.array([1.5, 1.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0, 1.0, 1.0, 1.0])
+# boost at the end, lag; with zones in the way also the lateral detour's offset, centre and span
+_LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+_HI = np.array([1.5, 1.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0, 1.0, 1.0, 1.0, 1.0])
 _DETOUR_LO = np.array([-1.0, 0.05, 0.2])
 _DETOUR_HI = np.array([1.0, 0.95, 1.0])
-_STRETCH, _CLIMB, _LIFT, _BOOST_START, _BOOST_END, _OFFSET, _CENTRE, _SPAN = 9, 10, 11, 12, 13, 14, 15, 16
+_STRETCH, _CLIMB, _LIFT, _BOOST_START, _BOOST_END, _LAG = 9, 10, 11, 12, 13, 14
+_OFFSET, _CENTRE, _SPAN = 15, 16, 17
 _N_BOOST = 2  # fixed-level pulses along the tilted thrust axis: speeding up, and braking into the flare
 _MAX_LIFT = 0.5  # upward acceleration per unit of braking at the lift gene's 1 (the flare frees braking thrust)
 _N_SOLVED = 6  # pulses whose levels the terminal conditions fix (then the boosts, then the detour)
 _DETOUR = np.array([1.0, -1.0, -1.0, 1.0])  # the detour's four pulses: out, stop, back, stop (no net motion)
-_MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle)
+_MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle) ...
+_DROP_G = 0.95  # ... or of this much when the descent is critical (the speed-up then waits: see the lag gene)
 _BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin) gets the detour genes
 _DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
 _ZONE_GRID_S = 0.4  # with zones, positions are checked at least this often (plus half a step's travel of room)
 _VERTICAL_VARIANTS = ((1.0, 1.0), (0.8, 0.25), (0.25, 0.2))  # (down, up) knots of the seeds: all out to gentle
+_SEED_SCALES = (1.0, 0.95, 0.9)  # the analytic seeds' horizontal knots, all out and a little gentler
 _DETOUR_CRUISE = (1.0, 0.9, 0.8)  # cruise knots of the detour seeds ...
 _DETOUR_SLOWER = (0, 2)  # ... all of them for these seeds (all out, gentle vertical), the first for the others
 _HORIZONTAL_LEAD = 1.25  # couplings are searched only when the horizontal leg is this much longer than the descent
@@ -169,18 +173,18 @@ def _seeds(
     lift = k_lift / _MAX_LIFT
     # with little thrust beyond level flight the vertical pulses must be gentle, or they overload it when tilted
     analytic = [
-        [accel * f, brake * f, 1.0, 1.0, 1.0, down, up, 0.5, 0.0, 0.0, climb * f, lift * f, 0.0, 0.0]
-        for f in (1.0, 0.95, 0.9)
+        [accel * f, brake * f, 1.0, 1.0, 1.0, down, up, 0.5, 0.0, 0.0, climb * f, lift * f, 0.0, 0.0, 0.0]
+        for f in _SEED_SCALES
         for down, up in _VERTICAL_VARIANTS
     ]
     # the speed-up's climb front-loaded as a boost (full thrust first, level flight after), braking as above
     boosted = [
-        [1.0, a[1] * f, *a[2:10], 0.0, a[11], 1.0, 0.0]
+        [1.0, a[1] * f, *a[2:10], 0.0, a[11], 1.0, 0.0, 0.0]
         for f in (1.0, 0.95)
         for a in analytic[: len(_VERTICAL_VARIANTS)]
     ]
     corners = [
-        [*([1.0] * 7), delay, early, 0.0, 0.0, 0.0, 0.0, 0.0] for delay in (0.5, 0.0, 1.0) for early in (0.0, 1.0)
+        [*([1.0] * 7), delay, early, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0] for delay in (0.5, 0.0, 1.0) for early in (0.0, 1.0)
     ]
     return analytic + boosted + corners
 
@@ -213,10 +217,16 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     touchdown = float(-problem.touchdown_velocity_mps[2])
     corners = _seeds(bounds, weight, g, accel_h, climb_ratio, touchdown)
     lo, hi = _LO, _HI.copy()
-    if _descent_critical(problem, bounds, frame, accel_h):
+    critical = _descent_critical(problem, bounds, frame, accel_h)
+    if critical:
         # Climbing, lifting and boosting trade descent for horizontal acceleration: unless the horizontal leg is
-        # clearly the longer one they only cost time (and mislead the search), so they are switched off.
+        # clearly the longer one they only cost time (and mislead the search), so they are switched off. Instead
+        # the speed-up may wait for the descent to gain its speed: a tilt-limited speed-up is fastest at hover
+        # thrust, which a vehicle dropping into its descent does not have (the direct optimum drops first).
         hi[_CLIMB : _BOOST_END + 1] = 0.0
+        corners = corners + [[*c[:_LAG], 1.0] for c in corners[: len(_VERTICAL_VARIANTS) * len(_SEED_SCALES)]]
+    else:
+        hi[_LAG] = 0.0
     if room > 0.0:
         lo, hi = np.concatenate([_LO, _DETOUR_LO]), np.concatenate([hi, _DETOUR_HI])
         # going around: the lateral speed adds to the along-track speed, so slower cruises are seeded too
@@ -235,7 +245,7 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         descent_v0_mps=-float(v0[2]),
         touchdown_mps=touchdown,
         accel_h_mps2=accel_h,
-        accel_down_mps2=max(min(_MAX_DOWN_G * g, g - bounds.thrust_min_n / m), 0.2),
+        accel_down_mps2=max(min((_DROP_G if critical else _MAX_DOWN_G) * g, g - bounds.thrust_min_n / m), 0.2),
         accel_up_mps2=max((bounds.thrust_max_n - weight) / m, 0.2),
         speed_h_mps=_DESIGN_MARGIN * bounds.horizontal_speed_max_mps,
         speed_down_mps=_DESIGN_MARGIN * bounds.descent_speed_max_mps,
@@ -376,12 +386,14 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
     )
     # the horizontal leg may end early, inside the flare, so that braking and flaring do not share the thrust
     early = g[8] * w2z
-    t_f = np.maximum(t_h + early, t_v) * (1.0 + g[_STRETCH]) if t_final is None else np.full(genes.shape[0], t_final)
+    lag = g[_LAG] * w1z  # the speed-up waits this long for the descent's acceleration
+    t_f = np.maximum(lag + t_h + early, t_v) * (1.0 + g[_STRETCH])
+    t_f = t_f if t_final is None else np.full(genes.shape[0], t_final)
     w_c = np.abs(enc.across_v0_mps) / a_c + 2.0 * r_c
     delay = g[7] * np.maximum(t_f - t_v, 0.0)
     zero = np.zeros_like(t_f)
-    starts = [zero, t_f - early - w2, zero, t_f - w_c, delay, t_f - w2z, zero, t_f - early - np.minimum(wb2, w2)]
-    ends = [w1, t_f - early, w_c, t_f, delay + w1z, t_f, np.minimum(wb1, w1), t_f - early]
+    starts = [lag, t_f - early - w2, zero, t_f - w_c, delay, t_f - w2z, lag, t_f - early - np.minimum(wb2, w2)]
+    ends = [lag + w1, t_f - early, w_c, t_f, delay + w1z, t_f, lag + np.minimum(wb1, w1), t_f - early]
     if enc.detour:
         centre = g[_CENTRE] * t_f
         quarter = 0.5 * g[_SPAN] * np.minimum(centre, t_f - centre)
