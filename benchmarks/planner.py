@@ -11,7 +11,9 @@ Run it on one core (``taskset -c 0 python benchmarks/planner.py``). Sections:
    libraries a user would otherwise pick); ``stepwise`` (the paper's algorithms, min-time and min-distance, with
    the paper's own planning times alongside; they land hard, so no ratio).
 2. The same scenario with a building (a cylinder, 10 m radius, 40 m tall) between the vehicle and the site.
-3. Held-out cases nobody tuned to: random starts, targets, weak motor and fraction (fixed generator seed).
+3. Held-out cases nobody tuned to: random starts, targets, weak motor and fraction (fixed generator seed), and a
+   second, independent set from another seed (``--check-cases``), to see that changes made while looking at the
+   first set did not overfit it.
 
 Columns: planning time (median wall time of the optimisation alone), CPU time of the whole call (what one core
 spends, robust to a shared machine), wall time of the whole call (optimisation + resampling + rotor speeds),
@@ -53,6 +55,7 @@ BUILDING = CylinderZone("building", (50.0, 50.0), 10.0, 0.0, 40.0)
 PAPER_PLAN_S = {("min-time", "mga"): 4.57, ("min-time", "mpso"): 5.42, ("min-distance", "mga"): 4.55,
                 ("min-distance", "mpso"): 5.71}  # fmt: skip
 HELD_OUT_SEED = 2026  # the held-out cases' generator: fixed, and never used to tune the planner
+CHECK_SEED = 777  # a second, independent set of the same generator: the check against overfitting the first
 
 
 @dataclass(frozen=True)
@@ -182,9 +185,9 @@ def _zones(args: argparse.Namespace, have_casadi: bool) -> None:
             _print_row(row, optimum)
 
 
-def held_out_cases(count: int) -> list[tuple[str, PlanRequest]]:
+def held_out_cases(count: int, seed: int = HELD_OUT_SEED) -> list[tuple[str, PlanRequest]]:
     """Random cases from a fixed generator: start, target, weak motor and its fraction, vehicle."""
-    rng = random.Random(HELD_OUT_SEED)
+    rng = random.Random(seed)
     cases = []
     for _ in range(count):
         limits = [1.0, 1.0, 1.0, 1.0]
@@ -196,13 +199,12 @@ def held_out_cases(count: int) -> list[tuple[str, PlanRequest]]:
     return cases
 
 
-def _held_out(args: argparse.Namespace, have_casadi: bool) -> None:
-    if not have_casadi:
+def _held_out(args: argparse.Namespace, have_casadi: bool, seed: int, count: int, title: str) -> None:
+    if not have_casadi or count <= 0:
         return
-    print(f"\nheld-out cases (random.Random({HELD_OUT_SEED}), {args.held_out} cases, horizon mga, median of "
-          f"{args.seeds} seeds):")  # fmt: skip
+    print(f"\n{title} (random.Random({seed}), {count} cases, horizon mga, median of {args.seeds} seeds):")
     ratios, plan_ms, cpu_ms = [], [], []
-    for name, request in held_out_cases(args.held_out):
+    for name, request in held_out_cases(count, seed):
         vehicle = load_profile(bundled_profile_path(name))
         weak = next((f"m{i + 1} {e:.2f}" for i, e in enumerate(request.motor_limits) if e < 1.0), "healthy")
         row = _planner_row(vehicle, weak, request, f"{request.start_m}->{request.target_m[:2]}", args.seeds)
@@ -213,7 +215,7 @@ def _held_out(args: argparse.Namespace, have_casadi: bool) -> None:
         cpu_ms.append(row.cpu_ms)
     finite = [r for r in ratios if math.isfinite(r)]
     if finite:
-        print(f"held-out: ratio median {statistics.median(finite):.3f}, max {max(finite):.3f} "
+        print(f"{title}: ratio median {statistics.median(finite):.3f}, max {max(finite):.3f} "
               f"({len(finite)}/{len(ratios)} with an optimum and all runs feasible); plan ms median "
               f"{statistics.median(plan_ms):.1f}, cpu ms median {statistics.median(cpu_ms):.1f}")  # fmt: skip
 
@@ -223,6 +225,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=7, help="seeds per horizon row (median)")
     parser.add_argument("--stepwise-seeds", type=int, default=3)
     parser.add_argument("--held-out", type=int, default=12, help="held-out random cases")
+    parser.add_argument("--check-cases", type=int, default=16, help="cases of the second, independent held-out set")
     parser.add_argument("--quick", action="store_true", help="S500 only, no stepwise, no held-out cases")
     args = parser.parse_args()
     logging.getLogger("companion").setLevel(logging.WARNING)  # pyswarms turns the root logger up to INFO
@@ -237,7 +240,8 @@ def main() -> None:
     _headline(args, have_casadi, notes)
     _zones(args, have_casadi)
     if not args.quick:
-        _held_out(args, have_casadi)
+        _held_out(args, have_casadi, HELD_OUT_SEED, args.held_out, "held-out cases")
+        _held_out(args, have_casadi, CHECK_SEED, args.check_cases, "second held-out set")
     for note in notes:
         print(note)
 

@@ -3,8 +3,10 @@
 Same model as the planner (eqs. 1-4 with the thrust vector held over each interval, solved exactly, i.e.
 multiple shooting with the exact zero-order-hold step) and the same hard constraints as the plan's feasibility
 check: thrust in [u_min, u_max] of the envelope, tilt, thrust-axis turn rate <= body-rate limit, horizontal /
-climb / descent speeds, z >= ground, and at touchdown: within the position tolerance, speed <= the profile's
-touchdown speed, tilt <= the touchdown tilt. Free final time; minimum time.
+climb / descent speeds, z >= ground, and at touchdown: on the ground and horizontally within the position
+tolerance of the target, speed <= the profile's touchdown speed, tilt <= the touchdown tilt. Free final time;
+minimum time. (The tolerance is a horizontal one: a 3-D tolerance let the optimum "touch down" 1 m above the
+ground at 0.5 m/s, 0.3 s sooner on a steep descent, which is no landing.)
 
 Keep-out cylinders (the only zone shape here) are kept at their radius plus margin on every node, whatever the
 height (a zone taller than the flight); the initial guess then passes beside them.
@@ -85,7 +87,8 @@ def solve_min_time(
         cx, cy = zone.center_m
         for k in range(n + 1):
             opti.subject_to((p[0, k] - cx) ** 2 + (p[1, k] - cy) ** 2 >= (zone.radius_m + zone.margin_m) ** 2)
-    opti.subject_to(ca.sumsqr(p[:, n] - target) <= b.position_tolerance_m**2)
+    opti.subject_to(p[2, n] == b.floor_z_m)
+    opti.subject_to(ca.sumsqr(p[:2, n] - target[:2]) <= b.position_tolerance_m**2)
     opti.subject_to(ca.sumsqr(v[:, n]) <= b.touchdown_speed_max_mps**2)
     last = f[:, n - 1]
     opti.subject_to(last[2] >= math.cos(b.touchdown_tilt_max_rad) * ca.sqrt(ca.sumsqr(last) + 1e-9))
