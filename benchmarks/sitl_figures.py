@@ -5,6 +5,8 @@ Scripted on the GCS link, judged on SIH's ground truth (HIL_STATE_QUATERNION, ~1
   time to ground, impact speed, max tilt, spin rate, motor outputs (PWM) and ESC rpm 1 s after the fault,
   PX4's altitude / vertical-speed estimate error during the descent and at contact, land-detector lag;
 - the same with PX4's yaw feedback zeroed 1 s before the fault (caps 0.6 / 0.5): spin rate, altitude change;
+- an offboard attitude step from level hover (20 deg roll, -10 deg pitch, +45 deg yaw): time to 90 % of the roll,
+  the largest error per axis 1-2 s after the step, the yaw overshoot;
 - a healthy flight: hover PWM and rpm, HEARTBEAT latency of DO_SET_MODE Hold and Land, land detector after a
   normal LAND (contact -> ON_GROUND, -> disarm), ESC_STATUS / ACTUATOR_OUTPUT_STATUS inter-arrival and value
   steps on the onboard link at the default rate and after SET_MESSAGE_INTERVAL 50 Hz; in the hover, the
@@ -30,7 +32,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -38,7 +40,7 @@ from typing import Any
 from companion.errors import CompanionError
 from companion.frames import quat_from_euler
 from companion.profile import Vehicle
-from companion.sitl import analysis
+from companion.sitl import analysis, fidelity
 from companion.sitl.bench import add_profile_option, open_lab
 from companion.sitl.gcs import GcsLink
 from companion.sitl.params import sitl_params
@@ -289,15 +291,19 @@ def healthy(session: SitlSession, vehicle: Vehicle, instance: int) -> dict[str, 
 
 
 class _AttitudeStream(threading.Thread):
-    """Level-attitude setpoints at 50 Hz with a thrust from ``thrust_fn`` (re-read every cycle)."""
+    """Attitude setpoints at 50 Hz (level at ``yaw_rad`` until :meth:`set_attitude`) with a thrust from
+    ``thrust_fn`` (re-read every cycle)."""
 
     def __init__(self, link: GcsLink, yaw_rad: float, thrust_fn: Callable[[], float]) -> None:
         super().__init__(name="offboard-setpoints", daemon=True)
-        q = quat_from_euler([0.0, 0.0, yaw_rad])
-        self._q = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        self.set_attitude((0.0, 0.0, yaw_rad))
         self._link = link
         self.thrust_fn = thrust_fn
         self._halt = threading.Event()
+
+    def set_attitude(self, euler_rad: tuple[float, float, float]) -> None:
+        q = quat_from_euler(list(euler_rad))
+        self._q = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
     def run(self) -> None:
         while not self._halt.wait(1.0 / OFFBOARD_RATE_HZ):
@@ -358,14 +364,43 @@ def offboard(session: SitlSession, vehicle: Vehicle) -> dict[str, Any]:
     return out
 
 
+def attitude_step(session: SitlSession, vehicle: Vehicle) -> dict[str, Any]:
+    """Offboard attitude step from level hover (:data:`companion.sitl.fidelity.STEP_DEG` about the hover's yaw,
+    thrust raised by 1 / (cos roll cos pitch)): how fast and how well PX4's attitude loop follows, on the truth."""
+    _airborne_in_hold(session, vehicle)
+    rec = session.link.recording
+    hover = session.link.get_param("MPC_THR_HOVER")
+    yaw0 = session.truth().euler_rad[2]
+    thrust = {"value": hover}
+    stream = _AttitudeStream(session.link, yaw0, lambda: thrust["value"])
+    stream.start()
+    try:
+        time.sleep(OFFBOARD_PRESTREAM_S)
+        session.set_mode(Px4Mode.OFFBOARD)
+        session.wait_mode(Px4Mode.OFFBOARD, 5.0)
+        time.sleep(fidelity.STEP_SETTLE_S)
+        target = fidelity.step_target_rad(yaw0)
+        thrust["value"] = fidelity.step_thrust(hover)
+        stream.set_attitude(target)
+        t_step = time.time()
+        time.sleep(fidelity.STEP_OBSERVE_S)
+        stream.set_attitude((0.0, 0.0, yaw0))
+        thrust["value"] = hover
+        time.sleep(fidelity.STEP_SETTLE_S)
+    finally:
+        stream.stop()
+    truth = [s for s in rec.truth.snapshot() if s.t_s >= t_step]
+    return fidelity.step_response([replace(s, t_s=s.t_s - t_step) for s in truth], target)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--instance", type=int, default=1)
     add_profile_option(parser)
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "data" / "sitl_figures.json")
     parser.add_argument("--merge", action="store_true", help="update the experiments of an existing --out file")
-    parser.add_argument("--only", choices=["healthy", "offboard", *FAULTS, *(f"{k} yaw zeroed" for k in YAW_ZEROED)],
-                        action="append", help="run only these experiments")
+    names = ["healthy", "offboard", "attitude step", *FAULTS, *(f"{k} yaw zeroed" for k in YAW_ZEROED)]
+    parser.add_argument("--only", choices=names, action="append", help="run only these experiments")
     args = parser.parse_args()
     lab = open_lab(args)
     if lab is None:
@@ -390,6 +425,7 @@ def main() -> int:
     experiments: list[tuple[str, Any]] = [("healthy", lambda s: healthy(s, vehicle, args.instance))]
     experiments += [(name, lambda s, f=f: weak_motor(s, vehicle, f, False)) for name, f in FAULTS.items()]
     experiments += [("offboard", lambda s: offboard(s, vehicle))]
+    experiments += [("attitude step", lambda s: attitude_step(s, vehicle))]
     experiments += [(f"{name} yaw zeroed", lambda s, f=FAULTS[name]: weak_motor(s, vehicle, f, True))
                     for name in YAW_ZEROED]
     for name, run in experiments:

@@ -17,8 +17,12 @@ import math
 import statistics
 from typing import Any
 
+from companion.frames import quat_from_euler
 from companion.profile import Vehicle
-from companion.sim import FakeAutopilot, FakeConfig
+from companion.sim import FakeAutopilot, FakeConfig, FlightMode
+from companion.sim.commander import OffboardSetpoint
+from companion.sim.controller import AttitudeTarget
+from companion.sim.vehicle import hover_command
 from companion.sitl import analysis
 from companion.sitl.recording import TruthSample
 from companion.sitl.session import YAW_FEEDBACK_PARAMS
@@ -58,6 +62,53 @@ def _truth(t_s: float, fake: FakeAutopilot) -> TruthSample:
     s = fake.ned_state()
     return TruthSample(t_s, (s.pos[0], s.pos[1], s.pos[2]), (s.vel[0], s.vel[1], s.vel[2]),
                        (s.euler[0], s.euler[1], s.euler[2]), (s.rates[0], s.rates[1], s.rates[2]))
+
+
+STEP_DEG = (20.0, -10.0, 45.0)  # offboard attitude step: roll, pitch, yaw change from level hover
+STEP_SETTLE_S = 2.0
+STEP_OBSERVE_S = 3.0
+STEP_RISE_FRACTION = 0.9
+STEP_LATE_WINDOW_S = (1.0, 2.0)  # where the errors are judged
+SETPOINT_RATE_HZ = 50.0
+STEP_METRICS = (
+    ("roll_90pct_s", "s"),
+    ("max_roll_error_1_2s_deg", "deg"),
+    ("max_pitch_error_1_2s_deg", "deg"),
+    ("max_yaw_error_1_2s_deg", "deg"),
+    ("yaw_overshoot_deg", "deg"),
+)
+
+
+def step_target_rad(yaw0_rad: float) -> tuple[float, float, float]:
+    r, p, y = (math.radians(v) for v in STEP_DEG)
+    return (r, p, yaw0_rad + y)
+
+
+def step_thrust(hover: float) -> float:
+    """The step's collective thrust: PX4's attitude setpoint thrust is not tilt compensated."""
+    r, p, _ = (math.radians(v) for v in STEP_DEG)
+    return hover / (math.cos(r) * math.cos(p))
+
+
+def _wrap_rad(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def step_response(truth: list[TruthSample], target_rad: tuple[float, float, float]) -> dict[str, Any]:
+    """Metrics of an attitude step from truth sampled with times relative to the step."""
+    def error_deg(s: TruthSample, i: int) -> float:
+        return math.degrees(_wrap_rad(s.euler_rad[i] - target_rad[i]))
+
+    rise = next((s.t_s for s in truth if s.euler_rad[0] >= STEP_RISE_FRACTION * target_rad[0]), None)
+    late = [s for s in truth if STEP_LATE_WINDOW_S[0] <= s.t_s <= STEP_LATE_WINDOW_S[1]]
+    yaw_sign = math.copysign(1.0, math.radians(STEP_DEG[2]))
+    return {
+        "roll_90pct_s": rise,
+        "max_roll_error_1_2s_deg": max((abs(error_deg(s, 0)) for s in late), default=None),
+        "max_pitch_error_1_2s_deg": max((abs(error_deg(s, 1)) for s in late), default=None),
+        "max_yaw_error_1_2s_deg": max((abs(error_deg(s, 2)) for s in late), default=None),
+        "yaw_overshoot_deg": max((max(0.0, yaw_sign * error_deg(s, 2)) for s in truth), default=None),
+    }
 
 
 def _pwm(vehicle: Vehicle, command: float) -> float:
@@ -133,6 +184,37 @@ async def fake_hover(vehicle: Vehicle) -> dict[str, Any]:
     return out
 
 
+async def fake_attitude_step(vehicle: Vehicle) -> dict[str, Any]:
+    """The fake in OFFBOARD from level hover, given the attitude step at PX4's onboard setpoint rate."""
+    cfg = FakeConfig(spawn_enu_m=(0.0, 0.0, ALTITUDE_M))
+    hover = hover_command(vehicle)
+    async with FakeAutopilot(vehicle, cfg) as fake:
+        commander = fake.commander
+        yaw0 = fake.ned_state().yaw
+
+        def send(euler_rad: tuple[float, float, float], thrust: float) -> None:
+            q = quat_from_euler(list(euler_rad))
+            target = AttitudeTarget((float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust)
+            commander.set_offboard(OffboardSetpoint("attitude", fake.sim_time_s, attitude=target))
+
+        async def stream(euler_rad: tuple[float, float, float], thrust: float, duration_s: float,
+                         truth: list[TruthSample] | None = None) -> None:
+            t0 = fake.sim_time_s
+            while fake.sim_time_s - t0 < duration_s:
+                send(euler_rad, thrust)
+                if truth is not None:
+                    truth.append(_truth(fake.sim_time_s - t0, fake))
+                await asyncio.sleep(1.0 / SETPOINT_RATE_HZ)
+
+        send((0.0, 0.0, yaw0), hover)
+        commander.request_mode(FlightMode.OFFBOARD, fake.sim_time_s)
+        await stream((0.0, 0.0, yaw0), hover, STEP_SETTLE_S)
+        target = step_target_rad(yaw0)
+        truth: list[TruthSample] = []
+        await stream(target, step_thrust(hover), STEP_OBSERVE_S, truth)
+    return step_response(truth, target)
+
+
 def sitl_hover_metrics(noise: dict[str, Any]) -> dict[str, Any]:
     """``healthy.hover_noise`` of the figures under the metric names of :data:`HOVER_METRICS`."""
     out: dict[str, Any] = {"max_tilt_deg": noise.get("max_tilt_deg")}
@@ -180,6 +262,9 @@ async def compare_all(vehicle: Vehicle, figures: dict[str, Any], only: list[str]
     noise = figures["experiments"].get("healthy", {}).get("hover_noise")
     if noise is not None and (not only or "healthy" in only):
         rows += compare("healthy", sitl_hover_metrics(noise), await fake_hover(vehicle), HOVER_METRICS)
+    step = figures["experiments"].get("attitude step")
+    if step is not None and "error" not in step and (not only or "attitude step" in only):
+        rows += compare("attitude step", step, await fake_attitude_step(vehicle), STEP_METRICS)
     for name, exp in figures["experiments"].items():
         if "fault" not in exp or (only and name not in only):
             continue

@@ -18,19 +18,22 @@ from companion.sitl.fidelity import compare_all
 FIGURES = Path(__file__).resolve().parents[2] / "benchmarks" / "data" / "sitl_figures.json"
 DECISIVE = {"sink_mps_at_1s", "time_to_ground_s", "impact_vertical_mps", "weak_motor_pwm_at_1s",
             "weak_motor_rpm_at_1s", "healthy_motors_pwm_at_1s"}
-# measured: 56 of 69. Off: max tilt after a fault, 25-35 % less than SIH's (the fake's allocator turns a unit
+# measured: 58 of 74. Off: max tilt after a fault, 25-35 % less than SIH's (the fake's allocator turns a unit
 # roll/pitch torque into +-1 per motor where PX4's normalization gives +-1/sqrt(2)); the benign scale 0.8 case's
 # altitude, where the fake's estimate wanders +0.4 m and SIH's truth moved -0.15 m; in the healthy hover the fake's
 # IMU is 5-40x quieter than SIH's (accelerometer 0.05 against 0.4-1.2 m/s^2, gyro 0.003 against 0.03-0.13 rad/s)
-# and it does not jitter (SIH: 2.2 deg max tilt, from the gyro noise its rate loop flies on)
-MIN_WITHIN = 56
+# and it does not jitter (SIH: 2.2 deg max tilt, from the gyro noise its rate loop flies on); after an offboard
+# attitude step its yaw overshoots 1.3 deg where PX4's overshoots 11 deg (and its pitch settles within 0.4 deg, 2.5)
+MIN_WITHIN = 58
 HOVER_ROWS = 7  # accelerometer and gyro noise per axis, max tilt
+STEP_ROWS = 5  # offboard attitude step: roll rise time, errors per axis 1-2 s after, yaw overshoot
 
 
 def test_the_fake_predicts_the_stored_sitl_figures(s500: Vehicle) -> None:
     rows = run_virtual(compare_all(s500, json.loads(FIGURES.read_text())))
-    assert len(rows) >= 62 + HOVER_ROWS
+    assert len(rows) >= 62 + HOVER_ROWS + STEP_ROWS
     assert len([r for r in rows if r["scenario"] == "healthy"]) == HOVER_ROWS
+    assert len([r for r in rows if r["scenario"] == "attitude step"]) == STEP_ROWS
     decisive = [r for r in rows if r["metric"] in DECISIVE and not r["scenario"].startswith("scale")
                 and "yaw zeroed" not in r["scenario"]]
     assert decisive and all(r["within"] for r in decisive), [r for r in decisive if not r["within"]]
