@@ -390,7 +390,8 @@ def attitude_step(session: SitlSession, vehicle: Vehicle) -> dict[str, Any]:
     finally:
         stream.stop()
     truth = [s for s in rec.truth.snapshot() if s.t_s >= t_step]
-    return fidelity.step_response([replace(s, t_s=s.t_s - t_step) for s in truth], target)
+    response = fidelity.step_response([replace(s, t_s=s.t_s - t_step) for s in truth], target)
+    return {k: _r(v) for k, v in response.items()}
 
 
 def main() -> int:
