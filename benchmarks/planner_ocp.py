@@ -6,7 +6,9 @@ check: thrust in [u_min, u_max] of the envelope, tilt, thrust-axis turn rate <= 
 climb / descent speeds, z >= ground, and at touchdown: on the ground and horizontally within the position
 tolerance of the target, speed <= the profile's touchdown speed, tilt <= the touchdown tilt. Free final time;
 minimum time. (The tolerance is a horizontal one: a 3-D tolerance let the optimum "touch down" 1 m above the
-ground at 0.5 m/s, 0.3 s sooner on a steep descent, which is no landing.)
+ground at 0.5 m/s, 0.3 s sooner on a steep descent, which is no landing.) A start at rest is a hover: the thrust
+axis starts level and its first turn is bounded like the others (without it the optimum started at full tilt,
+0.05 s sooner on the paper's scenario).
 
 Keep-out cylinders (the only zone shape here) are kept at their radius plus margin on every node, whatever the
 height (a zone taller than the flight); the initial guess then passes beside them.
@@ -73,10 +75,12 @@ def solve_min_time(
         opti.subject_to(thrust2 <= b.thrust_max_n**2)
         opti.subject_to(thrust2 >= b.thrust_min_n**2)
         opti.subject_to(f[2, k] >= cos_tilt * ca.sqrt(thrust2 + 1e-9))
+        n2 = f[:, k] / ca.sqrt(thrust2 + 1e-9)
         if k > 0:
             n1 = f[:, k - 1] / ca.sqrt(ca.sumsqr(f[:, k - 1]) + 1e-9)
-            n2 = f[:, k] / ca.sqrt(thrust2 + 1e-9)
             opti.subject_to(ca.sumsqr(n2 - n1) <= max_turn**2)
+        elif not np.any(v0):  # from hover the thrust axis starts level, and turns no faster than elsewhere
+            opti.subject_to(ca.sumsqr(n2 - ca.DM([0.0, 0.0, 1.0])) <= max_turn**2)
     for k in range(1, n + 1):
         opti.subject_to(v[0, k] ** 2 + v[1, k] ** 2 <= b.horizontal_speed_max_mps**2)
         opti.subject_to(opti.bounded(-b.descent_speed_max_mps, v[2, k], b.climb_speed_max_mps))
