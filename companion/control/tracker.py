@@ -20,8 +20,10 @@ gets back an attitude + normalized thrust (+ optional yaw torque) setpoint, clam
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -33,6 +35,7 @@ from companion.model import translational_acceleration
 from companion.profile import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
+Vec3 = list[float]  # x, y, z (ENU)
 HORIZONTAL_PAUSE_FACTOR = 2.0  # a final descent pauses only when sideways motion exceeds twice its limit
 HOLD_HORIZON_S = 1e6  # a hold reference never "ends" (which would start the final descent)
 DESCENT_MIN_S = 0.1  # a descent reference from (or below) its end still spans a sampling interval
@@ -59,18 +62,21 @@ class Reference:
         acc = translational_acceleration(velocity_mps, euler_rad, thrust_n, vehicle)
         return Reference(t_s, position_m, velocity_mps, acc)
 
-    def sample(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    @cached_property
+    def _rows(self) -> tuple[list[float], list[Vec3], list[Vec3], list[Vec3]]:
+        """The samples as Python floats: the tracker interpolates one point per setpoint."""
+        return (self.t_s.tolist(), self.position_m.tolist(), self.velocity_mps.tolist(),
+                self.acceleration_mps2.tolist())
+
+    def sample(self, t_s: float) -> tuple[Vec3, Vec3, Vec3]:
         """Linear interpolation of (position, velocity, acceleration); held at the ends."""
-        t = float(np.clip(t_s, self.t_s[0], self.t_s[-1]))
-        i = int(np.searchsorted(self.t_s, t, side="right")) - 1
-        i = min(max(i, 0), len(self.t_s) - 2)
-        span = self.t_s[i + 1] - self.t_s[i]
-        w = 0.0 if span <= 0 else (t - self.t_s[i]) / span
-
-        def lerp(a: FloatArray) -> FloatArray:
-            return np.asarray((1.0 - w) * a[i] + w * a[i + 1], dtype=np.float64)
-
-        return lerp(self.position_m), lerp(self.velocity_mps), lerp(self.acceleration_mps2)
+        times, *series = self._rows
+        t = min(max(t_s, times[0]), times[-1])
+        i = min(max(bisect.bisect_right(times, t) - 1, 0), len(times) - 2)
+        span = times[i + 1] - times[i]
+        w = 0.0 if span <= 0 else (t - times[i]) / span
+        p, v, a = ([(1.0 - w) * lo + w * hi for lo, hi in zip(rows[i], rows[i + 1], strict=True)] for rows in series)
+        return p, v, a
 
     @staticmethod
     def hold(position_m: FloatArray) -> Reference:
@@ -172,15 +178,14 @@ class Tracker:
         """A new hard ceiling on the normalized collective command (the yaw torque's headroom changed)."""
         self._max_thrust_norm = max_thrust_norm
 
-    def _reference(self, t_s: float, dt_s: float) -> tuple[FloatArray, FloatArray, FloatArray, bool]:
+    def _reference(self, t_s: float, dt_s: float) -> tuple[Vec3, Vec3, Vec3, bool]:
         p, v, a = self._ref.sample(t_s)
-        end = self._ref.end_m
         g = self._g
         if self._ground_z is None:
             return p, v, a, False
         near_end = p[2] - self._ground_z < g.final_descent_height_m or t_s >= self._ref.duration_s
         if self._descent_z is None and near_end:
-            self._descent_z = float(p[2])
+            self._descent_z = p[2]
         if self._descent_z is None:
             return p, v, a, False
         # straight down only once the sideways motion has died out; then keep pressing gently below the site
@@ -191,32 +196,30 @@ class Tracker:
         speed = g.final_descent_speed_mps if self._going_down else 0.0
         floor = self._ground_z - g.altitude_error_m - g.final_descent_height_m
         self._descent_z = max(floor, self._descent_z - speed * dt_s)
-        return (
-            np.array([end[0], end[1], self._descent_z]),
-            np.array([0.0, 0.0, -speed]),
-            np.zeros(3),
-            True,
-        )
+        end = self._ref._rows[1][-1]
+        return [end[0], end[1], self._descent_z], [0.0, 0.0, -speed], [0.0, 0.0, 0.0], True
 
     def update(
         self, t_s: float, position_ned_m: FloatArray, velocity_ned_mps: FloatArray, yaw_ned_rad: float
     ) -> tuple[AttitudeSetpoint, TrackingStatus]:
-        """One control step at plan time ``t_s`` (seconds since engage)."""
+        """One control step at plan time ``t_s`` (seconds since engage), on Python floats (numpy's per-call cost
+        on 3-vectors was most of a setpoint's)."""
         dt = 0.0 if self._last_t is None else min(max(t_s - self._last_t, 0.0), 0.2)
         self._last_t = t_s
-        p = frames.ned_to_enu(position_ned_m)
-        v = frames.ned_to_enu(velocity_ned_mps)
-        self._horizontal_speed = float(math.hypot(v[0], v[1]))
+        p = frames.ned_to_enu(position_ned_m).tolist()
+        v = frames.ned_to_enu(velocity_ned_mps).tolist()
+        self._horizontal_speed = math.hypot(v[0], v[1])
         g = self._g
         if g.follow_down and self._descent_z is not None:
-            self._descent_z = min(self._descent_z, float(p[2]) + FOLLOW_DOWN_SLACK_M)
+            self._descent_z = min(self._descent_z, p[2] + FOLLOW_DOWN_SLACK_M)
         p_ref, v_ref, a_ref, descending = self._reference(t_s, dt)
         if g.follow_down:
-            p_ref[2] = min(p_ref[2], float(p[2]) + FOLLOW_DOWN_SLACK_M)
-        e_p, e_v = p_ref - p, v_ref - v
-        kp = np.array([g.kp_horizontal, g.kp_horizontal, g.kp_vertical])
-        kd = np.array([g.kd_horizontal, g.kd_horizontal, g.kd_vertical])
-        a_cmd = a_ref + kp * e_p + kd * e_v
+            p_ref[2] = min(p_ref[2], p[2] + FOLLOW_DOWN_SLACK_M)
+        e_p = [r - x for r, x in zip(p_ref, p, strict=True)]
+        e_v = [r - x for r, x in zip(v_ref, v, strict=True)]
+        kp = (g.kp_horizontal, g.kp_horizontal, g.kp_vertical)
+        kd = (g.kd_horizontal, g.kd_horizontal, g.kd_vertical)
+        a_cmd = [a + kp[k] * e_p[k] + kd[k] * e_v[k] for k, a in enumerate(a_ref)]
 
         a_clamped = self._clamp(a_cmd)
         acc_ned = frames.enu_to_ned(a_clamped)
@@ -224,7 +227,7 @@ class Tracker:
             acc_ned, yaw_ned_rad, self._v.mass_kg, self._v.gravity_mps2
         )
         raw = float(frames.thrust_n_to_normalized(thrust_n, self._hover, self._v.weight_n))
-        thrust = float(np.clip(raw, self._min_thrust, self._max_thrust_norm))
+        thrust = min(max(raw, self._min_thrust), self._max_thrust_norm)
 
         # Hover-thrust estimate: a steady vertical speed error means the thrust scale is off. Anti-windup: no
         # raising it while the demand is clipped (a vehicle that cannot climb says nothing about the scale), and
@@ -232,19 +235,20 @@ class Tracker:
         correction = g.hover_gain * (e_v[2] + 0.3 * e_p[2]) * dt
         saturated = a_clamped[2] < a_cmd[2] - 1e-9  # the ceiling is applied in _clamp, in normalized units
         if not (saturated and correction > 0):
-            self._hover = float(np.clip(self._hover + correction, *self._hover_bounds))
+            lo, hi = self._hover_bounds
+            self._hover = min(max(self._hover + correction, lo), hi)
         sp = AttitudeSetpoint(float(roll), float(pitch), float(frames.wrap_angle(yaw_ned_rad)), thrust)
         status = TrackingStatus(
-            position_error_m=float(np.linalg.norm(e_p)),
-            velocity_error_mps=float(np.linalg.norm(e_v)),
+            position_error_m=math.sqrt(e_p[0] * e_p[0] + e_p[1] * e_p[1] + e_p[2] * e_p[2]),
+            velocity_error_mps=math.sqrt(e_v[0] * e_v[0] + e_v[1] * e_v[1] + e_v[2] * e_v[2]),
             hover_thrust=self._hover,
             final_descent=descending,
-            reference_m=(float(p_ref[0]), float(p_ref[1]), float(p_ref[2])),
-            descent_speed_mps=float(-v_ref[2]) if descending else 0.0,
+            reference_m=(p_ref[0], p_ref[1], p_ref[2]),
+            descent_speed_mps=-v_ref[2] if descending else 0.0,
         )
         return sp, status
 
-    def _clamp(self, a: FloatArray) -> FloatArray:
+    def _clamp(self, a: Vec3) -> Vec3:
         """Vertical first: keep thrust within the envelope, then limit tilt and the horizontal share."""
         m, grav = self._v.mass_kg, self._v.gravity_mps2
         # The ceiling is physical: PX4's collective command is the fraction of full thrust. Converting newtons
@@ -253,11 +257,12 @@ class Tracker:
         ceiling_norm = min(self._max_thrust_norm, self._g.thrust_margin * self._max_thrust_n / self._v.max_thrust_n)
         t_max = ceiling_norm * self._v.weight_n / self._hover
         az_max = t_max / m - grav
-        az = float(np.clip(a[2], -self._g.max_descent_accel_mps2, az_max))
+        az = min(max(a[2], -self._g.max_descent_accel_mps2), az_max)
         lift = grav + az  # required vertical specific force
-        h = a[:2]
-        h_norm = float(np.linalg.norm(h))
+        hx, hy = a[0], a[1]
+        h_norm = math.sqrt(hx * hx + hy * hy)
         h_max = min(lift * math.tan(self._env.max_tilt_rad), math.sqrt(max((t_max / m) ** 2 - lift**2, 0.0)))
         if h_norm > h_max:
-            h = h * (h_max / h_norm)
-        return np.array([h[0], h[1], az])
+            scale = h_max / h_norm
+            hx, hy = hx * scale, hy * scale
+        return [hx, hy, az]

@@ -16,7 +16,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Generic, NamedTuple, TypeVar
 
 from companion.service import plausibility as p
 from companion.service.telemetry import (
@@ -35,8 +35,7 @@ T = TypeVar("T")
 REJECT_LOG_EVERY_S = 5.0  # at most one warning per topic in this interval, with the count since the last
 
 
-@dataclass(frozen=True)
-class Stamped(Generic[T]):
+class Stamped(NamedTuple, Generic[T]):
     value: T
     t_s: float  # receive time on the hub's clock
     seq: int
@@ -56,8 +55,8 @@ class Topic(Generic[T]):
         self._gate = gate
         self._latest: Stamped[T] | None = None
         self._seq = 0
-        # Set and replaced on every publish: waking readers costs no task and never blocks the publisher.
-        self._event = asyncio.Event()
+        # Readers waiting for the next publish: it wakes them all (no task, never blocks the publisher).
+        self._waiters: list[asyncio.Future[None]] = []
         self.rejected = 0
         self.last_rejection = ""
         self._rejected_since_log = 0
@@ -87,8 +86,10 @@ class Topic(Generic[T]):
                 return False
         self._seq += 1
         self._latest = Stamped(value, now, self._seq)
-        event, self._event = self._event, asyncio.Event()
-        event.set()
+        if self._waiters:
+            waiters, self._waiters = self._waiters, []
+            for fut in waiters:
+                _wake(fut)
         return True
 
     def _reject(self, reason: str, now: float) -> None:
@@ -102,13 +103,27 @@ class Topic(Generic[T]):
             self._last_reject_log_t = now
 
     async def _wait(self, ready: Callable[[], bool], timeout_s: float) -> bool:
-        try:
-            async with asyncio.timeout(timeout_s):
-                while not ready():
-                    await self._event.wait()
-        except TimeoutError:
-            return ready()
-        return True
+        """Until ``ready()`` (checked after every publish) or ``timeout_s``: one future and one timer per wait
+        (the feeds wait once per sample: ``asyncio.timeout`` and an ``Event`` per publish cost more)."""
+        if ready():
+            return True
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            fut: asyncio.Future[None] = loop.create_future()
+            self._waiters.append(fut)
+            timer = loop.call_at(deadline, _wake, fut)
+            try:
+                await fut
+            finally:
+                timer.cancel()
+                expired = fut in self._waiters  # not taken by a publish: the timer woke it (or a cancellation)
+                if expired:
+                    self._waiters.remove(fut)
+            if ready():
+                return True
+            if expired:
+                return False
 
     async def next_after(self, seq: int, timeout_s: float) -> Stamped[T] | None:
         """The first sample newer than ``seq`` (the latest one, older ones are dropped), or None on timeout."""
@@ -122,6 +137,11 @@ class Topic(Generic[T]):
             assert self._latest is not None
             return self._latest.value
         return None
+
+
+def _wake(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
 
 
 @dataclass
