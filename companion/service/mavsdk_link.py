@@ -33,7 +33,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable, Coroutine, Iterable
 from typing import Any
 
 from mavsdk import MavsdkError
@@ -74,6 +74,12 @@ ESC_STATUS_ID = 291
 # SET_ATTITUDE_TARGET type_mask: ignore body roll/pitch rates (bits 0, 1); bit 2 ignores the yaw rate.
 TYPE_MASK_ATTITUDE = 0b0000_0111
 TYPE_MASK_ATTITUDE_YAW_TORQUE = 0b0000_0011
+# streams PX4's onboard MAVLink mode sends that the service never reads; MAVSDK parses every message it receives
+# (~40 us each here), so a link that nobody else uses turns them off (``exclusive``) and back on when it closes
+UNREAD_STREAMS = {"ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33, "GPS_RAW_INT": 24, "VFR_HUD": 74}
+INTERVAL_OFF_US = -1.0  # SET_MESSAGE_INTERVAL: stop the stream
+INTERVAL_DEFAULT_US = 0.0  # SET_MESSAGE_INTERVAL: the autopilot's default rate
+RESTORE_TIMEOUT_S = 2.0  # closing: how long the streams' restore may take before the link goes anyway
 DRAIN_PERIOD_S = 0.01  # until setpoints stream, the loop takes samples every 10 ms (50 Hz streams: <= 1 each)
 MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first setpoint (sink cue: 0.3 s window)
 
@@ -236,9 +242,14 @@ class MavsdkLink:
     """Connection, telemetry subscriptions, parameters, commands and setpoints for one autopilot."""
 
     def __init__(
-        self, url: str, hub: TelemetryHub, timeout_s: float = 10.0, clock: Callable[[], float] = time.monotonic
+        self, url: str, hub: TelemetryHub, timeout_s: float = 10.0, clock: Callable[[], float] = time.monotonic,
+        exclusive: bool = False,
     ) -> None:
+        """``exclusive``: nobody else (no GCS through a router) reads this MAVLink instance, so the streams the
+        service does not read (:data:`UNREAD_STREAMS`) are turned off while the link is open."""
         self.url = url
+        self._exclusive = exclusive
+        self._quieted = False  # UNREAD_STREAMS are off: restore them on close
         self.hub = hub
         self._timeout_s = timeout_s
         self._clock = clock
@@ -285,6 +296,13 @@ class MavsdkLink:
     async def close(self) -> None:
         if self._raise_rates is not None and not self._raise_rates.done():
             self._raise_rates.cancel()
+        if self._quieted:
+            self._quieted = False
+            try:
+                async with asyncio.timeout(RESTORE_TIMEOUT_S):
+                    await self._set_intervals(UNREAD_STREAMS.values(), INTERVAL_DEFAULT_US)
+            except (LinkError, TimeoutError) as e:  # a vanished vehicle: its next boot restores them anyway
+                log.warning("could not restore the unread streams: %s", e)
         if self._mavsdk is not None:
             m, self._mavsdk = self._mavsdk, None
             await m.__aexit__(None, None, None)
@@ -384,8 +402,14 @@ class MavsdkLink:
         self._rates = (rate_hz, esc_rate_hz)
         await self._set_state_rates(rate_hz if self._raise_rates is not None else min(rate_hz, MONITOR_STATE_RATE_HZ))
         await self._guard("set_rate_actuator_output_status", self._telemetry.set_rate_actuator_output_status(rate_hz))
-        interval_us = 1e6 / esc_rate_hz
-        for msg_id in (ESC_STATUS_ID, ESC_INFO_ID):
+        await self._set_intervals((ESC_STATUS_ID, ESC_INFO_ID), 1e6 / esc_rate_hz)
+        if self._exclusive and not self._quieted:
+            await self._set_intervals(UNREAD_STREAMS.values(), INTERVAL_OFF_US)
+            self._quieted = True
+            log.info("exclusive link: %s off", ", ".join(UNREAD_STREAMS))
+
+    async def _set_intervals(self, msg_ids: Iterable[int], interval_us: float) -> None:
+        for msg_id in msg_ids:
             await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
     async def _set_state_rates(self, rate_hz: float) -> None:

@@ -11,7 +11,14 @@ from typing import Any
 
 from companion.control.setpoint import AttitudeSetpoint
 from companion.service.hub import TelemetryHub, Topic
-from companion.service.mavsdk_link import MONITOR_STATE_RATE_HZ, MavsdkLink, _Batches
+from companion.service.mavsdk_link import (
+    INTERVAL_DEFAULT_US,
+    INTERVAL_OFF_US,
+    MONITOR_STATE_RATE_HZ,
+    UNREAD_STREAMS,
+    MavsdkLink,
+    _Batches,
+)
 from companion.service.telemetry import RawMessage
 
 PERIOD_S = 0.02
@@ -160,6 +167,33 @@ async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
     calls.clear()
     await link.request_rates(50.0, 50.0)  # asked again while flying: full rate stays
     assert dict(calls)["position_velocity_ned"] == 50.0
+
+
+async def test_exclusive_link_turns_the_unread_streams_off_and_back_on_when_it_closes() -> None:
+    calls: list[tuple[str, float]] = []
+    link = MavsdkLink("udpout://127.0.0.1:1", TelemetryHub.create(time.monotonic), exclusive=True)
+    link._telemetry = _Telemetry(calls)
+    link._direct = _Direct(calls)
+    await link.request_rates(50.0, 50.0)
+    await link.request_rates(50.0, 50.0)  # asked again: turned off once
+    off = [c for c in calls if c[1] == INTERVAL_OFF_US]
+    assert sorted(off) == sorted((f"command 511 {i}", INTERVAL_OFF_US) for i in UNREAD_STREAMS.values())
+    calls.clear()
+    await link.close()
+    assert sorted(calls) == sorted((f"command 511 {i}", INTERVAL_DEFAULT_US) for i in UNREAD_STREAMS.values())
+    calls.clear()
+    await link.close()
+    assert calls == []
+
+
+async def test_shared_link_leaves_the_other_streams_alone() -> None:
+    calls: list[tuple[str, float]] = []
+    link = MavsdkLink("udpout://127.0.0.1:1", TelemetryHub.create(time.monotonic))
+    link._telemetry = _Telemetry(calls)
+    link._direct = _Direct(calls)
+    await link.request_rates(50.0, 50.0)
+    await link.close()
+    assert not {name for name, _ in calls} & {f"command 511 {i}" for i in UNREAD_STREAMS.values()}
 
 
 async def test_samples_carry_their_arrival_time_not_their_drain_time() -> None:
