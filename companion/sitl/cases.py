@@ -104,10 +104,12 @@ OTHER_INSTANCE = 3
 CASES: tuple[Case, ...] = (
     Case("healthy", None, hover_s=HEALTHY_HOVER_S),
     Case("cap 0.6", Fault(WEAK_MOTOR, 0.6)),
-    Case("cap 0.5", Fault(WEAK_MOTOR, 0.5)),
+    # at the transit margin (T/W 1.14-1.17 with the settled estimate): the site or, below 1.15, the spot below
+    Case("cap 0.5", Fault(WEAK_MOTOR, 0.5), site_required=False),
     Case("cap 0.4", Fault(WEAK_MOTOR, 0.4), site_required=False),
     Case("scale 0.8", Fault(WEAK_MOTOR, 0.8, FaultLaw.SCALE)),
-    Case("outputs-only cap 0.6", Fault(WEAK_MOTOR, 0.6, esc_telemetry=False)),
+    # without rpm the weak motor's limit is known only from below (0.5): too thin an envelope for a plan
+    Case("outputs-only cap 0.6", Fault(WEAK_MOTOR, 0.6, esc_telemetry=False), site_required=False),
     Case("instance 3 cap 0.6", Fault(WEAK_MOTOR, 0.6), instance=OTHER_INSTANCE),
     Case("dry-run cap 0.6", Fault(WEAK_MOTOR, 0.6), dry_run=True),
     Case("PX4 alone cap 0.6", Fault(WEAK_MOTOR, 0.6), service=False),
