@@ -104,8 +104,7 @@ OTHER_INSTANCE = 3
 CASES: tuple[Case, ...] = (
     Case("healthy", None, hover_s=HEALTHY_HOVER_S),
     Case("cap 0.6", Fault(WEAK_MOTOR, 0.6)),
-    # at the transit margin (T/W 1.14-1.17 with the settled estimate): the site or, below 1.15, the spot below
-    Case("cap 0.5", Fault(WEAK_MOTOR, 0.5), site_required=False),
+    Case("cap 0.5", Fault(WEAK_MOTOR, 0.5)),
     Case("cap 0.4", Fault(WEAK_MOTOR, 0.4), site_required=False),
     Case("scale 0.8", Fault(WEAK_MOTOR, 0.8, FaultLaw.SCALE)),
     # without rpm the weak motor's limit is known only from below (0.5): too thin an envelope for a plan
