@@ -5,8 +5,9 @@ Scripted on the GCS link, judged on SIH's ground truth (HIL_STATE_QUATERNION, ~1
   time to ground, impact speed, max tilt, spin rate, motor outputs (PWM) and ESC rpm 1 s after the fault,
   PX4's altitude / vertical-speed estimate error during the descent and at contact, land-detector lag;
 - the same with PX4's yaw feedback zeroed 1 s before the fault (caps 0.6 / 0.5): spin rate, altitude change;
-- an offboard attitude step from level hover (20 deg roll, -10 deg pitch, +45 deg yaw): time to 90 % of the roll,
-  the largest error per axis 1-2 s after the step, the yaw overshoot;
+- an offboard attitude step from level hover (20 deg roll, -10 deg pitch, +45 deg yaw), on PX4's attitude
+  estimate: time to 90 % of the roll, the largest error per axis 1-2 s after the step, the yaw overshoot; and
+  how far that estimate was off the truth meanwhile;
 - a healthy flight: hover PWM and rpm, HEARTBEAT latency of DO_SET_MODE Hold and Land, land detector after a
   normal LAND (contact -> ON_GROUND, -> disarm), ESC_STATUS / ACTUATOR_OUTPUT_STATUS inter-arrival and value
   steps on the onboard link at the default rate and after SET_MESSAGE_INTERVAL 50 Hz; in the hover, the
@@ -32,12 +33,12 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from companion.errors import CompanionError
+from companion.errors import CompanionError, LinkError
 from companion.frames import quat_from_euler
 from companion.profile import Vehicle
 from companion.sitl import analysis, fidelity
@@ -366,11 +367,15 @@ def offboard(session: SitlSession, vehicle: Vehicle) -> dict[str, Any]:
 
 def attitude_step(session: SitlSession, vehicle: Vehicle) -> dict[str, Any]:
     """Offboard attitude step from level hover (:data:`companion.sitl.fidelity.STEP_DEG` about the hover's yaw,
-    thrust raised by 1 / (cos roll cos pitch)): how fast and how well PX4's attitude loop follows, on the truth."""
+    thrust raised by 1 / (cos roll cos pitch)): how fast and how well PX4's attitude loop follows, judged on PX4's
+    own attitude estimate (ATTITUDE; what the loop tracks), and how far that estimate was off the truth."""
     _airborne_in_hold(session, vehicle)
     rec = session.link.recording
     hover = session.link.get_param("MPC_THR_HOVER")
-    yaw0 = session.truth().euler_rad[2]
+    estimate = rec.attitude.latest()
+    if estimate is None:
+        raise LinkError("no ATTITUDE received")
+    yaw0 = estimate.euler_rad[2]
     thrust = {"value": hover}
     stream = _AttitudeStream(session.link, yaw0, lambda: thrust["value"])
     stream.start()
@@ -389,9 +394,15 @@ def attitude_step(session: SitlSession, vehicle: Vehicle) -> dict[str, Any]:
         time.sleep(fidelity.STEP_SETTLE_S)
     finally:
         stream.stop()
-    truth = [s for s in rec.truth.snapshot() if s.t_s >= t_step]
-    response = fidelity.step_response([replace(s, t_s=s.t_s - t_step) for s in truth], target)
-    return {k: _r(v) for k, v in response.items()}
+    attitude = between(rec.attitude.snapshot(), t_step, t_step + fidelity.STEP_OBSERVE_S)
+    out = fidelity.step_response([(s.t_s - t_step, s.euler_rad) for s in attitude], target)
+    truth = rec.truth.snapshot()
+    errors = [(s, analysis.at(truth, s.t_s)) for s in attitude]
+    tilt = [max(abs(s.euler_rad[i] - g.euler_rad[i]) for i in range(2)) for s, g in errors if g]
+    yaw = [abs(math.remainder(s.euler_rad[2] - g.euler_rad[2], math.tau)) for s, g in errors if g]
+    out["estimate_max_tilt_error_deg"] = math.degrees(max(tilt)) if tilt else None
+    out["estimate_max_yaw_error_deg"] = math.degrees(max(yaw)) if yaw else None
+    return {k: _r(v) for k, v in out.items()}
 
 
 def main() -> int:

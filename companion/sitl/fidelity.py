@@ -24,7 +24,7 @@ from companion.sim.commander import OffboardSetpoint
 from companion.sim.controller import AttitudeTarget
 from companion.sim.vehicle import hover_command
 from companion.sitl import analysis
-from companion.sitl.recording import TruthSample
+from companion.sitl.recording import TruthSample, Vec3
 from companion.sitl.session import YAW_FEEDBACK_PARAMS
 
 ALTITUDE_M = 20.0
@@ -76,10 +76,13 @@ STEP_METRICS = (
     ("max_pitch_error_1_2s_deg", "deg"),
     ("max_yaw_error_1_2s_deg", "deg"),
     ("yaw_overshoot_deg", "deg"),
+    ("estimate_max_tilt_error_deg", "deg"),  # the attitude estimate against the truth during the step
+    ("estimate_max_yaw_error_deg", "deg"),
 )
+FAKE_ATTITUDE_ESTIMATE_ERROR_DEG = 0.0  # the fake's attitude estimate is the truth (estimator.py: no attitude error)
 
 
-def step_target_rad(yaw0_rad: float) -> tuple[float, float, float]:
+def step_target_rad(yaw0_rad: float) -> Vec3:
     r, p, y = (math.radians(v) for v in STEP_DEG)
     return (r, p, yaw0_rad + y)
 
@@ -94,20 +97,22 @@ def _wrap_rad(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def step_response(truth: list[TruthSample], target_rad: tuple[float, float, float]) -> dict[str, Any]:
-    """Metrics of an attitude step from truth sampled with times relative to the step."""
-    def error_deg(s: TruthSample, i: int) -> float:
-        return math.degrees(_wrap_rad(s.euler_rad[i] - target_rad[i]))
+def step_response(attitude: list[tuple[float, Vec3]], target_rad: Vec3) -> dict[str, Any]:
+    """Metrics of an attitude step from (time after the step, roll/pitch/yaw) samples of the autopilot's own
+    attitude estimate: what its attitude loop tracks (PX4's EKF in SIH is off the truth by ~1 deg of tilt and
+    up to ~5 deg of yaw, which is not the loop's doing)."""
+    def error_deg(euler: Vec3, i: int) -> float:
+        return math.degrees(_wrap_rad(euler[i] - target_rad[i]))
 
-    rise = next((s.t_s for s in truth if s.euler_rad[0] >= STEP_RISE_FRACTION * target_rad[0]), None)
-    late = [s for s in truth if STEP_LATE_WINDOW_S[0] <= s.t_s <= STEP_LATE_WINDOW_S[1]]
-    yaw_sign = math.copysign(1.0, math.radians(STEP_DEG[2]))
+    rise = next((t for t, e in attitude if e[0] >= STEP_RISE_FRACTION * target_rad[0]), None)
+    late = [e for t, e in attitude if STEP_LATE_WINDOW_S[0] <= t <= STEP_LATE_WINDOW_S[1]]
+    yaw_sign = math.copysign(1.0, STEP_DEG[2])
     return {
         "roll_90pct_s": rise,
-        "max_roll_error_1_2s_deg": max((abs(error_deg(s, 0)) for s in late), default=None),
-        "max_pitch_error_1_2s_deg": max((abs(error_deg(s, 1)) for s in late), default=None),
-        "max_yaw_error_1_2s_deg": max((abs(error_deg(s, 2)) for s in late), default=None),
-        "yaw_overshoot_deg": max((max(0.0, yaw_sign * error_deg(s, 2)) for s in truth), default=None),
+        "max_roll_error_1_2s_deg": max((abs(error_deg(e, 0)) for e in late), default=None),
+        "max_pitch_error_1_2s_deg": max((abs(error_deg(e, 1)) for e in late), default=None),
+        "max_yaw_error_1_2s_deg": max((abs(error_deg(e, 2)) for e in late), default=None),
+        "yaw_overshoot_deg": max((max(0.0, yaw_sign * error_deg(e, 2)) for _, e in attitude), default=None),
     }
 
 
@@ -192,27 +197,28 @@ async def fake_attitude_step(vehicle: Vehicle) -> dict[str, Any]:
         commander = fake.commander
         yaw0 = fake.ned_state().yaw
 
-        def send(euler_rad: tuple[float, float, float], thrust: float) -> None:
+        def send(euler_rad: Vec3, thrust: float) -> None:
             q = quat_from_euler(list(euler_rad))
             target = AttitudeTarget((float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust)
             commander.set_offboard(OffboardSetpoint("attitude", fake.sim_time_s, attitude=target))
 
-        async def stream(euler_rad: tuple[float, float, float], thrust: float, duration_s: float,
-                         truth: list[TruthSample] | None = None) -> None:
+        async def stream(euler_rad: Vec3, thrust: float, duration_s: float,
+                         attitude: list[tuple[float, Vec3]] | None = None) -> None:
             t0 = fake.sim_time_s
             while fake.sim_time_s - t0 < duration_s:
                 send(euler_rad, thrust)
-                if truth is not None:
-                    truth.append(_truth(fake.sim_time_s - t0, fake))
+                if attitude is not None:  # the fake's attitude estimate is the truth
+                    attitude.append((fake.sim_time_s - t0, fake.ned_state().euler))
                 await asyncio.sleep(1.0 / SETPOINT_RATE_HZ)
 
         send((0.0, 0.0, yaw0), hover)
         commander.request_mode(FlightMode.OFFBOARD, fake.sim_time_s)
         await stream((0.0, 0.0, yaw0), hover, STEP_SETTLE_S)
         target = step_target_rad(yaw0)
-        truth: list[TruthSample] = []
-        await stream(target, step_thrust(hover), STEP_OBSERVE_S, truth)
-    return step_response(truth, target)
+        attitude: list[tuple[float, Vec3]] = []
+        await stream(target, step_thrust(hover), STEP_OBSERVE_S, attitude)
+    return {**step_response(attitude, target), "estimate_max_tilt_error_deg": FAKE_ATTITUDE_ESTIMATE_ERROR_DEG,
+            "estimate_max_yaw_error_deg": FAKE_ATTITUDE_ESTIMATE_ERROR_DEG}
 
 
 def sitl_hover_metrics(noise: dict[str, Any]) -> dict[str, Any]:

@@ -18,15 +18,17 @@ from companion.sitl.fidelity import compare_all
 FIGURES = Path(__file__).resolve().parents[2] / "benchmarks" / "data" / "sitl_figures.json"
 DECISIVE = {"sink_mps_at_1s", "time_to_ground_s", "impact_vertical_mps", "weak_motor_pwm_at_1s",
             "weak_motor_rpm_at_1s", "healthy_motors_pwm_at_1s"}
-# measured: 58 of 74. Off: max tilt after a fault, 25-35 % less than SIH's (the fake's allocator turns a unit
+# measured: 61 of 76. Off: max tilt after a fault, 25-35 % less than SIH's (the fake's allocator turns a unit
 # roll/pitch torque into +-1 per motor where PX4's normalization gives +-1/sqrt(2)); the benign scale 0.8 case's
 # altitude, where the fake's estimate wanders +0.4 m and SIH's truth moved -0.15 m; in the healthy hover the fake's
 # IMU is 5-40x quieter than SIH's (accelerometer 0.05 against 0.4-1.2 m/s^2, gyro 0.003 against 0.03-0.13 rad/s)
-# and it does not jitter (SIH: 2.2 deg max tilt, from the gyro noise its rate loop flies on); after an offboard
-# attitude step its yaw overshoots 1.3 deg where PX4's overshoots 11 deg (and its pitch settles within 0.4 deg, 2.5)
-MIN_WITHIN = 58
+# and it does not jitter (SIH: 2.2 deg max tilt, from the gyro noise its rate loop flies on); during the offboard
+# attitude step PX4's attitude estimate was off the truth by up to 2.9 deg of tilt and 12 deg of yaw, the fake's
+# is the truth
+MIN_WITHIN = 61
 HOVER_ROWS = 7  # accelerometer and gyro noise per axis, max tilt
-STEP_ROWS = 5  # offboard attitude step: roll rise time, errors per axis 1-2 s after, yaw overshoot
+STEP_ROWS = 7  # offboard attitude step: roll rise time, errors per axis 1-2 s after, yaw overshoot,
+# the attitude estimate's tilt and yaw error
 
 
 def test_the_fake_predicts_the_stored_sitl_figures(s500: Vehicle) -> None:
