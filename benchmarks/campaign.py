@@ -1,7 +1,7 @@
 """Campaign throughput: CPU per flight in simulated time, and flights per core-minute on 1 and 2 local workers
 and on a local Ray instance.
 
-    python benchmarks/campaign.py [--no-ray]
+    python benchmarks/campaign.py [--no-ray] [--reference-only]
 
 1. The reference flights: S500 from (100, 100, 20) m, motor 2 capped at 0.6 at 2 s, landing site at home, flown
    by the service (in-process link, simulated time) and by PX4 alone; CPU seconds and x real time (best of 3).
@@ -65,10 +65,12 @@ def engines(with_ray: bool) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--no-ray", action="store_true", help="skip the Ray row")
+    parser.add_argument("--reference-only", action="store_true", help="only the reference flights (step 1)")
     args = parser.parse_args()
     logging.getLogger("companion").setLevel(logging.CRITICAL)
     reference_flights()
-    engines(not args.no_ray and importlib.util.find_spec("ray") is not None)
+    if not args.reference_only:
+        engines(not args.no_ray and importlib.util.find_spec("ray") is not None)
 
 
 if __name__ == "__main__":

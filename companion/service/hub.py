@@ -2,7 +2,8 @@
 
 MAVSDK gives each subscriber an unbounded queue with no conflation, so a slow consumer would read stale
 samples. A link subscribes once per stream and publishes here; readers see only the newest value (older
-values are dropped, never queued) and wait on conditions with timeouts instead of sleeping.
+values are dropped, never queued) and wait on conditions with timeouts instead of sleeping. A reader that must
+see every sample (the detector's feeds) subscribes instead: it is called inside each publish.
 
 Every topic may have a plausibility gate (:mod:`companion.service.plausibility`): a sample it refuses is
 dropped and counted, never published, so nothing downstream can act on it; a stream of refused samples
@@ -57,6 +58,7 @@ class Topic(Generic[T]):
         self._seq = 0
         # Readers waiting for the next publish: it wakes them all (no task, never blocks the publisher).
         self._waiters: list[asyncio.Future[None]] = []
+        self._subscribers: list[Callable[[T, float], None]] = []
         self.rejected = 0
         self.last_rejection = ""
         self._rejected_since_log = 0
@@ -86,11 +88,19 @@ class Topic(Generic[T]):
                 return False
         self._seq += 1
         self._latest = Stamped(value, now, self._seq)
+        for take in self._subscribers:
+            take(value, now)
         if self._waiters:
             waiters, self._waiters = self._waiters, []
             for fut in waiters:
                 _wake(fut)
         return True
+
+    def subscribe(self, take: Callable[[T, float], None]) -> None:
+        """Call ``take(value, t_s)`` with every accepted sample, inside :meth:`publish` (before waiting readers
+        wake): a reader that must see every sample needs no task and no wait per sample. ``take`` must not raise
+        (it runs in the link's delivery) and must be quick."""
+        self._subscribers.append(take)
 
     def _reject(self, reason: str, now: float) -> None:
         self.rejected += 1

@@ -8,8 +8,9 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
   latest-value :class:`~companion.service.hub.Topic` (stale samples are dropped, never queued).
 - Telemetry reaches the event loop in batches (:class:`_Batches`), not one loop wakeup per sample: MAVSDK's
   callback thread turns each sample into its value and queues it; the first sample after a quiet spell wakes the
-  loop at once, later ones are delivered by a drain every ``DRAIN_PERIOD_S`` while samples keep coming. The
-  asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue + async generator cost more than the sample.
+  loop at once, later ones are delivered by a drain every ``DRAIN_PERIOD_S`` while samples keep coming (one
+  callback per drain while monitoring). The asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue +
+  async generator cost more than the sample.
 - Rates follow the state: until the first setpoint, position/velocity and attitude come at
   ``MONITOR_STATE_RATE_HZ`` (monitoring needs only ESC telemetry and actuator outputs at full rate); the first
   setpoint raises them to the rate the service asked for.
@@ -114,11 +115,12 @@ class _Batches:
     :meth:`push` (any thread) queues ``(deliver, value)``; only when no drain is pending does it wake the loop
     (``call_soon_threadsafe``). A drain that delivered something schedules the next one ``period_s`` later
     instead of waiting for a wakeup, so a steady stream costs one loop wakeup per period, whatever its rate; a
-    drain that finds nothing disarms, and the next sample wakes the loop at once. A batch is delivered one sample
-    per loop iteration: the readers of each sample run before the next one (the hub keeps only the latest
-    value), and a timer that falls due (the setpoint stream) waits for one sample's handlers, never a batch's.
-    With ``period_s`` 0 (while setpoints stream) a batch's end disarms at once: samples go to the loop as they
-    come. The lock covers only the queue-and-arm decision, so there is one drain chain.
+    drain that finds nothing disarms, and the next sample wakes the loop at once. A drain delivers its whole
+    batch in one callback (readers that need every sample subscribe to the hub and run inside each publish;
+    the others want the latest value). With ``period_s`` 0 (while setpoints stream) a batch is delivered one
+    sample per loop iteration, so a setpoint timer that falls due waits for one sample's handlers, never a
+    batch's, and a batch's end disarms at once: samples go to the loop as they come. The lock covers only the
+    queue-and-arm decision, so there is one drain chain.
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, period_s: float) -> None:
@@ -163,11 +165,12 @@ class _Batches:
         self._next()
 
     def _next(self) -> None:
-        """Deliver one sample; the rest of the batch on the next loop iteration, then wait a period."""
+        """Deliver the batch, then wait a period; with no period, one sample and the rest on the next loop
+        iterations."""
         if self._closed:
             return
         pending = self._pending
-        if pending:
+        for _ in range(len(pending) if self.period_s > 0.0 else min(len(pending), 1)):
             deliver, value = pending.popleft()
             self.delivered += 1
             try:

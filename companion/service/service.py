@@ -44,7 +44,7 @@ from companion.service.calibrated import CalibratedVehicle
 from companion.service.config import ServiceConfig
 from companion.service.flight import CONTINUE as CONTINUE_VERDICT
 from companion.service.flight import STALE_FOR_DECISIONS_S, ActiveFlight, FlightSpec, WatchInputs, verdict
-from companion.service.hub import TelemetryHub, Topic
+from companion.service.hub import TelemetryHub
 from companion.service.landing import (
     FallbackError,
     Landing,
@@ -285,16 +285,14 @@ class CompanionService:
 
     async def _supervised(self, link: Link, hub: TelemetryHub, stop: asyncio.Event) -> None:
         async with asyncio.TaskGroup() as tg:
+            hub.actuators.subscribe(self._feed(hub.actuators.name, self._on_actuators))
+            hub.esc_status.subscribe(self._feed(hub.esc_status.name, self._on_esc_status))
+            hub.esc_info.subscribe(self._feed(hub.esc_info.name, self._on_esc_info))
+            hub.kinematics.subscribe(self._feed(hub.kinematics.name, self._on_kinematics))
+            hub.home.subscribe(self._feed(hub.home.name, self._on_home))
+            hub.imu.subscribe(self._feed(hub.imu.name, self._on_imu))
             helpers = [tg.create_task(c) for c in link.stream_coroutines()]
-            helpers += [
-                tg.create_task(self._feed(hub.actuators, self._on_actuators)),
-                tg.create_task(self._feed(hub.esc_status, self._on_esc_status)),
-                tg.create_task(self._feed(hub.esc_info, self._on_esc_info)),
-                tg.create_task(self._feed(hub.kinematics, self._on_kinematics)),
-                tg.create_task(self._feed(hub.home, self._on_home)),
-                tg.create_task(self._feed(hub.imu, self._on_imu)),
-                tg.create_task(self._watchdog_pings()),
-            ]
+            helpers.append(tg.create_task(self._watchdog_pings()))
             try:
                 await self._main(stop)
             finally:
@@ -322,20 +320,19 @@ class CompanionService:
             self._notifier.watchdog()
             await asyncio.sleep(interval)
 
-    async def _feed(self, topic: Topic[T], handle: Callable[[T, float], None]) -> None:
-        seq = 0
-        while True:
-            stamped = await topic.next_after(seq, 1.0)
-            if stamped is None:
-                continue
-            seq = stamped.seq
+    def _feed(self, name: str, handle: Callable[[T, float], None]) -> Callable[[T, float], None]:
+        """``handle`` as a hub subscriber: every sample of a topic, on the service's clock, errors contained."""
+
+        def take(value: T, t_s: float) -> None:
             try:
-                handle(stamped.value, stamped.t_s - self._t0)
+                handle(value, t_s - self._t0)
             except Exception:  # one bad sample (or a detector bug) must not take the service down
                 self._feed_errors += 1
                 if self._clock() - self._last_feed_error_log >= FEED_ERROR_LOG_S:
                     self._last_feed_error_log = self._clock()
-                    log.exception("%s: handling a sample failed (%d so far)", topic.name, self._feed_errors)
+                    log.exception("%s: handling a sample failed (%d so far)", name, self._feed_errors)
+
+        return take
 
     def _on_actuators(self, value: ActuatorOutputs, t_s: float) -> None:
         sample = self._adapter.actuator_outputs(value, t_s)

@@ -71,28 +71,29 @@ async def test_distinct_streams_share_one_drain() -> None:
     assert batches.batches < 20
 
 
-async def test_a_reader_sees_every_sample_of_a_stream_even_two_in_one_batch() -> None:
+async def test_a_subscriber_sees_every_sample_of_a_stream_even_two_in_one_batch() -> None:
     loop = asyncio.get_running_loop()
     topic: Topic[RawMessage] = TelemetryHub.create(loop.time).esc_status
     seen: list[str] = []
+    latest: list[str] = []  # what a latest-value reader woken by the batch finds
 
     async def reader() -> None:
-        seq = 0
-        while True:
-            stamped = await topic.next_after(seq, 1.0)
-            if stamped is not None:
-                seq = stamped.seq
-                seen.append(stamped.value.fields_json)
+        stamped = await topic.next_after(0, 1.0)
+        assert stamped is not None
+        latest.append(stamped.value.fields_json)
 
+    topic.subscribe(lambda value, _t_s: seen.append(value.fields_json))
     task = asyncio.create_task(reader())
     await asyncio.sleep(0)
     batches = _Batches(loop, PERIOD_S)
     for k in range(5):  # all queued before the loop runs: one batch holding five samples of one stream
         batches.push(topic.publish, RawMessage(str(k)))
     await asyncio.sleep(2 * PERIOD_S)
-    task.cancel()
+    await task
     batches.close()
     assert seen == ["0", "1", "2", "3", "4"]
+    assert latest == ["4"]  # delivered in one callback: the waiting reader wakes after the whole batch
+    assert batches.batches == 1
 
 
 async def test_malformed_sample_is_dropped_and_the_stream_goes_on() -> None:
