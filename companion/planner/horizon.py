@@ -153,7 +153,13 @@ def _detour_room(problem: Problem, frame: FloatArray) -> tuple[float, list[tuple
 
 
 def _seeds(
-    bounds: PlanBounds, weight_n: float, g: float, accel_h: float, climb_ratio: float, touchdown_mps: float
+    bounds: PlanBounds,
+    weight_n: float,
+    g: float,
+    accel_h: float,
+    climb_ratio: float,
+    touchdown_mps: float,
+    coupled: bool,
 ) -> list[list[float]]:
     """Initial members: the bang-coast-bang at full thrust and tilt, and the all-out corners.
 
@@ -161,10 +167,12 @@ def _seeds(
     ``a = g tan(tilt) / (1 - k tan(tilt))``; all of the usable thrust is spent when
     ``k = (1 - W / (T cos(tilt))) / tan(tilt)``. That coupling is the climb gene while speeding up (up to the
     climb limit at cruise speed) and the lift gene while braking (up to what stops the descent at touchdown
-    speed); the knots follow, then a few less aggressive copies.
+    speed); the knots follow, then a few less aggressive copies. Without the couplings (``coupled`` False: the
+    descent is critical) the bang-coast-bang flies at the tilt limit at hover thrust, and there are no boosts.
     """
     tan_tilt = math.tan(bounds.tilt_max_rad)
     k_full = max(0.0, (1.0 - weight_n / (bounds.thrust_max_n * math.cos(bounds.tilt_max_rad))) / tan_tilt)
+    k_full = k_full if coupled else 0.0
     stop_descent = (bounds.descent_speed_max_mps - touchdown_mps) / max(bounds.horizontal_speed_max_mps, 1e-6)
     k_climb, k_lift = min(k_full, climb_ratio), min(k_full, _MAX_LIFT, max(stop_descent, 0.0))
     accel = min(_HI[0], g * tan_tilt / (1.0 - k_climb * tan_tilt) / accel_h)
@@ -182,6 +190,7 @@ def _seeds(
         [1.0, a[1] * f, *a[2:10], 0.0, a[11], 1.0, 0.0, 0.0]
         for f in (1.0, 0.95)
         for a in analytic[: len(_VERTICAL_VARIANTS)]
+        if coupled
     ]
     corners = [
         [*([1.0] * 7), delay, early, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0] for delay in (0.5, 0.0, 1.0) for early in (0.0, 1.0)
@@ -215,9 +224,9 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     accel_h = max(g * math.tan(tilt) - drag_h, 0.2)
     climb_ratio = bounds.climb_speed_max_mps / max(bounds.horizontal_speed_max_mps, 1e-6)
     touchdown = float(-problem.touchdown_velocity_mps[2])
-    corners = _seeds(bounds, weight, g, accel_h, climb_ratio, touchdown)
-    lo, hi = _LO, _HI.copy()
     critical = _descent_critical(problem, bounds, frame, accel_h)
+    corners = _seeds(bounds, weight, g, accel_h, climb_ratio, touchdown, not critical)
+    lo, hi = _LO, _HI.copy()
     if critical:
         # Climbing, lifting and boosting trade descent for horizontal acceleration: unless the horizontal leg is
         # clearly the longer one they only cost time (and mislead the search), so they are switched off. Instead
@@ -326,12 +335,13 @@ class Pulses:
         out: FloatArray = ramps[:, :k] - ramps[:, k:]
         return out
 
-    def forces(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Value, integral and slope (P, K, E) of every pulse at times t (P, 1, E): the force and its change."""
+    def forces(self, t: FloatArray, sloped: int = 0) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Value, integral (P, K, E) of every pulse at times t (P, 1, E), and its slope (P, K, ``sloped``) at the
+        first ``sloped`` of them: the force and its change."""
         a, b, ramp = self._ramps(t)
         value = self._pulse((a - b) / ramp)
         integral = self._pulse((a * a - b * b) / (2.0 * ramp))
-        slope = self._pulse(((a > 0.0) & (b <= 0.0)) / ramp)
+        slope = self._pulse(((a[..., :sloped] > 0.0) & (b[..., :sloped] <= 0.0)) / ramp)
         return value, integral, slope
 
     def states(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -493,7 +503,7 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     turns = p.ramp_points()[:, None, :]
     t_force = np.concatenate([turns, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
     integral_g, double_g = p.states(grid)
-    value, integral, slope = p.forces(t_force)
+    value, integral, slope = p.forces(t_force, turns.shape[-1])
     area, moment = integral_g[..., n_grid : n_grid + 1], double_g[..., n_grid : n_grid + 1]  # at t_f: (P, K, 1)
     m = np.concatenate([np.swapaxes(moment * dirs, 1, 2), np.swapaxes(area * dirs, 1, 2)], axis=1)
     rhs = np.concatenate(
@@ -509,7 +519,7 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     force = _to_force(problem, _specific_force(problem, dirs, levels, value, integral))
     k = turns.shape[-1]  # the ramp points: where the turn rate is taken
     df = problem.vehicle.mass_kg * (
-        _combine(lev * slope[..., :k], dirs) + decay_rates(problem.vehicle) * _combine(lev * value[..., :k], dirs)
+        _combine(lev * slope, dirs) + decay_rates(problem.vehicle) * _combine(lev * value[..., :k], dirs)
     )
     f_turn = force[:, :k]
     thrust = np.linalg.norm(f_turn, axis=-1, keepdims=True)
@@ -601,12 +611,14 @@ def prepare(problem: Problem) -> tuple[Encoding, Evaluator]:
     return enc, Evaluator(problem, enc, bounds, _PENALTY_WEIGHT * scale, problem.tuning.horizon.search_steps, n_zone)
 
 
-def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, rounds: int) -> None:
-    """Batched compass search around ``x``: every coordinate +-step in one call, step halved when stuck."""
+def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, fx: float, rounds: int, deadline: Deadline) -> bool:
+    """Batched compass search around ``x`` (whose penalized cost is ``fx``): every coordinate +-step in one call,
+    step halved when stuck. Returns whether the deadline cut it short."""
     step = 0.05 * (enc.hi - enc.lo)
     eye = np.eye(x.shape[0])
-    fx = float(evaluate(x[None])[0])
     for _ in range(rounds):
+        if deadline.expired():
+            return True
         cand = np.clip(np.concatenate([x + step * eye, x - step * eye]), enc.lo, enc.hi)
         f = evaluate(cand)
         i = int(np.argmin(f))
@@ -614,6 +626,7 @@ def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, rounds: int) -> N
             x, fx = cand[i], float(f[i])
         else:
             step = 0.5 * step
+    return False
 
 
 def samples(problem: Problem, enc: Encoding, genes: FloatArray, nearest: bool = False) -> int:
@@ -717,7 +730,10 @@ def search(problem: Problem, deadline: Deadline, rng: np.random.Generator, progr
         if stall >= stall_limit:
             break
     if not stopped:
-        _polish(evaluate, enc, evaluate.best_x if evaluate.best_x is not None else opt.best_x, cfg.polish_rounds)
+        if evaluate.best_x is not None:  # the best feasible member: its penalized cost is its cost
+            stopped = _polish(evaluate, enc, evaluate.best_x, evaluate.best_cost, cfg.polish_rounds, deadline)
+        else:
+            stopped = _polish(evaluate, enc, opt.best_x, opt.best_cost, cfg.polish_rounds, deadline)
     search_time = deadline.elapsed_s()
     if progress is not None:
         progress(1.0)

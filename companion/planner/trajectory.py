@@ -110,12 +110,12 @@ def spin_rates(yaw_moment_nm: FloatArray, rate0_radps: float, dt_s: float, vehic
     """
     iz = float(vehicle.inertia_kgm2[2])
     kq, kl = float(vehicle.rot_drag_quad[2]), float(vehicle.rot_damping_lin[2])
-    out = np.empty(yaw_moment_nm.shape[0])
+    out = []
     r = rate0_radps
-    for k, moment in enumerate(yaw_moment_nm.tolist()):
-        out[k] = r
+    for moment in yaw_moment_nm.tolist():
+        out.append(r)
         r += dt_s * (moment - kq * r * abs(r) - kl * r) / iz
-    return out
+    return np.asarray(out, dtype=np.float64)
 
 
 def _spin_attitude(

@@ -95,3 +95,15 @@ def test_scouting_more_members_first_keeps_the_population(s500: Vehicle, algorit
     tuning = PlannerTuning(horizon=dataclasses.replace(HorizonConfig(), scouts=40))
     plan = plan_landing(s500, dataclasses.replace(HEADLINE, algorithm=algorithm), tuning)
     assert plan.feasible, plan.report.violations
+
+
+def test_the_polish_stops_at_the_deadline(s500: Vehicle) -> None:
+    # no generations: scouting, then the compass search; the clock allows one of its four rounds
+    tuning = PlannerTuning(horizon=dataclasses.replace(HorizonConfig(), max_generations=0))
+    free = plan_landing(s500, HEADLINE, tuning, clock=FakeClock(0.01))
+    plan = plan_landing(s500, dataclasses.replace(HEADLINE, deadline_s=0.025), tuning, clock=FakeClock(0.01))
+    rounds = tuning.horizon.polish_rounds
+    per_round = (free.stats.evaluations - tuning.horizon.population) // rounds
+    assert not free.stats.stopped_by_deadline and plan.stats.stopped_by_deadline
+    assert plan.stats.evaluations == tuning.horizon.population + per_round
+    assert plan.feasible or any(v.startswith("deadline") for v in plan.report.violations)
