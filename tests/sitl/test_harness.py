@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import stat
 import time
@@ -11,7 +12,7 @@ import pytest
 
 from companion.errors import ConfigError
 from companion.service.config import parse_config
-from companion.sitl import analysis
+from companion.sitl import analysis, fidelity
 from companion.sitl.cases import read_record, service_config, state_times
 from companion.sitl.gcs import PARAM_TYPE_INT32, PARAM_TYPE_REAL32, _decode_param, _encode_param
 from companion.sitl.process import ENV_PX4_BIN, Px4Build, Px4Process
@@ -99,3 +100,24 @@ def test_stop_kills_the_whole_process_group(tmp_path: Path) -> None:
     while _alive(child) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _alive(child)
+
+
+def test_attitude_step_metrics_on_a_known_response() -> None:
+    # roll reaches 90 % at 0.2 s; yaw goes 5 deg past a 45 deg target at 0.8 s and is 2 deg off at 1.5 s
+    target = (math.radians(20.0), math.radians(-10.0), math.radians(45.0))
+    def sample(t: float, roll_deg: float, yaw_deg: float) -> tuple[float, tuple[float, float, float]]:
+        return t, (math.radians(roll_deg), target[1], math.radians(yaw_deg))
+    got = fidelity.step_response([sample(0.1, 10.0, 10.0), sample(0.2, 18.5, 30.0), sample(0.8, 20.0, 50.0),
+                                  sample(1.5, 21.0, 47.0), sample(2.5, 20.0, 45.0)], target)
+    assert got["roll_90pct_s"] == pytest.approx(0.2)
+    assert got["yaw_overshoot_deg"] == pytest.approx(5.0)
+    assert got["max_yaw_error_1_2s_deg"] == pytest.approx(2.0)
+    assert got["max_roll_error_1_2s_deg"] == pytest.approx(1.0)
+    assert got["max_pitch_error_1_2s_deg"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_hover_noise_figures_map_to_the_metric_names() -> None:
+    noise = {"accel_std_mps2": [0.3, 1.2, 1.0], "gyro_std_radps": [0.13, 0.06, 0.03], "max_tilt_deg": 2.2}
+    got = fidelity.sitl_hover_metrics(noise)
+    assert got["accel_std_z_mps2"] == 1.0 and got["gyro_std_x_radps"] == 0.13 and got["max_tilt_deg"] == 2.2
+    assert {k for k, _ in fidelity.HOVER_METRICS} == set(got)
