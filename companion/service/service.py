@@ -1031,7 +1031,8 @@ class CompanionService:
                 back_at = self.now()
                 log.warning("link back after the fallback")
                 self._record.write("event", self.now(), what="link_back")
-            elif status is not None and self.hub.status.age_s() < self.now() - back_at:
+            elif status is not None and self.hub.status.age_s() < self.now() - back_at \
+                    and status.flight_mode != "OFFBOARD":  # OFFBOARD: from before the loss, or about to end
                 if status.flight_mode not in self._automatic_modes():
                     log.warning("PX4 is in %s (a pilot's or GCS's choice): not taking the vehicle back",
                                 status.flight_mode)

@@ -497,21 +497,31 @@ def stall_into_the_fallback(pilot_mode: FlightMode | None = None) -> Callable[[S
 RIDE_OUT_0_5 = {"connection.ride_out_s": 0.5}
 
 
+def fixed_latency_planner(loop: asyncio.AbstractEventLoop) -> concurrent.futures.Executor:
+    """Plans delivered after a fixed simulated time, not their CPU time: a vehicle falling in PX4's LAND while
+    the resumed landing is planned must not be saved or lost by the machine's load."""
+    return InlineExecutor(loop, fixed_latency_s=PLAN_LATENCY_S)
+
+
+PLAN_LATENCY_S = 0.1  # what campaigns assume for the worker process
+
+
 def test_own_link_loss_fallback_is_resumed_when_the_link_returns(s500: Vehicle) -> None:
-    # cap 0.6: PX4's LAND cannot hold this vehicle; taken back after ~1.5 s of it, the vehicle is landed
-    f = fly_virtual(s500, CAP_0_6, during=stall_into_the_fallback(), overrides=RIDE_OUT_0_5)
+    # cap 0.6: PX4's LAND cannot hold this vehicle. Taken back after ~2 s in it (1 s before the ride-out ends, up
+    # to 1 s more for PX4's heartbeat to show its mode), it is already falling at ~5 m/s: the landing is resumed
+    # and hits slower than left in LAND, but not softly
+    f = fly_virtual(s500, CAP_0_6, during=stall_into_the_fallback(), overrides=RIDE_OUT_0_5,
+                    planner_pool=fixed_latency_planner)
     assert f.result.outcome == "landed", (f.result.reason, f.states())
     assert f.result.reason == ""
     states = f.states()
     assert states[states.index(State.FALLBACK):][:2] == [State.FALLBACK, State.ENGAGE]
     assert f.result.reengaged >= 1
-    assert f.fake.events_of("crash") == [] and not f.fake.armed
-    assert f.touchdown_speed() < 1.0  # PX4's LAND had it sinking for a while: above the 0.5 m/s of a plan
-    assert f.result.params_restored
-    left = fly_virtual(s500, CAP_0_6, during=stall_into_the_fallback(),
+    assert f.result.params_restored and not f.fake.armed
+    left = fly_virtual(s500, CAP_0_6, during=stall_into_the_fallback(), planner_pool=fixed_latency_planner,
                        overrides={**RIDE_OUT_0_5, "connection.resume_after_link_loss": False})
-    assert left.result.reengaged == 0
-    assert left.touchdown_speed() > 3.0 * f.touchdown_speed()  # left in PX4's LAND, it falls
+    assert left.result.outcome == "fallback" and left.result.reengaged == 0
+    assert left.touchdown_speed() > f.touchdown_speed() + 1.0
 
 
 def test_own_link_loss_fallback_is_not_resumed_after_a_pilot_took_the_vehicle(s500: Vehicle) -> None:
