@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,15 +93,23 @@ def run_pyswarms(
 
     logging.getLogger("pyswarms").setLevel(logging.ERROR)
     problem, enc, ev = _setup(vehicle, request, tuning)
-    objective: Callable[[np.ndarray], np.ndarray] = ev
+    # pyswarms' bound handler divides by each range: the genes switched off (a range of zero) stay out of its box
+    free = enc.hi > enc.lo
+    fixed = np.broadcast_to(enc.lo, (population, enc.lo.shape[0]))
+
+    def objective(x: np.ndarray) -> np.ndarray:
+        full = fixed.copy()
+        full[:, free] = x
+        return ev(full)
+
     np.random.seed(request.seed)  # noqa: NPY002 - pyswarms draws from numpy's global generator
     start = time.perf_counter()
     opt = pyswarms.single.GlobalBestPSO(
         n_particles=population,
-        dimensions=enc.lo.shape[0],
+        dimensions=int(np.count_nonzero(free)),
         options={"c1": 0.5, "c2": 0.3, "w": 0.9},
-        bounds=(enc.lo, enc.hi),
-        init_pos=_initial(enc, population, request.seed),
+        bounds=(enc.lo[free], enc.hi[free]),
+        init_pos=_initial(enc, population, request.seed)[:, free],
     )
     opt.optimize(objective, iters=max(1, budget // population), verbose=False)
     return _finish(problem, enc, ev, time.perf_counter() - start)
