@@ -178,9 +178,14 @@ class Tracker:
         """A new hard ceiling on the normalized collective command (the yaw torque's headroom changed)."""
         self._max_thrust_norm = max_thrust_norm
 
-    def _reference(self, t_s: float, dt_s: float) -> tuple[Vec3, Vec3, Vec3, bool]:
+    def _reference(self, t_s: float, dt_s: float, vehicle_z_m: float) -> tuple[Vec3, Vec3, Vec3, bool]:
         p, v, a = self._ref.sample(t_s)
         g = self._g
+        if g.follow_down:
+            # a vehicle that fell ahead of its reference has reached the final descent where it is, not where the
+            # reference's timeline would be (SITL cap 0.4: it reached the ground at 0.8-1.1 m/s, never slowed to
+            # the final descent's speed, the reference still seconds above it)
+            p[2] = min(p[2], vehicle_z_m + FOLLOW_DOWN_SLACK_M)
         if self._ground_z is None:
             return p, v, a, False
         near_end = p[2] - self._ground_z < g.final_descent_height_m or t_s >= self._ref.duration_s
@@ -212,7 +217,7 @@ class Tracker:
         g = self._g
         if g.follow_down and self._descent_z is not None:
             self._descent_z = min(self._descent_z, p[2] + FOLLOW_DOWN_SLACK_M)
-        p_ref, v_ref, a_ref, descending = self._reference(t_s, dt)
+        p_ref, v_ref, a_ref, descending = self._reference(t_s, dt, p[2])
         if g.follow_down:
             p_ref[2] = min(p_ref[2], p[2] + FOLLOW_DOWN_SLACK_M)
         e_p = [r - x for r, x in zip(p_ref, p, strict=True)]

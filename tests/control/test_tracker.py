@@ -117,3 +117,17 @@ def test_follow_down_never_asks_a_sinking_vehicle_to_climb_back(s500: Vehicle) -
     assert sp_plain.thrust > 1.4 * TRUE_HOVER
     assert TRUE_HOVER < sp_follow.thrust < 1.15 * TRUE_HOVER  # only the 0.5 m/s sink is braked
     assert status.reference_m[2] == pytest.approx(6.3)  # FOLLOW_DOWN_SLACK_M above it
+
+
+def test_a_vehicle_fallen_ahead_of_its_descent_slows_to_the_final_descent_where_it_is(s500: Vehicle) -> None:
+    # no plan: straight down from 20 m at 0.75 m/s; the vehicle fell ahead of that timeline and is 2 m up after
+    # 2 s, where the reference would still be at ~18.5 m: the final descent (0.2 m/s) starts where it is
+    env = compute_envelope(s500, (1, 1, 1, 1))
+    gains = TrackerGains(follow_down=True)
+    ref = Reference.descent(np.array([0.0, 0.0, 20.0]), gains.final_descent_height_m, 0.75)
+    tracker = Tracker(s500, env, ref, hover_thrust=TRUE_HOVER, ground_z_m=0.0, gains=gains)
+    _, status = tracker.update(2.0, frames.enu_to_ned([0.0, 0.0, 2.0]), frames.enu_to_ned([0.0, 0.0, -0.75]), 0.0)
+    assert status.final_descent
+    assert status.descent_speed_mps == pytest.approx(gains.final_descent_speed_mps)
+    sp, _ = tracker.update(2.02, frames.enu_to_ned([0.0, 0.0, 1.985]), frames.enu_to_ned([0.0, 0.0, -0.75]), 0.0)
+    assert sp.thrust > TRUE_HOVER  # braking the 0.75 m/s towards 0.2 m/s
