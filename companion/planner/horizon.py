@@ -77,6 +77,8 @@ _RAMP_POINTS = (0.02, 0.98)  # fractions of a ramp where the turn rate is checke
 _RAMP_ROOM = 1.05  # horizontal pulses ramp this much slower than the turn-rate bound allows at their knot
 _DESIGN_MARGIN = 0.999  # knots at 1 design a hair inside the bounds: the sampled pulses overshoot the design slightly
 _PENALTY_WEIGHT = 1.0  # in units of the cost scale; soft enough for the GA to walk along the bounds
+_POLISH_STEP = 0.05  # the compass search's first step, a fraction of each gene's range ...
+_POLISH_SCALES = np.array([1.0, 0.5])  # ... tried at these scales at once
 _RIDGE = 1e-10  # keeps the level solve defined when two pulses coincide (the result is then penalized)
 
 
@@ -612,20 +614,23 @@ def prepare(problem: Problem) -> tuple[Encoding, Evaluator]:
 
 
 def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, fx: float, rounds: int, deadline: Deadline) -> bool:
-    """Batched compass search around ``x`` (whose penalized cost is ``fx``): every coordinate +-step in one call,
-    step halved when stuck. Returns whether the deadline cut it short."""
-    step = 0.05 * (enc.hi - enc.lo)
-    eye = np.eye(x.shape[0])
+    """Batched compass search around ``x`` (whose penalized cost is ``fx``): every free coordinate +-step and
+    +-step / 2 in one call; the step follows the best move, and is quartered when none improves. Returns whether
+    the deadline cut it short."""
+    step = _POLISH_STEP * (enc.hi - enc.lo)
+    eye = np.eye(x.shape[0])[enc.hi > enc.lo]
+    scales = np.repeat(_POLISH_SCALES, 2 * eye.shape[0])
+    moves = np.concatenate([eye, -eye] * len(_POLISH_SCALES)) * scales[:, None]
     for _ in range(rounds):
         if deadline.expired():
             return True
-        cand = np.clip(np.concatenate([x + step * eye, x - step * eye]), enc.lo, enc.hi)
+        cand = np.clip(x + moves * step, enc.lo, enc.hi)
         f = evaluate(cand)
         i = int(np.argmin(f))
         if f[i] < fx:
-            x, fx = cand[i], float(f[i])
+            x, fx, step = cand[i], float(f[i]), step * scales[i]
         else:
-            step = 0.5 * step
+            step = step * _POLISH_SCALES[-1] ** 2
     return False
 
 

@@ -130,7 +130,7 @@ class HorizonConfig:
     speed_margin: float = 0.998  # speed bounds are tightened by this factor (resampling barely changes speeds)
     rate_margin: float = 0.95  # the thrust axis' turn rate is held below this * body-rate limit (yaw spin adds)
     ramp_s: float = 0.2  # rise time of a thrust pulse; keeps the tilt rate well inside the body-rate limit
-    polish_rounds: int = 4  # batched compass-search rounds on the best individual after the GA/PSO
+    polish_rounds: int = 2  # batched compass-search rounds (two step sizes each) on the best after the GA/PSO
     ga: GAParams = field(
         default_factory=lambda: GAParams(selection_pressure=4.0, crossover_extension=0.3, mutation_scale=0.2)
     )
