@@ -6,8 +6,13 @@ PX4: the allocator does NOT know about the degradation, clips motor commands to 
 first and gives up yaw and then thrust (``companion.model.mixer.desaturate``). The rate integrators stop
 growing in a direction the allocator reports as saturated.
 
-Normalization: the allocator's columns are the model's allocation matrix scaled so that for a quad-X the
-command of motor i is ``u_i = T + r_i R + p_i P + y_i Y`` with ``r_i, p_i, y_i = +-1``; torques are in FRD.
+Normalization (PX4 ``ControlAllocationPseudoInverse::updateControlAllocationMatrixScale``): the allocator's
+columns are the model's allocation matrix with the thrust column scaled to 1 per motor, yaw to max |entry| 1,
+and roll and pitch by one common factor that makes each column's norm sqrt(n / 2) for its n motors: for a
+quad-X the command of motor i is ``u_i = T + (r_i R + p_i P) / sqrt(2) + y_i Y`` with ``r_i, p_i, y_i = +-1``.
+A unit roll or pitch torque moves each motor by 0.71, not 1 (measured against PX4 v1.16 SIH: with entries of
++-1 the fake's roll/pitch loop had sqrt(2) too much gain and tilted 25-35 % less after a motor fault). The yaw
+torque goes through PX4's first-order low-pass (``MC_YAW_TQ_CUTOFF``) before the allocator. Torques are in FRD.
 Small-vector math is done on Python floats: for 3- and 4-vectors that is several times faster than numpy.
 """
 
@@ -34,6 +39,8 @@ Quat = tuple[float, float, float, float]  # [w, x, y, z], FRD body -> NED world
 GRAVITY = 9.80665  # PX4's CONSTANTS_ONE_G
 NAN3: Vec3 = (math.nan, math.nan, math.nan)
 DESATURATION_EPS = 1e-12  # companion.model.mixer: an allocation entry this small does not count
+TORQUE_ENTRY_EPS = 1e-3  # PX4's normalization: a motor with a smaller roll/pitch entry does not count
+YAW_TORQUE_CUTOFF_HZ = 2.0  # PX4 v1.16 MC_YAW_TQ_CUTOFF default: low-pass of the yaw torque setpoint
 
 
 # ---------------------------------------------------------------------------------------------- quaternion math
@@ -443,18 +450,30 @@ class RateController:
 # ---------------------------------------------------------------------------------------------- allocation
 
 
+def _roll_pitch_scale(column: FloatArray) -> float:
+    """PX4's scale of a roll or pitch column: its norm over sqrt(half the motors that act on the axis)."""
+    acting = int(np.count_nonzero(np.abs(column) > TORQUE_ENTRY_EPS))
+    return math.sqrt(float(np.sum(column * column)) / (acting / 2.0)) if acting else 1.0
+
+
 def normalized_allocation(vehicle: Vehicle) -> FloatArray:
     """(n, 4) allocation in PX4's normalized units: columns thrust, roll, pitch, yaw about FRD axes.
 
-    From the model's allocation matrix (FLU, rpm^2 per N / N m): scale the thrust column to entries 1 and the
-    torque columns to max |entry| = 1; flip pitch and yaw since FRD's y and z point the other way.
+    From the model's allocation matrix (FLU, rpm^2 per N / N m): thrust column to mean 1, yaw to max |entry| 1,
+    roll and pitch both divided by the larger of their PX4 scales (see the module docstring; +-1/sqrt(2) for a
+    quad-X); flip pitch and yaw since FRD's y and z point the other way.
     """
     a = np.array(allocation_matrix(vehicle), dtype=np.float64)
     a[:, U.PITCH] = -a[:, U.PITCH]
     a[:, U.YAW] = -a[:, U.YAW]
     a[:, U.THRUST] /= np.mean(a[:, U.THRUST])
-    for k in (U.ROLL, U.PITCH, U.YAW):
-        a[:, k] /= np.max(np.abs(a[:, k]))
+    a[:, U.YAW] /= np.max(np.abs(a[:, U.YAW]))
+    # both torque columns by their largest entry first (one factor, their ratio kept), so that PX4's absolute
+    # threshold applies to entries of order 1 as in PX4's own effectiveness units
+    a[:, [U.ROLL, U.PITCH]] /= np.max(np.abs(a[:, [U.ROLL, U.PITCH]]))
+    rp = max(_roll_pitch_scale(a[:, U.ROLL]), _roll_pitch_scale(a[:, U.PITCH]))
+    a[:, U.ROLL] /= rp
+    a[:, U.PITCH] /= rp
     a.setflags(write=False)
     return a
 
@@ -531,7 +550,7 @@ class Allocator:
 
 
 class Cascade:
-    """Position (optional) -> attitude -> rate -> allocation, holding the controllers' state."""
+    """Position (optional) -> attitude -> rate -> yaw torque low-pass -> allocation, holding the controllers' state."""
 
     def __init__(self, vehicle: Vehicle, gains: Gains) -> None:
         self.gains = gains
@@ -541,10 +560,13 @@ class Cascade:
         self.last_rate_sp: Vec3 = (0.0, 0.0, 0.0)
         self.last_torque: Vec3 = (0.0, 0.0, 0.0)
         self.last_thrust = 0.0
+        self._yaw_torque = 0.0  # PX4 MulticopterRateControl's _output_lpf_yaw state
+        self._yaw_tau_s = 1.0 / (2.0 * math.pi * YAW_TORQUE_CUTOFF_HZ)
 
     def reset(self) -> None:
         self.position.reset()
         self.rate.reset_integral()
+        self._yaw_torque = 0.0
 
     def step_attitude(self, target: AttitudeTarget, est: NedState, dt: float, landed: bool) -> Allocation:
         rate_sp = attitude_rate_setpoint(est.q, target, self.gains.attitude)
@@ -552,6 +574,10 @@ class Cascade:
 
     def step_rates(self, target: RateTarget, est: NedState, dt: float, landed: bool) -> Allocation:
         torque = self.rate.update(target.rates, est.rates, self.gains.rate, dt, landed)
+        # PX4 AlphaFilter: alpha = dt / (tau + dt), on the yaw torque only ("high frequency torque caused by rotor
+        # acceleration"); the allocator and its saturation feedback see the filtered value
+        self._yaw_torque += dt / (self._yaw_tau_s + dt) * (torque[2] - self._yaw_torque)
+        torque = (torque[0], torque[1], self._yaw_torque)
         thrust = _clamp(target.thrust, 0.0, 1.0)
         alloc = self.allocator.allocate(thrust, torque)
         for i in range(3):

@@ -24,8 +24,12 @@ from companion.profile import Vehicle, bundled_profile_path, load_profile
 from companion.sim import FakeConfig, FlightMode, ScheduledFault, read_record
 from companion.sim.config import parse_hostport
 from companion.sim.controller import (
+    YAW_TORQUE_CUTOFF_HZ,
     Allocator,
     AttitudeTarget,
+    Cascade,
+    NedState,
+    RateTarget,
     attitude_rate_setpoint,
     gains_from_params,
     normalized_allocation,
@@ -120,13 +124,15 @@ def vehicles() -> list[Vehicle]:
     return [load_profile(bundled_profile_path(n)) for n in ("s500", "x500")]
 
 
-def test_normalized_allocation_is_plus_minus_one(vehicles: list[Vehicle]) -> None:
+def test_normalized_allocation_is_px4s(vehicles: list[Vehicle]) -> None:
     for v in vehicles:
         a = normalized_allocation(v)
         assert np.allclose(a[:, 0], 1.0)
-        assert np.allclose(np.abs(a[:, 1:]), 1.0)
-        # PX4 quad-x: motor 1 front-right ccw -> roll -1, pitch +1, yaw +1 (FRD)
-        assert a[0].tolist() == pytest.approx([1.0, -1.0, 1.0, 1.0])
+        # PX4 normalizes a quad-X's roll and pitch columns to norm sqrt(4 / 2): entries +-1/sqrt(2), yaw +-1
+        assert np.allclose(np.abs(a[:, 1:3]), 1.0 / np.sqrt(2.0))
+        assert np.allclose(np.abs(a[:, 3]), 1.0)
+        # PX4 quad-x: motor 1 front-right ccw -> roll -, pitch +, yaw + (FRD)
+        assert (a[0] * np.array([1.0, np.sqrt(2.0), np.sqrt(2.0), 1.0])).tolist() == pytest.approx([1, -1, 1, 1])
         assert a[:, 3].tolist() == pytest.approx([1.0, 1.0, -1.0, -1.0])
 
 
@@ -155,6 +161,24 @@ def test_allocator_keeps_roll_and_pitch_and_gives_up_thrust(vehicles: list[Vehic
     assert float(u.mean()) < 0.9  # ... thrust reduced
     a = alloc.allocate(0.9, (0.0, 0.0, 0.5))  # yaw is given up first
     assert a.unallocated[2] > 0.0 and a.commands.max() <= 1.0
+
+
+def test_yaw_torque_reaches_the_allocator_through_px4s_low_pass(vehicles: list[Vehicle]) -> None:
+    # a yaw-rate step with P only: the rate controller asks 0.2 * 0.5 at once, the allocator gets it filtered
+    gains = gains_from_params(ParamStore({"MC_YAWRATE_I": 0.0}).snapshot())
+    cascade = Cascade(vehicles[0], gains)
+    level = NedState((0.0, 0.0, -20.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    dt, tau = 0.004, 1.0 / (2.0 * math.pi * YAW_TORQUE_CUTOFF_HZ)
+    torques = []
+    for _ in range(round(0.5 / dt)):
+        cascade.step_rates(RateTarget((0.0, 0.0, 0.5), 0.5), level, dt, landed=False)
+        torques.append(cascade.last_torque[2])
+    assert torques[0] == pytest.approx(0.1 * dt / (tau + dt))
+    assert torques[round(tau / dt) - 1] == pytest.approx(0.1 * (1.0 - math.exp(-1.0)), rel=0.03)
+    assert torques[-1] == pytest.approx(0.1, rel=0.01)
+    cascade.reset()
+    cascade.step_rates(RateTarget((0.0, 0.0, 0.0), 0.5), level, dt, landed=False)
+    assert cascade.last_torque == (0.0, 0.0, 0.0)
 
 
 def test_attitude_controller_ignores_yaw_when_its_gain_is_zero() -> None:
