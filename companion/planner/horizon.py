@@ -732,7 +732,7 @@ def search(problem: Problem, deadline: Deadline, rng: np.random.Generator, progr
         if deadline.expired():
             stopped = True
             break
-        if stall >= stall_limit:
+        if stall >= stall_limit and evaluate.best_x is not None:  # nothing feasible yet: no stall stops the search
             break
     if not stopped:
         if evaluate.best_x is not None:  # the best feasible member: its penalized cost is its cost

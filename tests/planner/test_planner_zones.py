@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from companion.errors import InputError
-from companion.planner import PlanRequest, plan_landing, plan_to_dict
+from companion.planner import HorizonConfig, PlannerTuning, PlanRequest, plan_landing, plan_to_dict
 from companion.planner.zones import (
     CylinderZone,
     KeepOutSpec,
@@ -169,9 +169,12 @@ def test_an_impassable_layout_is_reported(s500: Vehicle) -> None:
              (30.0, -33.0, 33.0, 33.0)]
         )
     )
-    plan = plan_landing(s500, dataclasses.replace(HEADLINE, keep_out=walls))
+    # while no member meets every bound the search does not stop on a stall: it spends its generations
+    impatient = PlannerTuning(horizon=dataclasses.replace(HorizonConfig(), detour_stall_generations=1))
+    plan = plan_landing(s500, dataclasses.replace(HEADLINE, keep_out=walls), impatient)
     assert not plan.feasible
     assert any("keep_out(wall" in v or v.startswith("search:") for v in plan.report.violations)
+    assert plan.stats.generations == impatient.horizon.detour_generations
 
 
 @pytest.mark.parametrize("strategy", ["horizon", "stepwise"])
