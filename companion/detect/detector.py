@@ -215,6 +215,16 @@ class MotorDetector:
 
     # ---- output ---------------------------------------------------------------------------------------------
 
+    def suspects_fault(self) -> bool:
+        """False when no motor's report could say degraded or failed now, whatever the time: no latched rpm
+        verdict, no outputs pair compensating, no ESC reporting a failure. A decision loop that acts only on
+        faults asks this (a few attribute reads) before it pays for a :meth:`report`."""
+        return (
+            any(h.failed for h in self._esc)
+            or self._rpm.any_degraded()
+            or self._outputs.any_degraded()
+        )
+
     def report(self, now_s: float) -> DetectionReport:
         if not math.isfinite(now_s):
             raise InputError(f"report time must be finite, got {now_s}")

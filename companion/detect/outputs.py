@@ -288,6 +288,9 @@ class OutputsEvidence:
         saturated = p.acc_sat_s >= _SATURATED_SHARE * p.acc_s
         return OutputsEstimate(lo if saturated else None, lo, hi, saturated)
 
+    def any_degraded(self) -> bool:
+        return any(p.weak is not None for p in self.pairs)
+
     def view(self, i: int) -> OutputsView:
         for p in self.pairs:
             if p.weak == i:

@@ -359,6 +359,9 @@ class RpmEvidence:
                                 measured[r], j))
         return out
 
+    def any_degraded(self) -> bool:
+        return any(tr.state == "degraded" for tr in self.tracks)
+
     def view(self, i: int) -> RpmView:
         tr = self.tracks[i]
         if tr.state == "none":

@@ -463,6 +463,8 @@ class CompanionService:
         return v1 >= c.corroborating_sink_mps and (v1 - v0) / (t1 - t0) >= c.corroborating_accel_mps2
 
     def _acting_report(self) -> DetectionReport | None:
+        if not self._detector.suspects_fault():  # every tick: a healthy vehicle costs no report
+            return None
         report = self._detector.report(self.now())
         c = self.cfg.detection
         sinking = self._sinking()

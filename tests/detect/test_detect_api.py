@@ -54,3 +54,22 @@ def test_same_samples_same_reports_and_json(s500: Vehicle, flights: dict[str, Si
     doc = json.loads(json.dumps(reports[0].to_dict(), allow_nan=False))
     assert doc["degraded_motors"] == [2] and doc["evidence"] == ["rpm", "outputs"]
     assert doc["motors"][1]["kind"] == "degraded" and doc["motors"][0]["e_estimate"] is None
+
+
+@pytest.mark.parametrize("name", ["healthy", "cap_0.6", "cap_0.4"])
+@pytest.mark.parametrize("esc_hz", [50.0, None])
+def test_suspects_fault_whenever_a_report_could_hold_one(
+    s500: Vehicle, flights: dict[str, SimulatedFlight], name: str, esc_hz: float | None
+) -> None:
+    record = observe(flights[name], s500, TelemetrySpec(esc_hz=esc_hz), np.random.default_rng(5))
+    det = MotorDetector(s500)
+    suspected = faulty = 0
+    for s in record.samples:
+        det.update(s)
+        rep = det.report(s.t_s)
+        later = det.report(s.t_s + 1.0)  # stale by then: verdicts change, faults do not appear
+        assert not (rep.any_fault or later.any_fault) or det.suspects_fault()
+        suspected += det.suspects_fault()
+        faulty += rep.any_fault
+    assert (faulty > 0) == (name != "healthy")
+    assert suspected >= faulty and (suspected > 0) == (name != "healthy")
