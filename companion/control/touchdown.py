@@ -8,7 +8,8 @@ thrust, all of which react within a few samples of the contact:
 - **stall**: the final descent was established, the tracker keeps asking to descend with at most hover thrust,
   its reference at or below the vehicle, and the vertical speed has stalled: in free air less than hover thrust
   cannot stop a descent (PX4 SITL: a vehicle that had sunk below its reference and was braked towards it stalled
-  2.6 m up with the command 3 % under a hover estimate 2 % high: a false stall, before the reference mattered);
+  2.6 m up with the command 3 % under a hover estimate 2 % high: a false stall, before the reference mattered),
+  and only where the altitude estimate's error could put the vehicle on the ground (``floor_m`` + 0.5 m);
 - **impact**: the descent speed collapses faster than the commanded thrust could brake it;
 - **upset**: the vehicle tilts beyond anything the tracker commands (it tipped over on the ground, or hit
   something);
@@ -46,6 +47,10 @@ STALL_DROP_FRACTION = 0.5  # ... or below this share of the fastest descent of t
 # (no plan, full thrust, SITL outputs-only cap 0.6: 0.8 -> 0.4 m/s) halves its speed in the air
 STALL_PEAK_FACTOR = 2.0
 STALL_TIME_S = 0.2  # ... once it lasted this long
+# ... and only where the estimate's own error (``floor_m``) could put the vehicle on the ground, with this slack:
+# on PX4 SITL (cap 0.5, at the site) a 0.2 m/s final descent slowed to 0.1 m/s 2.7 m up with the command 3 %
+# under hover; taken for the ground, the idled vehicle fell 2.7 m and hit at 4.5 m/s
+STALL_HEIGHT_SLACK_M = 0.5
 ESTABLISHED_FRACTION = 0.6  # the descent counts as established once it reached this share of the command ...
 ESTABLISH_MIN_S = 0.5  # ... after being commanded for this long (what is left of an earlier motion does not count)
 # "below hover thrust": the command at least 2 % under the hover estimate. On PX4 SITL a steady 0.2 m/s descent in
@@ -179,7 +184,8 @@ class ContactDetector:
             slow = STALL_SPEED_FRACTION * descent_speed_mps
             if peak <= STALL_PEAK_FACTOR * descent_speed_mps:  # halving a descent much faster than asked for is braking
                 slow = max(slow, STALL_DROP_FRACTION * peak)
-            stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust and pulled_down
+            low_enough = height_est_m <= self._c.floor_m + STALL_HEIGHT_SLACK_M
+            stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust and pulled_down and low_enough
             if self._established and stalled:
                 self._stall_since = t_s if self._stall_since is None else self._stall_since
                 if t_s - self._stall_since >= STALL_TIME_S:

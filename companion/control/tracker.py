@@ -239,7 +239,10 @@ class Tracker:
         # it stays within 30 % of the initial value (PX4's MPC_THR_HOVER).
         correction = g.hover_gain * (e_v[2] + 0.3 * e_p[2]) * dt
         saturated = a_clamped[2] < a_cmd[2] - 1e-9  # the ceiling is applied in _clamp, in normalized units
-        if not (saturated and correction > 0):
+        # In the final descent a descent slower than asked for is more likely the ground (or PX4's estimate
+        # creeping down on it) than too much hover thrust: lowering the estimate there kept the command at
+        # hover on the ground, hiding the contact (SITL scale 0.8: noticed 7 s late, estimate 1 m high).
+        if not (saturated and correction > 0) and not (descending and correction < 0):
             lo, hi = self._hover_bounds
             self._hover = min(max(self._hover + correction, lo), hi)
         sp = AttitudeSetpoint(float(roll), float(pitch), float(frames.wrap_angle(yaw_ned_rad)), thrust)

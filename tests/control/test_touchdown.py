@@ -227,11 +227,28 @@ def test_a_vehicle_braked_towards_its_reference_above_is_no_stall() -> None:
         down = 0.3 if k < 50 else 0.02
         thrust = HOVER if k < 50 else 0.97 * HOVER
         assert det.update(t, (0.0, 0.0, down), 0.02, 2.2, True, 0.3, thrust, HOVER, pulled_down=k < 50) is None
-    # the reference comes down past the vehicle: now a stall is the ground
+    # the reference comes down past the vehicle, on the ground with its estimate 0.9 m high: now a stall is it
     contact = None
     for k in range(150, 170):
-        contact = contact or det.update(k / RATE_HZ, (0.0, 0.0, 0.02), 0.02, 2.2, True, 0.3, 0.97 * HOVER, HOVER)
+        contact = contact or det.update(k / RATE_HZ, (0.0, 0.0, 0.02), 0.02, 0.9, True, 0.3, 0.97 * HOVER, HOVER)
     assert contact is not None and contact.cue == "stall"
+
+
+def test_no_stall_higher_up_than_the_estimates_error() -> None:
+    """PX4 SITL, cap 0.5 at the site: the 0.2 m/s final descent slowed to 0.1 m/s 2.7 m up (estimate and truth
+    alike) with the command 3 % under hover and the reference below: the same slowing 0.8 m up is the ground."""
+    def fly(height_m: float) -> Contact | None:
+        det = ContactDetector(CFG)
+        found = None
+        for k in range(120):
+            down = 0.2 if k < 60 else 0.1 - 0.001 * (k - 60)
+            thrust = HOVER if k < 60 else 0.97 * HOVER
+            found = found or det.update(k / RATE_HZ, (0.0, 0.0, down), 0.02, height_m, True, 0.2, thrust, HOVER)
+        return found
+
+    assert fly(2.7) is None
+    low = fly(0.8)
+    assert low is not None and low.cue == "stall"
 
 
 def test_braking_from_a_fast_descent_is_no_stall() -> None:

@@ -131,3 +131,18 @@ def test_a_vehicle_fallen_ahead_of_its_descent_slows_to_the_final_descent_where_
     assert status.descent_speed_mps == pytest.approx(gains.final_descent_speed_mps)
     sp, _ = tracker.update(2.02, frames.enu_to_ned([0.0, 0.0, 1.985]), frames.enu_to_ned([0.0, 0.0, -0.75]), 0.0)
     assert sp.thrust > TRUE_HOVER  # braking the 0.75 m/s towards 0.2 m/s
+
+
+def test_on_the_ground_the_final_descent_pulls_the_command_under_hover(s500: Vehicle) -> None:
+    # SITL scale 0.8: on the ground PX4's estimate (1 m high) crept down at ~0.1 m/s while the final descent asked
+    # 0.2 m/s; lowering the hover estimate for that kept the command at hover and hid the contact for 7 s
+    env = compute_envelope(s500, (1, 1, 1, 1))
+    tracker = Tracker(s500, env, _hold_reference((0.0, 0.0, 1.0)), hover_thrust=TRUE_HOVER, ground_z_m=0.0)
+    rate_hz, sp, status = 50.0, None, None
+    for k in range(int(3.0 * rate_hz)):
+        z_m = 1.0 - 0.1 * k / rate_hz
+        sp, status = tracker.update(k / rate_hz, frames.enu_to_ned([0.0, 0.0, z_m]),
+                                    frames.enu_to_ned([0.0, 0.0, -0.1]), 0.0)
+    assert sp is not None and status is not None and status.final_descent
+    assert status.hover_thrust == pytest.approx(TRUE_HOVER)
+    assert sp.thrust < 0.95 * TRUE_HOVER
