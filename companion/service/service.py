@@ -93,6 +93,7 @@ FEED_ERROR_LOG_S = 5.0
 WORSE_BY = 0.05  # a motor estimate must drop this much below the handled one to count as a new fault
 PX4_HOLD_MARGIN = 1.05  # PX4's own LAND needs this x weight with yaw held to hold a weak vehicle
 STOP_POLL_S = 0.5  # how often a wait for disarm looks for a stop request
+MIN_STOP_DISARM_WAIT_S = 1.0  # a wait for disarm after a stop request, however late, gives PX4 this long
 STOP_MARGIN_S = 15.0  # of the stop budget kept for LAND, disarm and restoring parameters
 
 
@@ -972,14 +973,10 @@ class CompanionService:
                 # a dead link: PX4's own offboard-loss failsafe (COM_OBL_RC_ACT) takes over, setpoints stopped
                 log.error("fallback command failed (%s); PX4's offboard-loss failsafe will act", e)
         wait = FALLBACK_DISARM_WAIT_S
-        asked = self._stop_requested_at
-        if asked is not None:
-            wait = max(self.cfg.safety.stop_timeout_s - STOP_MARGIN_S - (self.now() - asked), 1.0)
-        wait = min(wait, FALLBACK_DISARM_WAIT_S)
         # only where PX4's LAND cannot hold the vehicle: where it can, its LAND is a soft end, and taking back a
         # vehicle it has brought down to a few metres, sinking, leaves the tracker too little to steer with
         flown = self.result.report
-        resumable = (fb.link_lost and not fb.stand_down and stop is not None and asked is None and flown is not None
+        resumable = (fb.link_lost and not fb.stand_down and self._stop_requested_at is None and flown is not None
                      and not self._px4_can_hold(self._calibrated.limits(planning_limits(flown)))
                      and self.cfg.connection.resume_after_link_loss and self._resumes < MAX_RESUMES)
         if resumable and stop is not None:
@@ -997,14 +994,18 @@ class CompanionService:
         return False
 
     async def _wait_for_disarm(self, timeout_s: float, stop: asyncio.Event | None) -> bool:
-        """Wait for PX4 to disarm; a stop request (SIGTERM) arriving meanwhile cuts the wait to what is left of
-        ``safety.stop_timeout_s`` less the margin for restoring the parameters."""
-        deadline = self.now() + timeout_s
+        """Wait for PX4 to disarm; a stop request (SIGTERM, before or during the wait) cuts the wait to what is
+        left of ``safety.stop_timeout_s`` less the margin for restoring the parameters (at least
+        ``MIN_STOP_DISARM_WAIT_S``)."""
+        start = self.now()
+        deadline = start + timeout_s
         while True:
-            if stop is not None and stop.is_set():
-                if self._stop_requested_at is None:
-                    self._stop_requested_at = self.now()
-                deadline = min(deadline, self._stop_requested_at + self.cfg.safety.stop_timeout_s - STOP_MARGIN_S)
+            if stop is not None and stop.is_set() and self._stop_requested_at is None:
+                self._stop_requested_at = self.now()
+            asked = self._stop_requested_at
+            if asked is not None:
+                budget_end = asked + self.cfg.safety.stop_timeout_s - STOP_MARGIN_S
+                deadline = min(deadline, max(budget_end, start + MIN_STOP_DISARM_WAIT_S))
             left = deadline - self.now()
             if left <= 0.0:
                 return False

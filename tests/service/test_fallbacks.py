@@ -497,13 +497,13 @@ def stall_into_the_fallback(pilot_mode: FlightMode | None = None) -> Callable[[S
 RIDE_OUT_0_5 = {"connection.ride_out_s": 0.5}
 
 
+PLAN_LATENCY_S = 0.1  # what campaigns assume for the worker process
+
+
 def fixed_latency_planner(loop: asyncio.AbstractEventLoop) -> concurrent.futures.Executor:
     """Plans delivered after a fixed simulated time, not their CPU time: a vehicle falling in PX4's LAND while
     the resumed landing is planned must not be saved or lost by the machine's load."""
     return InlineExecutor(loop, fixed_latency_s=PLAN_LATENCY_S)
-
-
-PLAN_LATENCY_S = 0.1  # what campaigns assume for the worker process
 
 
 def test_own_link_loss_fallback_is_resumed_when_the_link_returns(s500: Vehicle) -> None:

@@ -148,11 +148,17 @@ class _Direct:
         return SimpleNamespace(fields_json=json.dumps({"result": 0}))
 
 
-async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
-    calls: list[tuple[str, float]] = []
-    link = MavsdkLink("udpout://127.0.0.1:1", TelemetryHub.create(time.monotonic))
+def _scripted_link(calls: list[tuple[str, float]], exclusive: bool = False) -> MavsdkLink:
+    """A MAVSDK link whose telemetry rate calls and commands land in ``calls``."""
+    link = MavsdkLink("udpout://127.0.0.1:1", TelemetryHub.create(time.monotonic), exclusive=exclusive)
     link._telemetry = _Telemetry(calls)
     link._direct = _Direct(calls)
+    return link
+
+
+async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
+    calls: list[tuple[str, float]] = []
+    link = _scripted_link(calls)
     await link.request_rates(50.0, 50.0)
     assert dict(calls) == {
         "position_velocity_ned": MONITOR_STATE_RATE_HZ, "attitude_euler": MONITOR_STATE_RATE_HZ,
@@ -172,9 +178,7 @@ async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
 
 async def test_exclusive_link_turns_the_unread_streams_off_and_back_on_when_it_closes() -> None:
     calls: list[tuple[str, float]] = []
-    link = MavsdkLink("udpout://127.0.0.1:1", TelemetryHub.create(time.monotonic), exclusive=True)
-    link._telemetry = _Telemetry(calls)
-    link._direct = _Direct(calls)
+    link = _scripted_link(calls, exclusive=True)
     await link.request_rates(50.0, 50.0)
     await link.request_rates(50.0, 50.0)  # asked again: turned off once
     off = [c for c in calls if c[1] == INTERVAL_OFF_US]
@@ -189,9 +193,7 @@ async def test_exclusive_link_turns_the_unread_streams_off_and_back_on_when_it_c
 
 async def test_shared_link_leaves_the_other_streams_alone() -> None:
     calls: list[tuple[str, float]] = []
-    link = MavsdkLink("udpout://127.0.0.1:1", TelemetryHub.create(time.monotonic))
-    link._telemetry = _Telemetry(calls)
-    link._direct = _Direct(calls)
+    link = _scripted_link(calls)
     await link.request_rates(50.0, 50.0)
     await link.close()
     assert not {name for name, _ in calls} & {f"command 511 {i}" for i in UNREAD_STREAMS.values()}
