@@ -179,13 +179,16 @@ class Tracker:
         self._max_thrust_norm = max_thrust_norm
 
     def _reference(self, t_s: float, dt_s: float, vehicle_z_m: float) -> tuple[Vec3, Vec3, Vec3, bool]:
+        """The reference now; with ``follow_down`` never more than FOLLOW_DOWN_SLACK_M above the vehicle."""
         p, v, a = self._ref.sample(t_s)
         g = self._g
-        if g.follow_down:
-            # a vehicle that fell ahead of its reference has reached the final descent where it is, not where the
-            # reference's timeline would be (SITL cap 0.4: it reached the ground at 0.8-1.1 m/s, never slowed to
-            # the final descent's speed, the reference still seconds above it)
-            p[2] = min(p[2], vehicle_z_m + FOLLOW_DOWN_SLACK_M)
+        top = vehicle_z_m + FOLLOW_DOWN_SLACK_M if g.follow_down else math.inf
+        # a vehicle that fell ahead of its reference has reached the final descent where it is, not where the
+        # reference's timeline would be (SITL cap 0.4: it reached the ground at 0.8-1.1 m/s, never slowed to the
+        # final descent's speed, the reference still seconds above it)
+        p[2] = min(p[2], top)
+        if self._descent_z is not None:
+            self._descent_z = min(self._descent_z, top)
         if self._ground_z is None:
             return p, v, a, False
         near_end = p[2] - self._ground_z < g.final_descent_height_m or t_s >= self._ref.duration_s
@@ -202,7 +205,7 @@ class Tracker:
         floor = self._ground_z - g.altitude_error_m - g.final_descent_height_m
         self._descent_z = max(floor, self._descent_z - speed * dt_s)
         end = self._ref._rows[1][-1]
-        return [end[0], end[1], self._descent_z], [0.0, 0.0, -speed], [0.0, 0.0, 0.0], True
+        return [end[0], end[1], min(self._descent_z, top)], [0.0, 0.0, -speed], [0.0, 0.0, 0.0], True
 
     def update(
         self, t_s: float, position_ned_m: FloatArray, velocity_ned_mps: FloatArray, yaw_ned_rad: float
@@ -215,11 +218,7 @@ class Tracker:
         v = frames.ned_to_enu(velocity_ned_mps).tolist()
         self._horizontal_speed = math.hypot(v[0], v[1])
         g = self._g
-        if g.follow_down and self._descent_z is not None:
-            self._descent_z = min(self._descent_z, p[2] + FOLLOW_DOWN_SLACK_M)
         p_ref, v_ref, a_ref, descending = self._reference(t_s, dt, p[2])
-        if g.follow_down:
-            p_ref[2] = min(p_ref[2], p[2] + FOLLOW_DOWN_SLACK_M)
         e_p = [r - x for r, x in zip(p_ref, p, strict=True)]
         e_v = [r - x for r, x in zip(v_ref, v, strict=True)]
         kp = (g.kp_horizontal, g.kp_horizontal, g.kp_vertical)
