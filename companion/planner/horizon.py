@@ -86,7 +86,8 @@ _RIDGE = 1e-10  # keeps the level solve defined when two pulses coincide (the re
 class Encoding:
     """The problem in the path frame and the limits the knots are fractions of."""
 
-    directions: FloatArray  # (6, 3) world direction of each pulse: along, along, across, across, up, up
+    directions: FloatArray  # (K, 3) world direction of each pulse: along, along, across, across, up, up, the two
+    # boosts, the detour's four; the climb and lift genes tilt the first two (see :func:`directions`)
     along_m: float
     along_v0_mps: float
     across_v0_mps: float
@@ -247,8 +248,11 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
             for k, c in enumerate(corners[:4])
             for cruise in (_DETOUR_CRUISE if k in _DETOUR_SLOWER else _DETOUR_CRUISE[:1])
         ]
+    slope = 1.0 / math.tan(max(tilt, 1e-3))
+    boosts = np.array([[*frame[0, :2], slope], [*-frame[0, :2], slope]])
+    detour = np.repeat(frame[1:2], _DETOUR.shape[0] if room > 0.0 else 0, axis=0)
     return Encoding(
-        directions=np.repeat(frame, 2, axis=0),
+        directions=np.concatenate([np.repeat(frame, 2, axis=0), boosts, detour]),
         along_m=float(frame[0] @ d),
         along_v0_mps=float(v0[0]),
         across_v0_mps=float(v0[1]),
@@ -262,7 +266,7 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         speed_down_mps=_DESIGN_MARGIN * bounds.descent_speed_max_mps,
         climb_ratio=climb_ratio,
         boost_mps2=max(bounds.thrust_max_n - weight / math.cos(tilt), 0.0) * math.sin(tilt) / m,
-        boost_slope=1.0 / math.tan(max(tilt, 1e-3)),
+        boost_slope=slope,
         climb_budget_mps=max(_DESIGN_MARGIN * bounds.climb_speed_max_mps - float(v0[2]), 0.0),
         stop_budget_mps=max(_DESIGN_MARGIN * bounds.descent_speed_max_mps - touchdown, 0.0),
         ramp_s=problem.tuning.horizon.ramp_s,
@@ -305,7 +309,13 @@ def _leg(
 
 @dataclass(frozen=True, eq=False)
 class Pulses:
-    """K trapezoids (P, K, 1): rise from ``start`` over ``ramp``, fall from ``fall`` over ``ramp``."""
+    """K trapezoids (P, K): rise from ``start`` over ``ramp``, fall from ``fall`` over ``ramp``.
+
+    A trapezoid is a unit ramp rising at ``start`` minus one rising at ``fall``: 2K rising *edges* (starts, then
+    falls). With ``a = max(t - edge, 0)`` and ``b = max(a - ramp, 0)`` an edge's ramp is ``(a - b) / ramp``, its
+    integral ``(a^2 - b^2) / (2 ramp)`` and its double integral ``(a^3 - b^3) / (6 ramp)``. Times are (P, 1, E)
+    and everything per edge or pulse (P, 2K, E) or (P, K, E); sums over pulses are component-major (P, 3, E).
+    """
 
     t_f: FloatArray  # (P,)
     start: FloatArray
@@ -313,49 +323,39 @@ class Pulses:
     ramp: FloatArray
 
     def corners(self) -> FloatArray:
-        """(P, 24) every kink of the piecewise-linear force."""
-        return np.concatenate([self.start, self.start + self.ramp, self.fall, self.fall + self.ramp], axis=1)[..., 0]
+        """(P, 4 K) every kink of the piecewise-linear force."""
+        return np.concatenate([self.start, self.start + self.ramp, self.fall, self.fall + self.ramp], axis=1)
 
     def ramp_points(self) -> FloatArray:
         """(P, 4 K) where the force turns, i.e. where the attitude moves: both ends of each ramp (the thrust axis
         turns fastest at one of them)."""
-        begin = np.concatenate([self.start, self.fall], axis=1)[..., 0]
-        ramp = np.tile(self.ramp[..., 0], 2)
+        begin = np.concatenate([self.start, self.fall], axis=1)
+        ramp = np.tile(self.ramp, 2)
         return np.concatenate([begin + f * ramp for f in _RAMP_POINTS], axis=1)
 
-    def _ramps(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """``a = max(t - edge, 0)`` and ``b = max(a - ramp, 0)`` (P, 2K, E) for every rising edge (starts, then
-        falls) and the ramps (P, 2K, 1): a trapezoid is a unit ramp rising at ``start`` minus one rising at
-        ``fall``, and a ramp is ``(a - b) / ramp``, its integral ``(a^2 - b^2) / (2 ramp)``, its double integral
-        ``(a^3 - b^3) / (6 ramp)``."""
-        ramp = np.concatenate([self.ramp, self.ramp], axis=1)
-        a = np.maximum(t - np.concatenate([self.start, self.fall], axis=1), 0.0)
-        return a, np.maximum(a - ramp, 0.0), ramp
+    def edges(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``a`` and ``b`` (P, 2K, E) of every edge at times t (P, 1, E)."""
+        ramp = np.concatenate([self.ramp, self.ramp], axis=1)[..., None]
+        a = t - np.concatenate([self.start, self.fall], axis=1)[..., None]
+        b = a - ramp
+        return np.maximum(a, 0.0, out=a), np.maximum(b, 0.0, out=b)
 
-    def _pulse(self, ramps: FloatArray) -> FloatArray:
+    def per_pulse(self, edge: FloatArray, denominator: float = 1.0) -> FloatArray:
+        """Edge terms (P, 2K, E) to pulse values (P, K, E): rise minus fall, over ``denominator`` times the ramp."""
         k = self.start.shape[1]
-        out: FloatArray = ramps[:, :k] - ramps[:, k:]
+        out: FloatArray = (edge[:, :k] - edge[:, k:]) / (denominator * self.ramp[..., None])
         return out
 
-    def forces(self, t: FloatArray, sloped: int = 0) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Value, integral (P, K, E) of every pulse at times t (P, 1, E), and its slope (P, K, ``sloped``) at the
-        first ``sloped`` of them: the force and its change."""
-        a, b, ramp = self._ramps(t)
-        value = self._pulse((a - b) / ramp)
-        integral = self._pulse((a * a - b * b) / (2.0 * ramp))
-        slope = self._pulse(((a[..., :sloped] > 0.0) & (b[..., :sloped] <= 0.0)) / ramp)
-        return value, integral, slope
-
-    def states(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Integral and double integral (P, K, E) of every pulse at times t: velocity and position per level."""
-        a, b, ramp = self._ramps(t)
-        a2, b2 = a * a, b * b
-        return self._pulse((a2 - b2) / (2.0 * ramp)), self._pulse((a2 * a - b2 * b) / (6.0 * ramp))
+    def weights(self, levels: FloatArray, dirs: FloatArray) -> FloatArray:
+        """(P, 3, 2K) what each edge adds to the force per unit of its ramp term ``a - b``: level times direction
+        over the ramp, negated on the falling edges. Times an edge term (P, 2K, E) it sums the pulses (P, 3, E)."""
+        w = np.swapaxes(dirs, 1, 2) * (levels / self.ramp)[:, None, :]
+        return np.concatenate([w, -w], axis=2)
 
     def double_integral(self, t: FloatArray) -> FloatArray:
-        """The double integral alone (P, K, E)."""
-        a, b, ramp = self._ramps(t)
-        return self._pulse((a * a * a - b * b * b) / (6.0 * ramp))
+        """The double integral (P, K, E) of every pulse at times t (P, 1, E): position per unit level."""
+        a, b = self.edges(t)
+        return self.per_pulse(a * a * a - b * b * b, 6.0)
 
 
 def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pulses:
@@ -413,24 +413,20 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
             starts.append(centre + (k - 2) * quarter)
             ends.append(centre + (k - 1) * quarter)
     ramps = [r1, r2, r_c, r_c, ramp, ramp, r1, r2] + [ramp] * (len(starts) - _N_SOLVED - _N_BOOST)
-    start = np.clip(np.stack(starts, axis=-1), 0.0, t_f[:, None])[..., None]
-    end = np.clip(np.stack(ends, axis=-1), 0.0, t_f[:, None])[..., None]
+    start = np.clip(np.stack(starts, axis=-1), 0.0, t_f[:, None])
+    end = np.clip(np.stack(ends, axis=-1), 0.0, t_f[:, None])
     width = np.maximum(end - start, 2e-6)
-    r = np.minimum(np.stack(ramps, axis=-1)[..., None], 0.5 * width)
+    r = np.minimum(np.stack(ramps, axis=-1), 0.5 * width)
     return Pulses(t_f=t_f, start=start, fall=start + width - r, ramp=r)
 
 
 def directions(enc: Encoding, genes: FloatArray) -> FloatArray:
     """(P, K, 3) world direction of each pulse; the speed-up pulse climbs by the climb gene, the braking pulse
     (a negative level) pushes up by the lift gene."""
-    dirs = np.repeat(enc.directions[None], genes.shape[0], axis=0)
+    dirs = np.empty((genes.shape[0], *enc.directions.shape))
+    dirs[:] = enc.directions
     dirs[:, 0, 2] = genes[:, _CLIMB] * enc.climb_ratio
-    dirs[:, 1, 2] = -genes[:, _LIFT] * _MAX_LIFT
-    boosts = np.array([[1.0, 1.0, enc.boost_slope], [-1.0, -1.0, enc.boost_slope]]) * enc.directions[[0, 0]]
-    boosts[:, 2] = enc.boost_slope
-    dirs = np.concatenate([dirs, np.broadcast_to(boosts, (genes.shape[0], _N_BOOST, 3))], axis=1)
-    if enc.detour:
-        dirs = np.concatenate([dirs, np.broadcast_to(enc.directions[2], (genes.shape[0], _DETOUR.shape[0], 3))], axis=1)
+    dirs[:, 1, 2] = genes[:, _LIFT] * -_MAX_LIFT
     return dirs
 
 
@@ -440,8 +436,8 @@ def fixed_levels(enc: Encoding, genes: FloatArray, p: Pulses) -> FloatArray:
     if not enc.detour:
         return boosts
     first = _N_SOLVED + _N_BOOST
-    centre = p.start[:, first + 2]  # (P, 1): where the detour turns back
-    peak = np.sum(_DETOUR * p.double_integral(centre[:, None, :])[:, first:, 0], axis=-1)  # per unit level
+    centre = p.start[:, first + 2, None, None]  # (P, 1, 1): where the detour turns back
+    peak = p.double_integral(centre)[:, first:, 0] @ _DETOUR  # per unit level
     level = genes[:, _OFFSET] * enc.detour_max_m / np.maximum(peak, 1e-6)
     return np.concatenate([boosts, level[:, None] * _DETOUR], axis=1)
 
@@ -455,27 +451,20 @@ def _solve_levels(m: FloatArray, rhs: FloatArray, fixed: FloatArray) -> FloatArr
     return np.concatenate([solved, fixed], axis=1)
 
 
-def _combine(weights: FloatArray, dirs: FloatArray) -> FloatArray:
-    """Sum over pulses of weights (P, K, E) times directions (P, K, 3): (P, E, 3)."""
-    out: FloatArray = np.swapaxes(weights, 1, 2) @ dirs
-    return out
-
-
-def _specific_force(
-    problem: Problem, dirs: FloatArray, levels: FloatArray, value: FloatArray, integral: FloatArray
-) -> FloatArray:
-    """``u = a + c v_nd`` (P, E, 3): the pulses plus the drag feed-forward.
+def _specific_force(problem: Problem, value: FloatArray, integral: FloatArray, weights: FloatArray) -> FloatArray:
+    """``u = a + c v_nd`` (P, 3, E) from the edges' ramp terms (P, 2K, E) ``a - b`` and ``a^2 - b^2``.
 
     With the drag ``c v`` compensated on the drag-free velocity ``v_nd = v0 + integral(a)``, the vehicle flies
     the drag-free profile exactly, and ``u`` stays linear in the levels.
     """
-    lev = levels[..., None]
-    v_nd = problem.v0 + _combine(lev * integral, dirs)
-    return _combine(lev * value, dirs) + decay_rates(problem.vehicle) * v_nd
+    decay = decay_rates(problem.vehicle)[:, None]
+    u: FloatArray = weights @ value + (weights * (0.5 * decay)) @ integral + decay * problem.v0[:, None]
+    return u
 
 
 def _to_force(problem: Problem, u: FloatArray) -> FloatArray:
-    force: FloatArray = problem.vehicle.mass_kg * (u + np.array([0.0, 0.0, problem.vehicle.gravity_mps2]))
+    """Thrust vectors (P, 3, E) from specific forces (P, 3, E)."""
+    force: FloatArray = problem.vehicle.mass_kg * (u + np.array([[0.0], [0.0], [problem.vehicle.gravity_mps2]]))
     return force
 
 
@@ -500,14 +489,19 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     # States on the grid (its last point is t_f: the terminal map); forces where they can peak: both ends of every
     # ramp (where the thrust axis turns fastest), every corner (the force is piecewise linear, so its magnitude
     # and tilt peak at corners) and the midpoint of the plan's last sample (the touchdown attitude, last so that
-    # the terminal check sees it).
-    grid = t_f * np.linspace(0.0, 1.0, n_grid + 1)  # (P, 1, N + 1)
-    turns = p.ramp_points()[:, None, :]
-    t_force = np.concatenate([turns, p.corners()[:, None, :], t_f - 0.5 * problem.tuning.sample_period_s], axis=-1)
-    integral_g, double_g = p.states(grid)
-    value, integral, slope = p.forces(t_force, turns.shape[-1])
-    area, moment = integral_g[..., n_grid : n_grid + 1], double_g[..., n_grid : n_grid + 1]  # at t_f: (P, K, 1)
-    m = np.concatenate([np.swapaxes(moment * dirs, 1, 2), np.swapaxes(area * dirs, 1, 2)], axis=1)
+    # the terminal check sees it). All of them in one evaluation of the edges.
+    n = n_grid + 1
+    grid = t_f * np.linspace(0.0, 1.0, n)  # (P, 1, N + 1)
+    turns = p.ramp_points()
+    k = turns.shape[1]  # the ramp points: where the turn rate is taken
+    last = p.t_f[:, None] - 0.5 * problem.tuning.sample_period_s
+    a, b = p.edges(np.concatenate([grid[:, 0], turns, p.corners(), last], axis=1)[:, None, :])
+    a2, b2 = a * a, b * b
+    integral = a2 - b2
+    double = a2[..., :n] * a[..., :n] - b2[..., :n] * b[..., :n]
+    area, moment = p.per_pulse(integral[..., n - 1 : n], 2.0), p.per_pulse(double[..., n - 1 :], 6.0)  # at t_f
+    across = np.swapaxes(dirs, 1, 2)  # (P, 3, K)
+    m = np.concatenate([np.swapaxes(moment, 1, 2) * across, np.swapaxes(area, 1, 2) * across], axis=1)
     rhs = np.concatenate(
         [
             np.broadcast_to(problem.target - problem.p0, (pop, 3)) - problem.v0 * p.t_f[:, None],
@@ -515,28 +509,33 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
         ],
         axis=1,
     )
-    levels = _solve_levels(m, rhs, fixed_levels(enc, genes, p))
-    lev = levels[..., None]
+    w = p.weights(_solve_levels(m, rhs, fixed_levels(enc, genes, p)), dirs)
 
-    force = _to_force(problem, _specific_force(problem, dirs, levels, value, integral))
-    k = turns.shape[-1]  # the ramp points: where the turn rate is taken
-    df = problem.vehicle.mass_kg * (
-        _combine(lev * slope, dirs) + decay_rates(problem.vehicle) * _combine(lev * value[..., :k], dirs)
-    )
-    f_turn = force[:, :k]
-    thrust = np.linalg.norm(f_turn, axis=-1, keepdims=True)
-    n = f_turn / thrust
-    turn = np.linalg.norm(df - np.sum(df * n, axis=-1, keepdims=True) * n, axis=-1) / thrust[..., 0]
+    value = a[..., n:] - b[..., n:]
+    force = _to_force(problem, _specific_force(problem, value, integral[..., n:], w))
+    on_ramp = ((a[..., n : n + k] > 0.0) & (b[..., n : n + k] <= 0.0)).astype(np.float64)
+    df = problem.vehicle.mass_kg * (w @ on_ramp + decay_rates(problem.vehicle)[:, None] * (w @ value[..., :k]))
+    f_turn = force[..., :k]
+    thrust = np.sqrt(np.sum(f_turn * f_turn, axis=1))
+    along = np.sum(df * f_turn, axis=1) / thrust  # the change along the thrust axis
+    turn = np.sqrt(np.maximum(np.sum(df * df, axis=1) - along * along, 0.0)) / thrust
 
-    vel = problem.v0 + _combine(lev * integral_g, dirs)
-    pos = problem.p0 + problem.v0 * grid[:, 0, :, None] + _combine(lev * double_g, dirs)
+    vel = problem.v0[:, None] + (0.5 * w) @ integral[..., :n]
+    pos = problem.p0[:, None] + problem.v0[:, None] * grid + (w / 6.0) @ double
     zone_pos = None
     if n_zone:
         zone_grid = t_f * np.linspace(0.0, 1.0, n_zone + 1)
-        zone_pos = problem.p0 + problem.v0 * zone_grid[:, 0, :, None]
-        zone_pos = zone_pos + _combine(lev * p.double_integral(zone_grid), dirs)
+        za, zb = p.edges(zone_grid)
+        zone_pos = np.swapaxes(
+            problem.p0[:, None] + problem.v0[:, None] * zone_grid + (w / 6.0) @ (za * za * za - zb * zb * zb), 1, 2
+        )
     return Flight(
-        t_f=p.t_f, force_n=force, turn_rate_radps=turn, position_m=pos, velocity_mps=vel, zone_position_m=zone_pos
+        t_f=p.t_f,
+        force_n=np.swapaxes(force, 1, 2),
+        turn_rate_radps=turn,
+        position_m=np.swapaxes(pos, 1, 2),
+        velocity_mps=np.swapaxes(vel, 1, 2),
+        zone_position_m=zone_pos,
     )
 
 
@@ -650,15 +649,13 @@ def finalize(problem: Problem, enc: Encoding, genes: FloatArray, n: int | None =
     p = pulses(enc, x, t_final=n * dt)
     dirs = directions(enc, x)
     t_mid = ((np.arange(n, dtype=np.float64) + 0.5) * dt)[None, None, :]
-    value, integral, _ = p.forces(t_mid)
+    a, b = p.edges(t_mid)
+    value, integral = a - b, a * a - b * b
     decay = decay_rates(problem.vehicle)
     pf, vf, wp, wv = terminal_map(problem.p0[None], problem.v0[None], np.array([dt]), n, decay)
-    # held force per unit level (P, N, K, 3), and the terminal state it causes (the held forces' map is exact)
-    unit = np.swapaxes(value, 1, 2)[..., None] * dirs[:, None] + decay * (
-        np.swapaxes(integral, 1, 2)[..., None] * dirs[:, None]
-    )
-    m_pos = np.einsum("pkmj,pkj->pjm", unit, wp)
-    m_vel = np.einsum("pkmj,pkj->pjm", unit, wv)
+    # the terminal state per unit level (P, 3, K): the held forces' map is exact
+    held = p.per_pulse(value), p.per_pulse(integral, 2.0)
+    m_pos, m_vel = (np.swapaxes(dirs * (held[0] @ wt + decay * (held[1] @ wt)), 1, 2) for wt in (wp, wv))
     hold = decay * problem.v0
     rhs = np.concatenate(
         [
@@ -668,8 +665,8 @@ def finalize(problem: Problem, enc: Encoding, genes: FloatArray, n: int | None =
         axis=1,
     )
     levels = _solve_levels(np.concatenate([m_pos, m_vel], axis=1), rhs, fixed_levels(enc, x, p))
-    force = _to_force(problem, _specific_force(problem, dirs, levels, value, integral))
-    return build_from_thrust_vectors(problem.vehicle, problem.request, force[0], dt)
+    force = _to_force(problem, _specific_force(problem, value, integral, p.weights(levels, dirs)))
+    return build_from_thrust_vectors(problem.vehicle, problem.request, force[0].T, dt)
 
 
 def candidates(best: FloatArray, ranked: FloatArray) -> list[FloatArray]:
