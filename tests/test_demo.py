@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 KEYS = {
     "schema", "outcome", "fault_onset_s", "detected_s", "detection_latency_s", "estimated_motor_limits",
     "planning_time_s", "engaged_s", "touchdown_s", "landing_time_s", "touchdown_speed_mps", "landing_error_m",
@@ -14,6 +16,7 @@ KEYS = {
 }
 
 
+@pytest.mark.slow(seconds=50)
 def test_demo_lands_the_hard_case(tmp_path: Path) -> None:
     plot = tmp_path / "demo.png"
     proc = subprocess.run(

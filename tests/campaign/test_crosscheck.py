@@ -14,6 +14,8 @@ import asyncio
 import dataclasses
 from typing import Any
 
+import pytest
+
 from companion.campaign.flight import TOUCHDOWN_GRACE_S, Case, fake_config, fly
 from companion.profile import Vehicle
 from companion.service.config import LandingSite, ServiceConfig, with_overrides
@@ -54,6 +56,7 @@ async def _fly_real_time(vehicle: Vehicle, fake_cfg: FakeConfig) -> dict[str, An
             return {"crash": bool(fa.events_of("crash")), "reason": service.result.reason, **touchdown.data}
 
 
+@pytest.mark.slow(seconds=27)
 def test_simulated_time_flight_matches_real_time_mavsdk(s500: Vehicle) -> None:
     fake_cfg = dataclasses.replace(fake_config(CASE), estimator=EstimatorConfig.off())
     real = asyncio.run(_fly_real_time(s500, fake_cfg))

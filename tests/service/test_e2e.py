@@ -22,6 +22,7 @@ from test_e2e_simtime import (
     CAP_0_6,
     DEFAULTS,
     LOW_START,
+    NEAR_START,
     SCALE_0_8,
     START,
     SimFlight,
@@ -46,14 +47,14 @@ During = Callable[[SimFlight], Coroutine[Any, Any, None]]
 
 async def fly(
     vehicle: Vehicle, tmp_path: Path, faults: tuple[Any, ...], during: During | None = None, timeout_s: float = 60.0,
-    start: tuple[float, float, float] = START, **fake_kw: Any,
+    start: tuple[float, float, float] = START, overrides: dict[str, Any] | None = None, **fake_kw: Any,
 ) -> SimFlight:
     loop = asyncio.get_running_loop()
     fake_cfg = FakeConfig(spawn_enu_m=start, faults=faults, seed=3, params={"COM_OBL_RC_ACT": 4.0}, **fake_kw)
     record_path = tmp_path / "flight.jsonl"
     async with FakeAutopilot(vehicle, fake_cfg) as fa:
         cfg = with_overrides(ServiceConfig(landing_sites=[LandingSite(name="home", north_m=0.0, east_m=0.0)]),
-                             {"connection.url": fa.url})
+                             {"connection.url": fa.url, **(overrides or {})})
         with FlightRecord(record_path) as record:
             service = CompanionService(cfg, vehicle, clock=loop.time, record=record)
             f = SimFlight(service, fa, asyncio.Event(), record_path=record_path)
@@ -98,9 +99,12 @@ async def sigterm_while_flying(vehicle: Vehicle, tmp_path: Path) -> Subprocess:
         return Subprocess(fa, proc.returncode, out, err)
 
 
+@pytest.mark.slow(seconds=25)
 async def test_cap_0_6_on_system_5_lands_at_the_site(s500: Vehicle, tmp_path: Path) -> None:
     """The case PX4 cannot survive, with the autopilot on system id 5: every id comes from discovery."""
-    f = await fly(s500, tmp_path, CAP_0_6, system_id=5)
+    # what is under test is the real-time path: a quicker straight descent at the end (10 s, not 15 s)
+    quick_end = {"tracking.final_descent_speed_mps": 0.3}
+    f = await fly(s500, tmp_path, CAP_0_6, system_id=5, start=NEAR_START, overrides=quick_end)
     assert_landed_at_site(f, s500, ("torque",))
     assert_setpoints_in_envelope(f, s500)
     assert f.result.setpoint_interval_p99_s < 0.1
@@ -110,6 +114,7 @@ async def test_cap_0_6_on_system_5_lands_at_the_site(s500: Vehicle, tmp_path: Pa
     assert 2 in json.loads(replay.output)["final"]["degraded_motors"]
 
 
+@pytest.mark.slow(seconds=28)
 async def test_link_loss_mid_landing_ends_in_px4_land(s500: Vehicle, tmp_path: Path) -> None:
     f = await link_loss(s500, tmp_path)
     assert f.result.outcome == "fallback"
@@ -119,6 +124,7 @@ async def test_link_loss_mid_landing_ends_in_px4_land(s500: Vehicle, tmp_path: P
     assert f.result.params_restored
 
 
+@pytest.mark.slow(seconds=22)
 async def test_sigterm_while_flying_hands_over_to_land(s500: Vehicle, tmp_path: Path) -> None:
     p = await sigterm_while_flying(s500, tmp_path)
     assert b"shutdown requested while flying" in p.out, p.err.decode()[-2000:]

@@ -41,6 +41,8 @@ from companion.sim.virtual_time import InlineExecutor, run_virtual
 START = (100.0, 100.0, 20.0)
 # where only the hand-over to PX4 is under test: its LAND takes half as long from here
 LOW_START = (100.0, 100.0, 10.0)
+# where only the real-time path is under test (the paper's start is flown by the demo): a third of the flight
+NEAR_START = (20.0, 20.0, 12.0)
 DEFAULTS = {p.name: p.default for p in PARAM_SPECS}
 YAW_PARAMS = ("MC_YAWRATE_P", "MC_YAWRATE_I", "MC_YAW_P", "MC_YR_INT_LIM", "MC_YAWRATE_FF")
 CONTACT_LATENCY_S = 0.5  # the fake's touchdown to the service noticing it

@@ -40,6 +40,7 @@ async def test_discovery_health_and_identity(fake: FakeAutopilot, connect: Any, 
     assert abs(home.absolute_altitude_m - fake.config.home_alt_m) < 0.01
 
 
+@pytest.mark.slow(seconds=20)
 async def test_arm_takeoff_hold_land_disarm(fake: FakeAutopilot, connect: Any, helpers: Any) -> None:
     system = await connect(fake)
     tel, act, par = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
