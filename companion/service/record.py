@@ -5,14 +5,18 @@ plus type-specific fields. Types written by the service: ``state`` (state-machin
 (position/velocity/attitude), ``actuator_outputs``, ``esc_status``, ``esc_info`` (the detector's inputs, in the
 format ``companion detect`` replays), ``report`` (detector reports), ``plan`` (the companion.plan/1 document),
 ``setpoint`` (what was sent), ``param`` (parameter changes with old and new values) and ``event``.
+
+A write only appends to a queue (no lock, no thread wakeup: the service writes ~160 lines a second while
+monitoring); the writer thread wakes every ``FLUSH_PERIOD_S``, encodes what came and writes it with one flush,
+so a process that dies without closing the record loses at most the last ``FLUSH_PERIOD_S`` of it.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import queue
 import threading
+from collections import deque
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -21,7 +25,16 @@ from companion.fileformats import check_writable, json_safe
 
 log = logging.getLogger(__name__)
 
-_STOP = object()
+FLUSH_PERIOD_S = 0.1  # the writer's wakeup period: the most of the record a crash can lose
+_SEPARATORS = (",", ":")
+
+
+def _line(item: dict[str, Any]) -> str:
+    """One JSONL line; NaN and Inf (which JSON cannot hold) become null."""
+    try:
+        return json.dumps(item, separators=_SEPARATORS, allow_nan=False) + "\n"
+    except ValueError:  # a NaN or Inf somewhere (rare): the recursive replacement only then
+        return json.dumps(json_safe(item), separators=_SEPARATORS, allow_nan=False) + "\n"
 
 
 class FlightRecord:
@@ -34,9 +47,18 @@ class FlightRecord:
     def __init__(self, path: str | Path | None, max_queue: int = 20000, field: str = "record.path") -> None:
         self._path = Path(path) if path is not None else None
         self._field = field
-        self._queue: queue.Queue[object] = queue.Queue(maxsize=max_queue)
+        self._max_queue = max_queue
+        # deque.append and popleft are atomic: writers and the writer thread share it without a lock
+        self._pending: deque[tuple[str, float, dict[str, Any]]] = deque()
+        self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.dropped = 0
+        self._refused = 0  # queue full (counted by writers)
+        self._lost = 0  # not encodable, or after a write failed (counted by the writer thread)
+
+    @property
+    def dropped(self) -> int:
+        """Records that did not reach the file (queue full, not encodable, or the disk failed)."""
+        return self._refused + self._lost
 
     def __enter__(self) -> FlightRecord:
         if self._path is not None:
@@ -46,6 +68,7 @@ class FlightRecord:
                 f = self._path.open("a", encoding="utf-8")
             except OSError as e:
                 raise InputError(f"{self._field} {self._path}: cannot write: {e.strerror or e}") from None
+            self._stop.clear()
             self._thread = threading.Thread(target=self._run, args=(f,), name="flight-record", daemon=True)
             self._thread.start()
         return self
@@ -56,14 +79,14 @@ class FlightRecord:
     def write(self, type_: str, t_s: float, **fields: Any) -> None:
         if self._thread is None:
             return
-        try:
-            self._queue.put_nowait({"type": type_, "t_s": round(t_s, 6), **fields})
-        except queue.Full:
-            self.dropped += 1
+        if len(self._pending) >= self._max_queue:
+            self._refused += 1
+            return
+        self._pending.append((type_, t_s, fields))
 
     def close(self) -> None:
         if self._thread is not None:
-            self._queue.put(_STOP)
+            self._stop.set()
             self._thread.join(timeout=5.0)
             self._thread = None
             if self.dropped:
@@ -72,29 +95,45 @@ class FlightRecord:
     def _run(self, f: TextIO) -> None:
         writing = True
         try:
-            while (item := self._queue.get()) is not _STOP:
-                if not writing:  # keep draining so writers and close() never block
-                    self.dropped += 1
-                    continue
-                try:
-                    line = json.dumps(json_safe(item), separators=(",", ":"))
-                except (TypeError, ValueError) as e:  # a value JSON cannot hold: lose the line, not the record
-                    log.warning("flight record: line dropped (%s)", e)
-                    self.dropped += 1
-                    continue
-                try:
-                    f.write(line + "\n")
-                    if self._queue.empty():
-                        f.flush()
-                except OSError as e:  # disk full, device gone: the flight goes on without its record
-                    self._write_failed(e)
-                    writing = False
+            while True:
+                stopping = self._stop.wait(FLUSH_PERIOD_S)
+                writing = self._write_batch(f, writing)
+                if stopping:  # everything written before close() is in the batch just written
+                    return
         finally:
             try:
                 f.close()
             except OSError as e:
                 if writing:
                     self._write_failed(e)
+
+    def _write_batch(self, f: TextIO, writing: bool) -> bool:
+        """Encode and write what is queued (one write and flush); returns whether the file still takes lines."""
+        pending = self._pending
+        n = len(pending)
+        if not writing:  # keep draining so the queue never fills and writers never drop for it
+            for _ in range(n):
+                pending.popleft()
+            self._lost += n
+            return False
+        lines = []
+        for _ in range(n):
+            type_, t_s, fields = pending.popleft()
+            try:
+                lines.append(_line({"type": type_, "t_s": round(t_s, 6), **fields}))
+            except (TypeError, ValueError, RecursionError) as e:  # a value JSON cannot hold: lose the line
+                log.warning("flight record: line dropped (%s)", e)
+                self._lost += 1
+        if not lines:
+            return True
+        try:
+            f.write("".join(lines))
+            f.flush()
+        except OSError as e:  # disk full, device gone: the flight goes on without its record
+            self._lost += len(lines)
+            self._write_failed(e)
+            return False
+        return True
 
     def _write_failed(self, err: OSError) -> None:
         log.error("flight record %s: write failed (%s); recording stops", self._path, err.strerror or err)

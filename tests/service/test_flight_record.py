@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from pathlib import Path
 
 import pytest
 
 from companion.errors import InputError
-from companion.service.record import FlightRecord
+from companion.service.record import FLUSH_PERIOD_S, FlightRecord
 
 
 def test_lines_are_written_and_folders_created(tmp_path: Path) -> None:
@@ -21,6 +22,18 @@ def test_lines_are_written_and_folders_created(tmp_path: Path) -> None:
     lines = [json.loads(ln) for ln in path.read_text().splitlines()]
     assert lines == [{"type": "event", "t_s": 1.234568, "what": "start"},
                      {"type": "setpoint", "t_s": 2.0, "thrust": None}]
+
+
+def test_lines_reach_the_file_within_the_flush_period_while_open(tmp_path: Path) -> None:
+    """Writes are batched, but a process that dies without closing the record loses at most the last period."""
+    path = tmp_path / "flight.jsonl"
+    with FlightRecord(path) as record:
+        record.write("esc_status", 1.0, fields={"rpm": [1.0, float("inf"), 3.0, 4.0]})
+        deadline = time.monotonic() + 20 * FLUSH_PERIOD_S
+        while time.monotonic() < deadline and not path.read_text():
+            time.sleep(FLUSH_PERIOD_S / 4)
+        assert [json.loads(ln) for ln in path.read_text().splitlines()] == [
+            {"type": "esc_status", "t_s": 1.0, "fields": {"rpm": [1.0, None, 3.0, 4.0]}}]
 
 
 def test_unwritable_paths_fail_at_entry_naming_the_field(tmp_path: Path) -> None:
