@@ -23,10 +23,11 @@ full-thrust bang-coast-bang computed from the tilt and thrust limits, its varian
 
 The search evaluates the population in continuous time, in one batched call per generation: states on a grid
 of ``search_steps`` intervals, the force at every pulse corner (the force is piecewise linear, so thrust and
-tilt peak there) and the turn rate of the thrust axis at both ends of every ramp, all against slightly
-tightened bounds; zones on a position grid of their own. The result is resampled at the plan's sample period
-(final time rounded up to a whole sample, forces held over each sample, levels re-solved on that grid with the
-exact zero-order-hold map of :mod:`companion.planner.zoh`) and checked against the real bounds.
+tilt peak there) and the turn rate of the thrust axis at both ends of every ramp (with the slope inside the
+ramp), all against slightly tightened bounds; zones on a position grid of their own. The result is resampled
+at the plan's sample period (final time rounded up to a whole sample, forces held over each sample, levels
+re-solved on that grid with the exact zero-order-hold map of :mod:`companion.planner.zoh`) and checked against
+the real bounds.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ _SEED_SCALES = (1.0, 0.95, 0.9)  # the analytic seeds' horizontal knots, all out
 _DETOUR_CRUISE = (1.0, 0.9, 0.8)  # cruise knots of the detour seeds ...
 _DETOUR_SLOWER = (0, 2)  # ... all of them for these seeds (all out, gentle vertical), the first for the others
 _HORIZONTAL_LEAD = 1.25  # couplings are searched only when the horizontal leg is this much longer than the descent
-_RAMP_POINTS = (0.02, 0.98)  # fractions of a ramp where the turn rate is checked (it peaks at an end)
+_ONE_SIDED_S = 1e-9  # the turn rate at a ramp's end is its slope this far inside the ramp (a one-sided limit)
 _RAMP_ROOM = 1.05  # horizontal pulses ramp this much slower than the turn-rate bound allows at their knot
 _DESIGN_MARGIN = 0.999  # knots at 1 design a hair inside the bounds: the sampled pulses overshoot the design slightly
 _PENALTY_WEIGHT = 1.0  # in units of the cost scale; soft enough for the GA to walk along the bounds
@@ -323,15 +324,18 @@ class Pulses:
     ramp: FloatArray
 
     def corners(self) -> FloatArray:
-        """(P, 4 K) every kink of the piecewise-linear force."""
-        return np.concatenate([self.start, self.start + self.ramp, self.fall, self.fall + self.ramp], axis=1)
+        """(P, 4 K) every kink of the piecewise-linear force: where ramps begin (rises, falls), then where they end."""
+        return np.concatenate([self.start, self.fall, self.start + self.ramp, self.fall + self.ramp], axis=1)
 
-    def ramp_points(self) -> FloatArray:
-        """(P, 4 K) where the force turns, i.e. where the attitude moves: both ends of each ramp (the thrust axis
-        turns fastest at one of them)."""
-        begin = np.concatenate([self.start, self.fall], axis=1)
-        ramp = np.tile(self.ramp, 2)
-        return np.concatenate([begin + f * ramp for f in _RAMP_POINTS], axis=1)
+    def slopes(self, corners: FloatArray) -> FloatArray:
+        """(P, 2K, 4K) each edge's slope times its ramp (0 or 1) just after the corners where ramps begin and just
+        before those where they end: the force's one-sided change into each ramp, where the thrust axis turns."""
+        k2 = 2 * self.start.shape[1]
+        inside = np.concatenate([np.full(k2, _ONE_SIDED_S), np.full(k2, -_ONE_SIDED_S)])
+        d = (corners + inside)[:, None, :] - np.concatenate([self.start, self.fall], axis=1)[..., None]
+        ramp = np.concatenate([self.ramp, self.ramp], axis=1)[..., None]
+        inner: FloatArray = ((d > 0.0) & (d < ramp)).astype(np.float64)
+        return inner
 
     def edges(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``a`` and ``b`` (P, 2K, E) of every edge at times t (P, 1, E)."""
@@ -451,14 +455,15 @@ def _solve_levels(m: FloatArray, rhs: FloatArray, fixed: FloatArray) -> FloatArr
     return np.concatenate([solved, fixed], axis=1)
 
 
-def _specific_force(problem: Problem, value: FloatArray, integral: FloatArray, weights: FloatArray) -> FloatArray:
-    """``u = a + c v_nd`` (P, 3, E) from the edges' ramp terms (P, 2K, E) ``a - b`` and ``a^2 - b^2``.
+def _specific_force(problem: Problem, accel: FloatArray, integral: FloatArray, weights: FloatArray) -> FloatArray:
+    """``u = a + c v_nd`` (P, 3, E) from the pulses' acceleration ``a`` (P, 3, E) and the edges' ramp integrals
+    (P, 2K, E) ``a^2 - b^2``.
 
     With the drag ``c v`` compensated on the drag-free velocity ``v_nd = v0 + integral(a)``, the vehicle flies
     the drag-free profile exactly, and ``u`` stays linear in the levels.
     """
     decay = decay_rates(problem.vehicle)[:, None]
-    u: FloatArray = weights @ value + (weights * (0.5 * decay)) @ integral + decay * problem.v0[:, None]
+    u: FloatArray = accel + (weights * (0.5 * decay)) @ integral + decay * problem.v0[:, None]
     return u
 
 
@@ -473,8 +478,8 @@ class Flight:
     """A population's flights in continuous time, sampled where the constraints can peak."""
 
     t_f: FloatArray  # (P,)
-    force_n: FloatArray  # (P, E, 3) at both ends of every ramp, every corner, and (last) over the plan's last sample
-    turn_rate_radps: FloatArray  # (P, R) of the thrust axis at both ends of every ramp
+    force_n: FloatArray  # (P, E, 3) at every corner, and (last) over the plan's last sample
+    turn_rate_radps: FloatArray  # (P, 4K) of the thrust axis at both ends of every ramp, inside the ramp
     position_m: FloatArray  # (P, N + 1, 3) on the grid
     velocity_mps: FloatArray  # (P, N + 1, 3)
     zone_position_m: FloatArray | None = None  # (P, Z + 1, 3) on the zone grid, with keep-out zones
@@ -486,16 +491,17 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     p = pulses(enc, genes)
     dirs = directions(enc, genes)
     t_f = p.t_f[:, None, None]
-    # States on the grid (its last point is t_f: the terminal map); forces where they can peak: both ends of every
-    # ramp (where the thrust axis turns fastest), every corner (the force is piecewise linear, so its magnitude
-    # and tilt peak at corners) and the midpoint of the plan's last sample (the touchdown attitude, last so that
-    # the terminal check sees it). All of them in one evaluation of the edges.
+    # States on the grid (its last point is t_f: the terminal map); forces where they can peak: every corner (the
+    # force is piecewise linear, so its magnitude and tilt peak at corners, and the thrust axis turns fastest at
+    # one end of a ramp: the turn rate is taken there, with the slope inside the ramp) and the midpoint of the
+    # plan's last sample (the touchdown attitude, last so that the terminal check sees it). All of them in one
+    # evaluation of the edges.
     n = n_grid + 1
     grid = t_f * np.linspace(0.0, 1.0, n)  # (P, 1, N + 1)
-    turns = p.ramp_points()
-    k = turns.shape[1]  # the ramp points: where the turn rate is taken
+    corners = p.corners()
+    k = corners.shape[1]
     last = p.t_f[:, None] - 0.5 * problem.tuning.sample_period_s
-    a, b = p.edges(np.concatenate([grid[:, 0], turns, p.corners(), last], axis=1)[:, None, :])
+    a, b = p.edges(np.concatenate([grid[:, 0], corners, last], axis=1)[:, None, :])
     a2, b2 = a * a, b * b
     integral = a2 - b2
     double = a2[..., :n] * a[..., :n] - b2[..., :n] * b[..., :n]
@@ -511,10 +517,9 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     )
     w = p.weights(_solve_levels(m, rhs, fixed_levels(enc, genes, p)), dirs)
 
-    value = a[..., n:] - b[..., n:]
-    force = _to_force(problem, _specific_force(problem, value, integral[..., n:], w))
-    on_ramp = ((a[..., n : n + k] > 0.0) & (b[..., n : n + k] <= 0.0)).astype(np.float64)
-    df = problem.vehicle.mass_kg * (w @ on_ramp + decay_rates(problem.vehicle)[:, None] * (w @ value[..., :k]))
+    accel = w @ (a[..., n:] - b[..., n:])
+    force = _to_force(problem, _specific_force(problem, accel, integral[..., n:], w))
+    df = problem.vehicle.mass_kg * (w @ p.slopes(corners) + decay_rates(problem.vehicle)[:, None] * accel[..., :k])
     f_turn = force[..., :k]
     thrust = np.sqrt(np.sum(f_turn * f_turn, axis=1))
     along = np.sum(df * f_turn, axis=1) / thrust  # the change along the thrust axis
@@ -542,6 +547,7 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
 def score(problem: Problem, flight: Flight, bounds: PlanBounds) -> tuple[FloatArray, FloatArray]:
     """Cost (min-time: landing time; min-distance: eq. 23) and constraint penalty (P,) of a population."""
     f = flight.force_n
+    horizontal = f[..., 0] * f[..., 0] + f[..., 1] * f[..., 1]  # squared
     n = flight.position_m.shape[1] - 1
     slack = None
     if flight.zone_position_m is not None:
@@ -550,8 +556,8 @@ def score(problem: Problem, flight: Flight, bounds: PlanBounds) -> tuple[FloatAr
         slack = 0.5 * speed * flight.t_f / (flight.zone_position_m.shape[1] - 1)
     measures = measure(
         bounds,
-        thrust_n=np.linalg.norm(f, axis=-1),
-        tilt_rad=np.arctan2(np.hypot(f[..., 0], f[..., 1]), f[..., 2]),  # the touchdown attitude is last
+        thrust_n=np.sqrt(horizontal + f[..., 2] * f[..., 2]),
+        tilt_rad=np.arctan2(np.sqrt(horizontal), f[..., 2]),  # the touchdown attitude is last
         body_rate_radps=flight.turn_rate_radps,  # sqrt(p^2 + q^2) >= max(|p|, |q|)
         yaw_rate_radps=None,
         position_m=flight.position_m,
@@ -665,7 +671,8 @@ def finalize(problem: Problem, enc: Encoding, genes: FloatArray, n: int | None =
         axis=1,
     )
     levels = _solve_levels(np.concatenate([m_pos, m_vel], axis=1), rhs, fixed_levels(enc, x, p))
-    force = _to_force(problem, _specific_force(problem, value, integral, p.weights(levels, dirs)))
+    w = p.weights(levels, dirs)
+    force = _to_force(problem, _specific_force(problem, w @ value, integral, w))
     return build_from_thrust_vectors(problem.vehicle, problem.request, force[0].T, dt)
 
 
