@@ -5,7 +5,8 @@ runs in this process (``FakeAutopilot``), spawned at 20 m in Hold over home; aft
 is set through its Python API (``set_motor_limit``), with PX4's yaw feedback zeroed 1 s before where the
 scenario says so, and the true state is sampled every 10 ms on the fake's clock; the healthy hover compares
 the IMU noise of HIGHRES_IMU and the true tilt. Printed: metric, SITL, fake,
-ratio, and whether the fake is within the target (20 %, or 0.2 s / 0.2 m/s / 0.2 m absolute for small values).
+ratio, and whether the fake is within the target (20 %, or 0.2 s / 0.2 m/s / 0.2 m absolute for small values),
+and if not, why (``companion.sitl.fidelity.GAPS``; "unexplained" is a new drift).
 The scenarios live in :mod:`companion.sitl.fidelity` and run in simulated time.
 
 Usage: ``python benchmarks/fake_vs_sitl.py [--figures FILE] [--only NAME ...] [--json]``. About 30 s.
@@ -41,7 +42,7 @@ def report(args: argparse.Namespace) -> int:
     print("| scenario | metric | SITL | fake | ratio | within target |\n|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['scenario']} | {r['metric']} | {_fmt(r['sitl'])} | {_fmt(r['fake'])} | {_fmt(r['ratio'])} | "
-              f"{'yes' if r['within'] else 'NO'} |")
+              f"{'yes' if r['within'] else 'NO: ' + r['why_not']} |")
     ok = sum(r["within"] for r in rows)
     print(f"\n{ok} of {len(rows)} metrics within target (20 %, or 0.2 s / 0.2 m/s / 0.2 m / 2 deg / 10 deg/s / "
           "20 us / 50 rpm / 0.1 m/s^2 / 0.01 rad/s)")

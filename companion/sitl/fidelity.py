@@ -242,6 +242,23 @@ def sitl_metrics(exp: dict[str, Any]) -> dict[str, Any]:
     if rpm and rpm[i] is not None:
         out["weak_motor_rpm_at_1s"] = rpm[i]
     return out
+# Why the fake misses a figure, where it does (a row outside target without an entry here is a new drift)
+_QUIET_IMU = ("the fake's IMU is 5-40x quieter than SIH's (accelerometer 0.05 against 0.4-1.2 m/s^2, gyro 0.003 "
+              "against 0.03-0.13 rad/s): with SIH's noise the service's contact cues noticed touchdowns 0.7-19 s "
+              "late on the fake, as on SITL, so the noise waits for cues robust to it")
+_NO_ATTITUDE_ERROR = "the fake's attitude estimate is the truth (its estimator models position, velocity, altitude)"
+GAPS: dict[tuple[str, str], str] = {
+    **{("healthy", f"{sensor}_std_{a}_{unit}"): _QUIET_IMU
+       for sensor, unit in (("accel", "mps2"), ("gyro", "radps")) for a in AXES},
+    ("healthy", "max_tilt_deg"): "SIH jitters with the gyro noise its rate loop flies on; the fake's IMU is quiet",
+    ("attitude step", "estimate_max_tilt_error_deg"): _NO_ATTITUDE_ERROR,
+    ("attitude step", "estimate_max_yaw_error_deg"): _NO_ATTITUDE_ERROR,
+    ("scale 0.8", "altitude_change_m"): ("one run each, and PX4 holds its estimate: the truth moves with the "
+                                         "estimate's altitude bias (fake: 0.35 m, 15 s), here +0.4 m against "
+                                         "SIH's -0.15 m"),
+    ("cap 0.6 yaw zeroed", "max_tilt_deg"): ("the fake tilts 10.8 deg against SIH's 8.5 (a second SITL run: "
+                                             "10.0); cause not found"),
+}
 
 
 def within(sitl: float, fake: float, unit: str) -> bool:
@@ -257,7 +274,9 @@ def compare(name: str, sitl: dict[str, Any], fake: dict[str, Any],
             continue
         ok = s is not None and f is not None and within(s, f, unit)
         ratio = f / s if s not in (None, 0) and f is not None else None
-        rows.append({"scenario": name, "metric": key, "sitl": s, "fake": f, "ratio": ratio, "within": ok})
+        why_not = None if ok else GAPS.get((name, key), "unexplained")
+        rows.append({"scenario": name, "metric": key, "sitl": s, "fake": f, "ratio": ratio, "within": ok,
+                     "why_not": why_not})
     return rows
 
 
