@@ -2,7 +2,9 @@
 
 Each case starts its own PX4 instance, sets SIH to the profile, takes off to 20 m, flies to (100 N, 100 E)
 (141 m from home), holds 10 s, starts ``companion run`` (landing site at home), weakens a motor through SIH's
-parameters and follows the truth until PX4 disarms. Times are seconds after the fault. Needs a PX4 SITL build
+parameters and follows the truth until PX4 disarms. Times are seconds after the fault; "contact" is the truth
+height reaching 0, "stopped" is SIH's ground holding the vehicle (later where it reached 0 at hover thrust:
+SIH's ground only pushes back while the net force points down). Needs a PX4 SITL build
 with the SIH degradation parameters: ``COMPANION_PX4_BIN=/path/to/build/px4_sitl_default/bin/px4``.
 
 Usage: ``python benchmarks/sitl_cases.py [--case NAME ...] [--instance 1] [--json] [--keep DIR]``.
@@ -19,7 +21,7 @@ from pathlib import Path
 from companion.sitl.bench import add_profile_option, open_lab, profile_path
 from companion.sitl.cases import CASES, CaseResult, run_case
 
-COLUMNS = ("case", "inst/sys", "detect s", "engaged s", "contact s", "svc touchdown s", "h at svc td m",
+COLUMNS = ("case", "inst/sys", "detect s", "engaged s", "contact s", "stopped s", "svc touchdown s", "h at svc td m",
            "PX4 alt err m", "v m/s", "h m/s", "site m", "max tilt deg", "max spin deg/s", "disarm s", "outcome",
            "yaw restored")
 
@@ -37,7 +39,7 @@ def row(r: CaseResult) -> list[str]:
         outcome += " FALSE ALARM"
     restored = "-" if not r.yaw_params_changed else str(r.yaw_params_restored)
     return [r.name, f"{r.instance}/{r.system_id}", _f(r.detected_s), _f(r.engaged_s), _f(r.contact_s),
-            _f(r.service_touchdown_s), _f(r.truth_height_at_service_touchdown_m),
+            _f(r.stopped_s), _f(r.service_touchdown_s), _f(r.truth_height_at_service_touchdown_m),
             _f(r.px4_altitude_error_at_contact_m), _f(r.vertical_mps), _f(r.horizontal_mps), _f(r.site_distance_m, 1),
             _f(r.max_tilt_deg, 0), _f(r.max_spin_dps, 0), _f(r.disarmed_s, 1), outcome, restored]
 

@@ -1,7 +1,12 @@
 """Figures from a SITL recording: ground contact and impact speed on the truth, PX4's view against it.
 
-SIH stops a multicopter dead in one step when it reaches the ground (every velocity component to zero),
-so the impact speed is the truth velocity of the last sample before contact (truth arrives at ~100 Hz).
+Contact is where a real ground would be: the truth height reaching 0, and the impact speed is the truth velocity
+of the last sample before it (truth arrives at ~100 Hz). SIH's own ground is softer than that: it stops a
+multicopter dead in one step (every velocity component to zero), but only while the net force points down. A
+vehicle that reaches height 0 with thrust at or above its weight (a companion braking its final descent) sinks
+on through it (0.07-0.25 m in PX4 v1.16 runs, for up to 1.3 s) until its thrust drops below its weight. Nothing
+a companion senses changes at height 0 then, so when it noticed the contact is measured from the **stop**: the
+first truth sample at or after the contact with no motion at all.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ log = logging.getLogger(__name__)
 
 CONTACT_HEIGHT_M = 0.02  # truth height at or below this is on the ground (SIH's ground: down = 0)
 AIRBORNE_HEIGHT_M = 0.5  # contact counts only after the vehicle was at least this high
+STOPPED_SPEED_MPS = 0.005  # HIL_STATE_QUATERNION carries whole cm/s: SIH's stop reads 0 in every component
 MAV_LANDED_STATE_ON_GROUND = 1
 
 
@@ -63,6 +69,15 @@ def first_contact(truth: list[TruthSample], after_s: float) -> Contact | None:
             return Contact(s.t_s, last.velocity_ned_mps[2], horizontal_speed_mps(last), s.position_ned_m[0],
                            s.position_ned_m[1])
         previous = s
+    return None
+
+
+def first_stop(truth: list[TruthSample], contact_t_s: float) -> float | None:
+    """When SIH's ground took the vehicle (see the module's doc): the first sample from the contact on with every
+    velocity component zero; None if it never stopped in the recording."""
+    for s in truth:
+        if s.t_s >= contact_t_s and max(abs(v) for v in s.velocity_ned_mps) < STOPPED_SPEED_MPS:
+            return s.t_s
     return None
 
 

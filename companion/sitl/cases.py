@@ -73,7 +73,8 @@ class CaseResult:
     detected_s: float | None = None  # the rest: seconds after the fault
     engaged_s: float | None = None
     service_touchdown_s: float | None = None
-    contact_s: float | None = None  # truth
+    contact_s: float | None = None  # truth: height 0
+    stopped_s: float | None = None  # truth: SIH's ground held the vehicle (analysis.first_stop)
     vertical_mps: float | None = None
     horizontal_mps: float | None = None
     site_distance_m: float | None = None
@@ -89,12 +90,19 @@ class CaseResult:
     yaw_params_restored: bool | None = None
     false_alarm: bool | None = None
 
+    @property
+    def noticed_after_stop_s(self) -> float | None:
+        """How long after SIH's ground stopped the vehicle the service said TOUCHDOWN (negative: before)."""
+        if self.service_touchdown_s is None or self.stopped_s is None:
+            return None
+        return self.service_touchdown_s - self.stopped_s
+
     def soft(self, limit_mps: float) -> bool:
         return (self.vertical_mps is not None and self.horizontal_mps is not None
                 and self.vertical_mps <= limit_mps and self.horizontal_mps <= limit_mps)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {**asdict(self), "noticed_after_stop_s": self.noticed_after_stop_s}
 
 
 WEAK_MOTOR = 2
@@ -278,6 +286,8 @@ def _measure(result: CaseResult, session: SitlSession, t_fault: float, states: l
         result.horizontal_mps = contact.horizontal_mps
         result.site_distance_m = math.hypot(contact.north_m, contact.east_m)
         end_s = contact.t_s
+        stopped = analysis.first_stop(truth, contact.t_s)
+        result.stopped_s = None if stopped is None else stopped - t_fault
         result.px4_altitude_error_at_contact_m = analysis.altitude_error_at(rec, contact.t_s - CONTACT_LOOKBACK_S)
     if result.service_touchdown_s is not None:
         at_touchdown = analysis.at(truth, t_fault + result.service_touchdown_s)

@@ -42,6 +42,20 @@ def test_contact_speed_is_the_last_airborne_sample() -> None:
     assert contact.horizontal_mps == pytest.approx(0.4)
     assert analysis.first_contact(truth[:10], 0.0) is None  # still airborne: no contact
     assert analysis.first_contact(truth[:1], 0.0) is None  # on the ground, never airborne: no contact
+    assert analysis.first_stop(truth, contact.t_s) == pytest.approx(1.68)  # a hard hit: stopped at contact
+
+
+def test_a_vehicle_at_hover_thrust_sinks_through_sihs_ground_before_it_stops() -> None:
+    # reaches height 0 at 0.2 m/s braking (thrust above weight): SIH's ground does not push, it sinks 7 cm on,
+    # slowing, and stops only when its thrust drops below its weight (2 cm/s left: stopped dead)
+    truth = [_truth(0.0, -1.0, 0.2), _truth(4.9, -0.02, 0.2)]
+    truth += [_truth(5.0 + 0.1 * k, 0.02 * k, 0.2 - 0.025 * k) for k in range(8)]
+    truth += [_truth(5.8, 0.074, 0.0), _truth(5.9, 0.074, 0.0)]
+    contact = analysis.first_contact(truth, 0.0)
+    assert contact is not None and contact.t_s == pytest.approx(4.9)
+    assert contact.vertical_mps == pytest.approx(0.2)
+    assert analysis.first_stop(truth, contact.t_s) == pytest.approx(5.8)
+    assert analysis.first_stop(truth[:-2], contact.t_s) is None  # still moving at the end of the recording
 
 
 def test_service_config_is_valid_and_points_at_the_instance(tmp_path: Path) -> None:

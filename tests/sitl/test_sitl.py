@@ -3,7 +3,8 @@
 Each test starts its own PX4 instance, flies to 141 m from home at 20 m, holds, starts ``companion run`` as a
 process (landing site at home), weakens motor 2 through the SIH degradation parameters, and checks the truth at
 ground contact: vertical and horizontal speed within the profile's touchdown limit, within 2 m of the site
-where the case requires it, PX4's yaw gains restored. A SIH without those parameters (stock PX4) skips.
+where the case requires it, the contact noticed within 0.5 s of SIH's ground stopping the vehicle and never in
+the air, PX4's yaw gains restored. A SIH without those parameters (stock PX4) skips.
 About 1.5 min each, real time.
 """
 
@@ -20,6 +21,8 @@ from companion.sitl.process import Px4Build, system_id
 
 pytestmark = pytest.mark.sitl
 SITE_TOLERANCE_M = 2.0
+CONTACT_NOTICE_S = 0.5  # the service says TOUCHDOWN within this of SIH's ground stopping the vehicle ...
+ON_GROUND_HEIGHT_M = 0.1  # ... and never while the vehicle is higher than this (a touchdown seen in the air)
 LANDING_CASES = ("cap 0.6", "cap 0.5", "cap 0.4", "scale 0.8", "outputs-only cap 0.6")
 
 
@@ -42,6 +45,10 @@ def _assert_landed(result: CaseResult, case: Case, vehicle: Vehicle) -> None:
         assert result.site_distance_m is not None and result.site_distance_m <= SITE_TOLERANCE_M, (
             f"landed {result.site_distance_m:.1f} m from the site:\n{timeline}")
     assert result.service_outcome is not None and result.service_outcome.startswith("landed"), result.service_outcome
+    noticed = result.noticed_after_stop_s
+    assert noticed is not None and noticed <= CONTACT_NOTICE_S, f"contact noticed {noticed} s after the stop"
+    height = result.truth_height_at_service_touchdown_m
+    assert height is not None and height <= ON_GROUND_HEIGHT_M, f"touchdown said {height} m up:\n{timeline}"
     assert result.yaw_params_restored, f"PX4 yaw gains not restored ({result.yaw_params_changed})"
 
 
