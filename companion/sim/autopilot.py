@@ -34,6 +34,7 @@ from companion.sim.commander import (
 )
 from companion.sim.config import FakeConfig, ScheduledFault, parse_hostport
 from companion.sim.controller import Cascade, NedState, gains_from_params
+from companion.sim.draws import NormalDraws
 from companion.sim.endpoint import Address, UdpEndpoint
 from companion.sim.estimator import EstimatorModel
 from companion.sim.frontend import Px4Frontend
@@ -57,6 +58,7 @@ class FakeAutopilot:
         self.vehicle = vehicle
         self.config = cfg = config or FakeConfig()
         self._rng = rng if rng is not None else np.random.default_rng(cfg.seed)
+        draws = NormalDraws(self._rng)  # one stream for gusts, telemetry noise and the estimator, in step order
         self.dt_s = cfg.dt_s
         self.events: list[Event] = []
         self._recorder: Recorder | None = None
@@ -76,7 +78,7 @@ class FakeAutopilot:
             x0 = hover_state(cfg.spawn_enu_m, math.pi / 2 - heading)
         else:
             x0 = hover_state((0.0, 0.0, 0.0), math.pi / 2 - heading)
-        self.airframe = Airframe(vehicle, x0, self._rng, cfg.gust, cfg.prop_thrust_scales)
+        self.airframe = Airframe(vehicle, x0, draws, cfg.gust, cfg.prop_thrust_scales)
         for i in range(self.airframe.n_motors):
             self.airframe.set_motor(i, self.params.get(f"SIM_MOT{i + 1}_EFF"), self._law(i))
         self.esc_online = [True] * self.airframe.n_motors
@@ -99,7 +101,7 @@ class FakeAutopilot:
         self.endpoint = UdpEndpoint(self.frontend.on_message, remote, cfg.system_id)
         self.mavlink = self.endpoint.mavlink
         rates = dict(cfg.stream_rates_hz)
-        self.telemetry = Telemetry(self.mavlink, vehicle, self.home, cfg.noise, self._rng, rates, cfg.esc_telemetry)
+        self.telemetry = Telemetry(self.mavlink, vehicle, self.home, cfg.noise, draws, rates, cfg.esc_telemetry)
         self.telemetry.bind(self.endpoint.tx)
         self._faults: list[ScheduledFault] = sorted(cfg.faults, key=lambda f: f.at_s)
         self.motor_change_source = "param"
@@ -111,7 +113,7 @@ class FakeAutopilot:
 
         self.steps = 0
         self._est: NedState | None = None
-        self._estimator = EstimatorModel(cfg.estimator, self._rng)
+        self._estimator = EstimatorModel(cfg.estimator, draws)
         self.port = 0
         self._task: asyncio.Task[None] | None = None
         self._record_every = max(1, round(cfg.physics_rate_hz / cfg.record_rate_hz))
@@ -122,7 +124,7 @@ class FakeAutopilot:
 
         if cfg.spawn_enu_m is not None and cfg.spawn_enu_m[2] > 0.0:
             hover_cmd = hover_command(vehicle)
-            self.airframe.rpm[:] = rpm_from_command(np.full(self.airframe.n_motors, hover_cmd), vehicle)
+            self.airframe.rpm = rpm_from_command(np.full(self.airframe.n_motors, hover_cmd), vehicle)
             self.commander.spawn_airborne(self.airframe.ned_state(), hover_cmd)
 
     # -- lifecycle -----------------------------------------------------------------------------------------
@@ -374,14 +376,15 @@ class FakeAutopilot:
         touchdown = self.airframe.step(commands, self.commander.armed, self.dt_s)
         self.steps += 1
         t = self.steps * self.dt_s
-        if not np.all(np.isfinite(self.airframe.x)):
+        if not self.airframe.is_finite():
             self._diverged(t)
         # PX4's estimate, shared by telemetry now and the controller next step (PX4 flies on its estimate)
         self._est = self._estimator.step(self.airframe.ned_state(), self.dt_s)
         if touchdown is not None:
             self.commander.on_touchdown(touchdown, t)
         if self.steps % self._battery_every == 0:
-            currents = self.battery.esc_currents(self.airframe.rpm, self.vehicle.max_rpm)
+            currents = self.battery.esc_currents(self.airframe.motor_state().rpm, self.vehicle.max_rpm)
+            # np.sum, not sum(): numpy's order of additions (the battery's figures stay as they were)
             self.battery.step(float(np.sum(currents)), self._battery_every * self.dt_s)
         if self.commander.changed:
             self.commander.changed = False
@@ -389,20 +392,31 @@ class FakeAutopilot:
                 self.send_heartbeat()
         due = self.telemetry.due(t)
         if due:
-            snap = self.snapshot(t)
-            for name in due:
-                msg = self.telemetry.build(name, snap)
-                if msg is not None:
-                    self.endpoint.send(msg)
+            self._send_streams(due, t)
         if self._recorder is not None and self.steps % self._record_every == 0:
             self._record_state(t)
+
+    def _send_streams(self, due: list[str], t: float) -> None:
+        """Build and send the ``due`` streams from one snapshot; a stream an in-process peer does not read is
+        skipped, its noise still drawn (the other streams get the very draws they would)."""
+        reads = self.endpoint.local_reads if self.endpoint.local_sink is not None else None
+        snap: Snapshot | None = None
+        for name in due:
+            if reads is not None and name not in reads:
+                self.telemetry.skip(name)
+                continue
+            if snap is None:
+                snap = self.snapshot(t)
+            msg = self.telemetry.build(name, snap)
+            if msg is not None:
+                self.endpoint.send(msg)
 
     def _diverged(self, t: float) -> None:
         """The integration blew up (e.g. absurd gains set over PARAM_SET): a crash, on the ground below."""
         x = self.airframe.x
         finite = np.where(np.isfinite(x), x, 0.0)
         self.airframe.x = hover_state((finite[S.X], finite[S.Y], 0.0), 0.0)
-        self.airframe.rpm[:] = 0.0
+        self.airframe.rpm = 0.0
         self.airframe.contact = True
         self.emit(t, "diverged", {})
         self.commander.crashed = True
@@ -411,7 +425,7 @@ class FakeAutopilot:
     def snapshot(self, t: float) -> Snapshot:
         est = self._est if self._est is not None else self.airframe.ned_state()
         ms = self.airframe.motor_state()
-        currents = self.battery.esc_currents(self.airframe.rpm, self.vehicle.max_rpm)
+        currents = self.battery.esc_currents(ms.rpm, self.vehicle.max_rpm)
         return Snapshot(
             time_s=t,
             pos_ned=est.pos,
@@ -427,7 +441,7 @@ class FakeAutopilot:
             thrust=self.cascade.last_thrust,
             motors=ms,
             esc_online=tuple(self.esc_online),
-            esc_current_a=tuple(currents.tolist()),
+            esc_current_a=currents,
             battery_voltage_v=self.battery.voltage_v,
             battery_current_a=self.battery.current_a,
             battery_consumed_mah=self.battery.consumed_mah,

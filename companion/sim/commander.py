@@ -14,8 +14,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
-import numpy as np
-
 from companion.sim.controller import (
     NAN3,
     AttitudeTarget,
@@ -75,6 +73,7 @@ class Commander:
         self.params = params
         self.cascade = cascade
         self.airframe = airframe
+        self._idle = (0.0,) * airframe.n_motors  # the commands while disarmed or on the ground
         self._emit = emit
         self.dt_s = dt_s
         self._position_every = max(1, position_every)
@@ -317,7 +316,7 @@ class Commander:
         if self.mode is FlightMode.TAKEOFF and not self.landed and takeoff_done:
             self._set_mode(FlightMode.HOLD, now, est, "takeoff_complete")
 
-    def control(self, est: NedState, now: float) -> np.ndarray[Any, np.dtype[np.float64]]:
+    def control(self, est: NedState, now: float) -> tuple[float, ...]:
         """Motor commands (normalized) for this step."""
         self._last_est = est
         self._checks(est, now)
@@ -326,11 +325,11 @@ class Commander:
         if not self.armed:
             c.reset()
             c.last_thrust = 0.0
-            return np.zeros(self.airframe.n_motors)
+            return self._idle
         if self.landed and self.mode not in (FlightMode.TAKEOFF, FlightMode.OFFBOARD):
             c.reset()  # armed on the ground: spin at idle, no integrator wind-up
             c.last_thrust = 0.0
-            return np.zeros(self.airframe.n_motors)
+            return self._idle
 
         if self.mode is FlightMode.OFFBOARD and self.offboard is not None:
             sp = self.offboard

@@ -480,7 +480,7 @@ def normalized_allocation(vehicle: Vehicle) -> FloatArray:
 
 @dataclass(frozen=True)
 class Allocation:
-    commands: FloatArray  # (n,) in [0, 1]
+    commands: tuple[float, ...]  # one per motor, in [0, 1]
     unallocated: Vec3  # torque setpoint minus what the commands give (allocator's view)
 
 
@@ -540,10 +540,10 @@ class Allocator:
         if all(0.0 <= v <= 1.0 for v in pre):
             full = [pre[i] + rows[i][3] * torque[2] for i in range(len(rows))]
             if all(0.0 <= v <= 1.0 for v in full):
-                return Allocation(np.array(full), (0.0, 0.0, 0.0))
-        u = np.array(desaturate(pre, self._columns, torque[2]))
-        achieved = self._effectiveness @ u
-        return Allocation(u, (torque[0] - achieved[1], torque[1] - achieved[2], torque[2] - achieved[3]))
+                return Allocation(tuple(full), (0.0, 0.0, 0.0))
+        u = desaturate(pre, self._columns, torque[2])
+        achieved = (self._effectiveness @ np.array(u)).tolist()
+        return Allocation(tuple(u), (torque[0] - achieved[1], torque[1] - achieved[2], torque[2] - achieved[3]))
 
 
 # ---------------------------------------------------------------------------------------------- the cascade

@@ -73,6 +73,8 @@ class UdpEndpoint:
         self.link_up = True  # False: every datagram in and out is lost (a cut radio or cable)
         # in-process peer (companion.sim.inprocess): packed message objects go here instead of a socket
         self.local_sink: Callable[[Any], None] | None = None
+        # the telemetry that peer reads (None: all); the autopilot does not build streams outside it
+        self.local_reads: frozenset[str] | None = None
         self.rx_packets = 0
         self.rx_errors = 0
         self.handler_errors = 0

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.sim.controller import NedState
+from companion.sim.draws import NormalDraws
 
 FAST_SINK_MPS = 2.0  # above this descent speed the vertical-speed bias grows (baro lag, accelerometer clipping)
 
@@ -37,9 +38,9 @@ class EstimatorConfig:
 class EstimatorModel:
     """Applies the biases to the true NED state, one physics step at a time."""
 
-    def __init__(self, config: EstimatorConfig, rng: np.random.Generator) -> None:
+    def __init__(self, config: EstimatorConfig, rng: np.random.Generator | NormalDraws) -> None:
         self._c = config
-        self._rng = rng
+        self._draws = NormalDraws.of(rng)
         self._alt = 0.0
         self._vz = 0.0
         self._stress = 0.0
@@ -48,7 +49,7 @@ class EstimatorModel:
         if sigma <= 0.0:
             return 0.0
         a = math.exp(-dt / tau_s)
-        return a * x + sigma * math.sqrt(1.0 - a * a) * float(self._rng.standard_normal())
+        return a * x + sigma * math.sqrt(1.0 - a * a) * self._draws.one()
 
     def step(self, truth: NedState, dt: float) -> NedState:
         c = self._c

@@ -114,6 +114,7 @@ class InProcessLink:
 
     async def __aenter__(self) -> InProcessLink:
         self.fake.endpoint.local_sink = self._receive
+        self.fake.endpoint.local_reads = frozenset(self._handlers)
         self.fake.endpoint.peer = PEER
         return self
 
@@ -121,6 +122,7 @@ class InProcessLink:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.fake.endpoint.local_sink = None
+        self.fake.endpoint.local_reads = None
         pending: list[asyncio.Future[Any]] = [*self._acks.values(), *self._params.values()]
         for fut in pending:
             if not fut.done():

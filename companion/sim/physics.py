@@ -96,10 +96,11 @@ class RigidBody:
 
     # -- rigid body -----------------------------------------------------------------------------------------
 
-    def derivative(self, x: Sequence[float], u: tuple[float, float, float, float], gyro: float,
-                   ext: Sequence[float] | None) -> State:
-        """``xdot = f(x, u)`` of companion.model.dynamics.state_derivative for one state."""
-        vx, vy, vz, phi, theta, psi, p, q, r = x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11]
+    def _rates(self, s: Sequence[float], u: tuple[float, float, float, float], gyro: float,
+               ext: Sequence[float] | None) -> tuple[float, float, float, float, float, float, float, float, float]:
+        """``xdot = f(x, u)`` of companion.model.dynamics.state_derivative for one state, entries 3-11: ``s`` is
+        the velocities, angles and rates (the positions' derivative is the velocity itself)."""
+        vx, vy, vz, phi, theta, psi, p, q, r = s
         sphi, cphi = math.sin(phi), math.cos(phi)
         sth, cth = math.sin(theta), math.cos(theta)
         spsi, cpsi = math.sin(psi), math.cos(psi)
@@ -114,23 +115,33 @@ class RigidBody:
         ix, iy, iz = self._inertia
         cx, cy, cz = self._gyro_coupling
         kq, kl, jt = self._kq, self._kl, self._jt
-        return [
-            vx, vy, vz, ax, ay, az,
+        return (
+            ax, ay, az,
             p + q * sphi * tth + r * cphi * tth,
             q * cphi - r * sphi,
             (q * sphi + r * cphi) / cth,
             cx * q * r + u[1] / ix - (kq[0] * p * abs(p) + kl[0] * p) / ix + jt[0] * q * gyro,
             cy * p * r + u[2] / iy - (kq[1] * q * abs(q) + kl[1] * q) / iy - jt[1] * p * gyro,
             cz * p * q + u[3] / iz - (kq[2] * r * abs(r) + kl[2] * r) / iz,
-        ]
+        )
 
     def rk4(self, x: Sequence[float], u: tuple[float, float, float, float], dt_s: float, gyro: float,
             ext: Sequence[float] | None) -> State:
-        """One classic RK4 step with ``u`` held (companion.model.integrate.rk4_step for one state)."""
+        """One classic RK4 step with ``u`` held (companion.model.integrate.rk4_step for one state).
+
+        The positions enter no derivative, so the intermediate states carry entries 3-11 only; the positions'
+        stages are those states' velocities (the same sums as over the full vectors)."""
         h = 0.5 * dt_s
-        k1 = self.derivative(x, u, gyro, ext)
-        k2 = self.derivative([a + h * b for a, b in zip(x, k1, strict=True)], u, gyro, ext)
-        k3 = self.derivative([a + h * b for a, b in zip(x, k2, strict=True)], u, gyro, ext)
-        k4 = self.derivative([a + dt_s * b for a, b in zip(x, k3, strict=True)], u, gyro, ext)
+        s0 = x[3:12]
+        d1 = self._rates(s0, u, gyro, ext)
+        s1 = [a + h * b for a, b in zip(s0, d1, strict=True)]
+        d2 = self._rates(s1, u, gyro, ext)
+        s2 = [a + h * b for a, b in zip(s0, d2, strict=True)]
+        d3 = self._rates(s2, u, gyro, ext)
+        s3 = [a + dt_s * b for a, b in zip(s0, d3, strict=True)]
+        d4 = self._rates(s3, u, gyro, ext)
         w = dt_s / 6.0
-        return [a + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
+        return [
+            *(x[i] + w * (s0[i] + 2.0 * s1[i] + 2.0 * s2[i] + s3[i]) for i in range(3)),
+            *(a + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s0, d1, d2, d3, d4, strict=True)),
+        ]

@@ -19,6 +19,7 @@ import numpy as np
 from companion.profile import Vehicle
 from companion.sim.config import DEFAULT_STREAM_RATES_HZ, NoiseConfig
 from companion.sim.controller import NedState
+from companion.sim.draws import NormalDraws
 from companion.sim.modes import FlightMode
 from companion.sim.vehicle import MotorState
 
@@ -120,7 +121,7 @@ class Telemetry:
         vehicle: Vehicle,
         home: Home,
         noise: NoiseConfig,
-        rng: np.random.Generator,
+        rng: np.random.Generator | NormalDraws,
         rates_hz: Mapping[str, float],
         esc_telemetry: bool,
     ) -> None:
@@ -129,7 +130,7 @@ class Telemetry:
         self.vehicle = vehicle
         self.home = home
         self.noise = noise
-        self._rng = rng
+        self._draws = NormalDraws.of(rng)
         self.esc_telemetry = esc_telemetry
         self._esc_counter = 0
         self._builders = {
@@ -202,6 +203,13 @@ class Telemetry:
     def build(self, name: str, snap: Snapshot) -> Any | None:
         return self._builders[name](snap)
 
+    def skip(self, name: str) -> None:
+        """Draw the noise that building ``name`` would, and build nothing: for a message nobody reads, so that
+        every later message still gets the draws it would have."""
+        for sigma, k in self._noise_terms(name):
+            if sigma > 0.0:
+                self._draws.take(k)
+
     def build_id(self, msg_id: int, snap: Snapshot) -> Any | None:
         name = self._ids.get(msg_id)
         return None if name is None else self._builders[name](snap)
@@ -211,7 +219,27 @@ class Telemetry:
     def _n(self, sigma: float, k: int = 1) -> list[float]:
         if sigma <= 0.0:
             return [0.0] * k
-        return (self._rng.standard_normal(k) * sigma).tolist()  # type: ignore[no-any-return]
+        return [v * sigma for v in self._draws.take(k)]
+
+    def _noise_terms(self, name: str) -> tuple[tuple[float, int], ...]:
+        """The white noise of message ``name``, in the order its builder draws it: (sigma, count) per term."""
+        nz = self.noise
+        if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT"):
+            return (nz.position_m, 2), (nz.altitude_m, 1), (nz.velocity_mps, 3)
+        if name == "ATTITUDE":
+            return (nz.attitude_rad, 3), (nz.rate_radps, 3)
+        if name == "ATTITUDE_QUATERNION":  # applied to the quaternion's vector part: half the angle
+            return (nz.attitude_rad / 2.0, 3), (nz.rate_radps, 3)
+        if name == "HIGHRES_IMU":
+            return (nz.accel_mps2, 3), (nz.rate_radps, 3)
+        if name == "ESC_STATUS" and self.esc_telemetry:
+            n = len(self.vehicle.yaw_sign)
+            return (nz.rpm_fraction, n), (nz.current_fraction, n)
+        return ()
+
+    def _noise(self, name: str) -> list[list[float]]:
+        """Draw the noise of message ``name`` (:meth:`_noise_terms`): one list per term."""
+        return [self._n(sigma, k) for sigma, k in self._noise_terms(name)]
 
     def _latlon(self, north_m: float, east_m: float) -> tuple[int, int]:
         lat0 = math.radians(self.home.lat_deg)
@@ -266,8 +294,7 @@ class Telemetry:
         return self._mav.extended_sys_state_encode(self._m.MAV_VTOL_STATE_UNDEFINED, snap.landed_state)
 
     def _attitude_noisy(self, snap: Snapshot) -> tuple[list[float], list[float]]:
-        na = self._n(self.noise.attitude_rad, 3)
-        nr = self._n(self.noise.rate_radps, 3)
+        na, nr = self._noise("ATTITUDE")
         e = [snap.euler_ned[i] + na[i] for i in range(3)]
         e[2] = (e[2] + math.pi) % (2.0 * math.pi) - math.pi
         r = [snap.rates_frd[i] + nr[i] for i in range(3)]
@@ -279,17 +306,16 @@ class Telemetry:
 
     def _attitude_quaternion(self, snap: Snapshot) -> Any:
         # small-angle noise applied to the quaternion's vector part, then renormalized
-        na = self._n(self.noise.attitude_rad / 2.0, 3)
+        na, nr = self._noise("ATTITUDE_QUATERNION")
         w, x, y, z = snap.q
         x, y, z = x + na[0], y + na[1], z + na[2]
         n = math.sqrt(w * w + x * x + y * y + z * z)
-        nr = self._n(self.noise.rate_radps, 3)
         r = [snap.rates_frd[i] + nr[i] for i in range(3)]
         return self._mav.attitude_quaternion_encode(self._ms(snap), w / n, x / n, y / n, z / n, r[0], r[1], r[2])
 
-    def _pos_vel(self, snap: Snapshot) -> tuple[list[float], list[float]]:
-        npos = self._n(self.noise.position_m, 2) + self._n(self.noise.altitude_m, 1)
-        nvel = self._n(self.noise.velocity_mps, 3)
+    def _pos_vel(self, snap: Snapshot, name: str) -> tuple[list[float], list[float]]:
+        nxy, nz, nvel = self._noise(name)
+        npos = nxy + nz
         return (
             [snap.pos_ned[i] + npos[i] for i in range(3)],
             [snap.vel_ned[i] + nvel[i] for i in range(3)],
@@ -297,15 +323,14 @@ class Telemetry:
 
     def _highres_imu(self, snap: Snapshot) -> Any:
         """The accelerometer and gyro (fields_updated: the accelerometer and gyro bits only)."""
-        na = self._n(self.noise.accel_mps2, 3)
-        nr = self._n(self.noise.rate_radps, 3)
+        na, nr = self._noise("HIGHRES_IMU")
         a = [snap.accel_frd[i] + na[i] for i in range(3)]
         r = [snap.rates_frd[i] + nr[i] for i in range(3)]
         return self._mav.highres_imu_encode(self._us(snap), a[0], a[1], a[2], r[0], r[1], r[2], 0.0, 0.0, 0.0,
                                             0.0, 0.0, 0.0, 0.0, HIGHRES_IMU_ACCEL_GYRO)
 
     def _local_position(self, snap: Snapshot) -> Any:
-        p, v = self._pos_vel(snap)
+        p, v = self._pos_vel(snap, "LOCAL_POSITION_NED")
         return self._mav.local_position_ned_encode(self._ms(snap), p[0], p[1], p[2], v[0], v[1], v[2])
 
     def _hil_state_quaternion(self, snap: Snapshot) -> Any:
@@ -321,7 +346,7 @@ class Telemetry:
         )
 
     def _global_position(self, snap: Snapshot) -> Any:
-        p, v = self._pos_vel(snap)
+        p, v = self._pos_vel(snap, "GLOBAL_POSITION_INT")
         lat, lon = self._latlon(p[0], p[1])
         hdg = round(math.degrees(snap.euler_ned[2]) % 360.0 * 100) % 36000
         return self._mav.global_position_int_encode(
@@ -337,7 +362,7 @@ class Telemetry:
         )
 
     def _gps_raw(self, snap: Snapshot) -> Any:
-        p, v = self._pos_vel(snap)
+        p, v = self._pos_vel(snap, "GPS_RAW_INT")
         lat, lon = self._latlon(p[0], p[1])
         gs = math.hypot(v[0], v[1])
         cog = round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000 if gs > 0.2 else UINT16_MAX
@@ -420,8 +445,7 @@ class Telemetry:
         if not self.esc_telemetry:
             return None
         n = len(snap.motors.rpm)
-        nr = self._n(self.noise.rpm_fraction, n)
-        nc = self._n(self.noise.current_fraction, n)
+        nr, nc = self._noise("ESC_STATUS")
         rpm = [round(max(0.0, snap.motors.rpm[i] * (1.0 + nr[i]))) if snap.esc_online[i] else 0 for i in range(n)]
         current = [max(0.0, snap.esc_current_a[i] * (1.0 + nc[i])) if snap.esc_online[i] else 0.0 for i in range(n)]
         voltage = [snap.battery_voltage_v if snap.esc_online[i] else 0.0 for i in range(n)]

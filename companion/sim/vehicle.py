@@ -23,6 +23,7 @@ from companion.model.layout import S
 from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle
 from companion.sim.controller import NedState
+from companion.sim.draws import NormalDraws
 from companion.sim.physics import RigidBody
 
 log = logging.getLogger(__name__)
@@ -31,6 +32,7 @@ FloatArray = npt.NDArray[np.float64]
 LAWS: tuple[DegradationLaw, DegradationLaw] = ("cap", "scale")
 IMU_FILTER_S = 0.01  # the accelerometer's low-pass (PX4 filters its IMU at ~30 Hz)
 TWO_PI = 2.0 * math.pi
+MAX_SPEED_RATIO = 1.5  # of the ESC current model: rotor speed over max rpm is clipped here
 
 
 @dataclass(frozen=True)
@@ -69,35 +71,68 @@ def hover_command(vehicle: Vehicle) -> float:
 
 
 class Airframe:
-    """State and motors of one vehicle, integrated with fixed steps."""
+    """State and motors of one vehicle, integrated with fixed steps.
+
+    The state, rotor speeds and commands are kept as Python floats (the step's arithmetic is scalar);
+    :attr:`x`, :attr:`rpm` and :attr:`commands` hand out numpy copies.
+    """
 
     def __init__(
         self,
         vehicle: Vehicle,
         x0: npt.ArrayLike,
-        rng: np.random.Generator,
+        rng: np.random.Generator | NormalDraws,
         gust: GustConfig | None = None,
         prop_thrust_scales: Sequence[float] | None = None,
     ) -> None:
         self.vehicle = vehicle
-        self.x = np.array(x0, dtype=np.float64)
-        if self.x.shape != (12,):
-            raise InputError(f"initial state must have 12 entries, got shape {self.x.shape}")
-        self._rng = rng
+        self._x: list[float] = []
+        self.x = x0
+        self._draws = NormalDraws.of(rng)
         self.gust = gust or GustConfig()
-        self._gust_acc = np.zeros(3)
+        self._gust_acc = [0.0, 0.0, 0.0]
         n = len(vehicle.yaw_sign)
         self.n_motors = n
-        self.commands = np.zeros(n)
-        self.rpm = np.zeros(n)
+        self._commands = [0.0] * n
+        self._rpm = [0.0] * n
         self.effectiveness = np.ones(n)
         self._limits = [1.0] * n
         self._laws: list[DegradationLaw] = ["cap"] * n
         self._body = RigidBody(vehicle, prop_thrust_scales)
         self._accel_enu = [0.0, 0.0, 0.0]  # low-passed world acceleration (the accelerometer's view of it)
-        self.contact = bool(self.x[S.Z] <= 0.0)
+        self.contact = self._x[S.Z] <= 0.0
         if self.contact:
-            self.x[S.Z] = 0.0
+            self._x[S.Z] = 0.0
+
+    @property
+    def x(self) -> FloatArray:
+        """The state (12,), layout :class:`companion.model.layout.S`: a copy."""
+        return np.array(self._x)
+
+    @x.setter
+    def x(self, value: npt.ArrayLike) -> None:
+        x = np.asarray(value, dtype=np.float64)
+        if x.shape != (12,):
+            raise InputError(f"initial state must have 12 entries, got shape {x.shape}")
+        self._x = x.tolist()
+
+    @property
+    def rpm(self) -> FloatArray:
+        """Rotor speeds [rpm] (PX4 order): a copy."""
+        return np.array(self._rpm)
+
+    @rpm.setter
+    def rpm(self, value: npt.ArrayLike) -> None:
+        self._rpm = np.broadcast_to(np.asarray(value, dtype=np.float64), (self.n_motors,)).tolist()
+
+    @property
+    def commands(self) -> FloatArray:
+        """The normalized motor commands of the last step (clipped; zero while disarmed): a copy."""
+        return np.array(self._commands)
+
+    def is_finite(self) -> bool:
+        """No state entry is NaN or infinite (the integration did not blow up)."""
+        return all(map(math.isfinite, self._x))
 
     # -- motors --------------------------------------------------------------------------------------------
 
@@ -120,9 +155,9 @@ class Airframe:
 
     def motor_state(self) -> MotorState:
         return MotorState(
-            tuple(self.commands.tolist()),
-            tuple(self.rpm.tolist()),
-            tuple(self.effectiveness.tolist()),
+            tuple(self._commands),
+            tuple(self._rpm),
+            tuple(self._limits),
             tuple(self._laws),
         )
 
@@ -131,7 +166,7 @@ class Airframe:
 
         companion.frames' conversions (enu_to_ned, euler_enu_to_ned, quat_from_euler, flu_to_frd) on floats.
         """
-        x, y, z, vx, vy, vz, roll, pitch, yaw, p, q, r = self.x.tolist()
+        x, y, z, vx, vy, vz, roll, pitch, yaw, p, q, r = self._x
         pitch_ned = -pitch
         yaw_ned = (math.pi / 2 - yaw + math.pi) % TWO_PI - math.pi
         cr, sr = math.cos(roll / 2), math.sin(roll / 2)
@@ -148,12 +183,13 @@ class Airframe:
 
     # -- integration ---------------------------------------------------------------------------------------
 
-    def _update_gust(self, dt: float) -> FloatArray | None:
+    def _update_gust(self, dt: float) -> list[float] | None:
         g = self.gust
         if g.std_mps2 <= 0.0:
             return None
         a = math.exp(-dt / g.time_constant_s)
-        self._gust_acc = a * self._gust_acc + g.std_mps2 * math.sqrt(1.0 - a * a) * self._rng.standard_normal(3)
+        s = g.std_mps2 * math.sqrt(1.0 - a * a)
+        self._gust_acc = [a * acc + s * n for acc, n in zip(self._gust_acc, self._draws.take(3), strict=True)]
         return self._gust_acc
 
     def step(self, commands: Iterable[float], armed: bool, dt: float) -> Touchdown | None:
@@ -165,21 +201,20 @@ class Airframe:
         else:
             clipped = [0.0] * self.n_motors
             target = clipped
-        self.commands = np.array(clipped)
-        rpm = body.lag(self.rpm.tolist(), target, dt)
-        self.rpm = np.array(rpm)
+        self._commands = clipped
+        rpm = self._rpm = body.lag(self._rpm, target, dt)
         u = body.inputs(rpm)
         ext = self._update_gust(dt)
         if self.contact:
             ext = None  # the ground takes the gust
-        v_before = (float(self.x[S.VX]), float(self.x[S.VY]), float(self.x[S.VZ]))
-        x = body.rk4(self.x.tolist(), u, dt, body.gyro_radps(rpm), None if ext is None else ext.tolist())
-        self.x = np.array(x)
+        before = self._x
+        x = self._x = body.rk4(before, u, dt, body.gyro_radps(rpm), ext)
         touchdown = self._ground(u[0])
         # the acceleration of the step, ground reaction included, through the IMU's low-pass filter
         k = dt / (IMU_FILTER_S + dt)
-        for i, before in enumerate(v_before):
-            self._accel_enu[i] += k * ((float(self.x[S.VX + i]) - before) / dt - self._accel_enu[i])
+        acc = self._accel_enu
+        for i in range(3):
+            acc[i] += k * ((x[S.VX + i] - before[S.VX + i]) / dt - acc[i])
         return touchdown
 
     def specific_force_frd(self) -> tuple[float, float, float]:
@@ -187,7 +222,8 @@ class Airframe:
         on the ground or hovering: (0, 0, -g)."""
         ax, ay, az = self._accel_enu
         az += self.vehicle.gravity_mps2
-        roll, pitch, yaw = float(self.x[S.ROLL]), float(self.x[S.PITCH]), float(self.x[S.YAW])
+        x = self._x
+        roll, pitch, yaw = x[S.ROLL], x[S.PITCH], x[S.YAW]
         cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), \
             math.sin(yaw)
         # FLU body = R^T (world), R = Rz(yaw) Ry(pitch) Rx(roll) as companion.frames.rotation_from_euler
@@ -197,14 +233,14 @@ class Airframe:
         return fx, -fy, -fz
 
     def _ground(self, thrust_n: float) -> Touchdown | None:
-        x = self.x
+        x = self._x
         if x[S.Z] > 0.0:
             self.contact = False
             return None
         event = None
         if not self.contact:
             tilt = math.acos(max(-1.0, min(1.0, math.cos(x[S.ROLL]) * math.cos(x[S.PITCH]))))
-            event = Touchdown(float(-x[S.VZ]), float(math.hypot(x[S.VX], x[S.VY])), tilt)
+            event = Touchdown(-x[S.VZ], math.hypot(x[S.VX], x[S.VY]), tilt)
         self.contact = True
         x[S.Z] = 0.0
         # friction and the legs: no sliding, no sinking, level, no rotation; lift-off needs thrust > weight
@@ -244,9 +280,10 @@ class Battery:
         c = self.config
         return c.cells * (3.5 + 0.7 * self.remaining) - self.current_a * c.internal_resistance_ohm
 
-    def esc_currents(self, rpm: FloatArray, max_rpm: float) -> FloatArray:
-        ratio = np.clip(rpm / max_rpm, 0.0, 1.5)
-        return self.config.motor_max_current_a * ratio**3
+    def esc_currents(self, rpm: Sequence[float], max_rpm: float) -> tuple[float, ...]:
+        """ESC currents [A] at rotor speeds ``rpm``: the motor's max current times (rpm / max_rpm)^3, clipped."""
+        i_max = self.config.motor_max_current_a
+        return tuple(i_max * min(max(w / max_rpm, 0.0), MAX_SPEED_RATIO) ** 3 for w in rpm)
 
     def step(self, esc_current_a: float, dt: float) -> None:
         self.current_a = esc_current_a + self.config.avionics_current_a

@@ -154,13 +154,13 @@ def test_allocator_fast_path_matches_desaturate(t: float, r: float, p: float, y:
 def test_allocator_keeps_roll_and_pitch_and_gives_up_thrust(vehicles: list[Vehicle]) -> None:
     alloc = Allocator(vehicles[0])
     a = alloc.allocate(0.9, (0.3, 0.0, 0.0))
-    u = a.commands
+    u = np.array(a.commands)
     assert u.max() == pytest.approx(1.0) and u.min() >= 0.0
     achieved_roll = float(np.linalg.pinv(alloc.matrix)[1] @ u)
     assert achieved_roll == pytest.approx(0.3)  # roll kept ...
     assert float(u.mean()) < 0.9  # ... thrust reduced
     a = alloc.allocate(0.9, (0.0, 0.0, 0.5))  # yaw is given up first
-    assert a.unallocated[2] > 0.0 and a.commands.max() <= 1.0
+    assert a.unallocated[2] > 0.0 and max(a.commands) <= 1.0
 
 
 def test_yaw_torque_reaches_the_allocator_through_px4s_low_pass(vehicles: list[Vehicle]) -> None:
