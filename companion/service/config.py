@@ -48,6 +48,9 @@ class ConnectionConfig(_Strict):
     # after its own link-loss fallback, take the vehicle back when the link returns and it is still airborne in
     # the fallback's (or PX4's failsafe's) mode, not in one a pilot or GCS chose
     resume_after_link_loss: bool = True
+    # nobody else reads this PX4 MAVLink instance (no GCS through a router): the streams the service never reads
+    # are turned off while it runs (and restored when it stops), which saves the parsing of ~90 messages a second
+    exclusive: bool = False
 
     _url = field_validator("url")(check_url)
 

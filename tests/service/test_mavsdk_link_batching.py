@@ -9,7 +9,11 @@ import time
 from types import SimpleNamespace
 from typing import Any
 
+import pytest
+
 from companion.control.setpoint import AttitudeSetpoint
+from companion.errors import ConfigError
+from companion.service.config import parse_config
 from companion.service.hub import TelemetryHub, Topic
 from companion.service.mavsdk_link import (
     INTERVAL_DEFAULT_US,
@@ -189,6 +193,13 @@ async def test_exclusive_link_turns_the_unread_streams_off_and_back_on_when_it_c
     calls.clear()
     await link.close()
     assert calls == []
+
+
+def test_exclusive_is_a_connection_key_off_by_default() -> None:
+    assert parse_config("").connection.exclusive is False
+    assert parse_config("[connection]\nexclusive = true\n").connection.exclusive is True
+    with pytest.raises(ConfigError, match=r"svc.toml: connection.exclusive"):
+        parse_config('[connection]\nexclusive = "maybe"\n', "svc.toml")
 
 
 async def test_shared_link_leaves_the_other_streams_alone() -> None:
