@@ -12,9 +12,10 @@ For each scenario (the paper's start point, landing site at home) it prints
 
 ``--soak-s S`` instead runs the service on a healthy vehicle for S seconds (monitoring only) and prints RSS
 every minute, its growth after the first minute, CPU, wakeups and the CPU of each of the process's busy threads.
+``--exclusive`` runs the service with ``connection.exclusive = true`` (the streams it never reads turned off).
 
-Usage: ``python benchmarks/service.py [--runs N] [--scenario NAME] [--soak-s 600]``. Real time: about 30 s per
-run.
+Usage: ``python benchmarks/service.py [--runs N] [--scenario NAME] [--soak-s 600] [--exclusive]``. Real time:
+about 30 s per run.
 """
 
 from __future__ import annotations
@@ -117,14 +118,19 @@ class _Sampler:
             self.samples.append(ProcSample(t, cpu, rss, wakeups, self._streamed))
 
 
-async def run_one(faults: tuple[ScheduledFault, ...], workdir: Path) -> dict[str, Any]:
+def _connection(url: str, exclusive: bool) -> str:
+    """The service configuration's [connection] table."""
+    return f'[connection]\nurl = "{url}"\n' + ("exclusive = true\n" if exclusive else "")
+
+
+async def run_one(faults: tuple[ScheduledFault, ...], workdir: Path, exclusive: bool = False) -> dict[str, Any]:
     vehicle = load_profile(bundled_profile_path("s500"))
     record = workdir / "flight.jsonl"
     record.unlink(missing_ok=True)
     cfg = FakeConfig(spawn_enu_m=(100.0, 100.0, 20.0), faults=faults, params={"COM_OBL_RC_ACT": 4.0})
     async with FakeAutopilot(vehicle, cfg) as fa:
         conf = workdir / "companion.toml"
-        conf.write_text(f'[connection]\nurl = "{fa.url}"\n[record]\npath = "{record}"\n'
+        conf.write_text(_connection(fa.url, exclusive) + f'[record]\npath = "{record}"\n'
                         '[[landing_sites]]\nnorth_m = 0.0\neast_m = 0.0\n')
         sim_at_launch = fa.sim_time_s
         wall_at_sim0 = time.time() - fa.sim_time_s
@@ -190,14 +196,14 @@ def _fmt(v: Any, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
 
-async def soak(seconds: float) -> None:
+async def soak(seconds: float, exclusive: bool = False) -> None:
     """A healthy vehicle for ``seconds``: the service only monitors; RSS, CPU and wakeups over the whole run."""
     vehicle = load_profile(bundled_profile_path("s500"))
     cfg = FakeConfig(spawn_enu_m=(100.0, 100.0, 20.0), params={"COM_OBL_RC_ACT": 4.0})
     with tempfile.TemporaryDirectory() as tmp:
         conf = Path(tmp) / "companion.toml"
         async with FakeAutopilot(vehicle, cfg) as fa:
-            conf.write_text(f'[connection]\nurl = "{fa.url}"\n[[landing_sites]]\nnorth_m = 0.0\neast_m = 0.0\n')
+            conf.write_text(_connection(fa.url, exclusive) + '[[landing_sites]]\nnorth_m = 0.0\neast_m = 0.0\n')
             proc = await asyncio.create_subprocess_exec(
                 sys.executable, "-m", "companion", "run", "--config", str(conf),
                 stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
@@ -243,9 +249,10 @@ async def main() -> None:
     parser.add_argument("--runs", type=int, default=1, help="runs per scenario")
     parser.add_argument("--scenario", choices=sorted(SCENARIOS), action="append", help="only these (repeatable)")
     parser.add_argument("--soak-s", type=float, default=None, help="monitoring soak of this many seconds instead")
+    parser.add_argument("--exclusive", action="store_true", help="connection.exclusive = true for the service")
     args = parser.parse_args()
     if args.soak_s is not None:
-        await soak(args.soak_s)
+        await soak(args.soak_s, args.exclusive)
         return
     head = (f"{'scenario':<10} {'detect s':>8} {'plan s':>7} {'engaged s':>9} {'landed':>6} {'td m/s':>6} "
             f"{'sp p50 ms':>9} {'sp p99 ms':>9} {'replan max':>10} {'cpu mon':>7} {'cpu land':>8} "
@@ -257,7 +264,7 @@ async def main() -> None:
             if args.scenario and name not in args.scenario:
                 continue
             for _ in range(args.runs):
-                r = await run_one(faults, Path(tmp))
+                r = await run_one(faults, Path(tmp), args.exclusive)
                 print(
                     f"{name:<10} {_fmt(r['detect_s'], '8.3f')} {_fmt(r['plan_s'], '7.3f')} "
                     f"{_fmt(r['engaged_s'], '9.3f')} {('yes' if r['landed'] else 'NO'):>6} "
