@@ -24,7 +24,6 @@ import concurrent.futures
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Awaitable, Callable
 from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
@@ -58,13 +57,13 @@ from companion.service.landing import (
 )
 from companion.service.link import Connector, Link
 from companion.service.machine import State, StateMachine, Transition
+from companion.service.monitoring import SampleFeeds
 from companion.service.notify import SystemdNotifier
 from companion.service.params import ParamGuard
 from companion.service.px4_settings import Px4Settings, read_px4_settings
 from companion.service.record import FlightRecord
 from companion.service.sites import resolve_sites
 from companion.service.streamer import SetpointStreamer
-from companion.service.telemetry import ActuatorOutputs, HomePosition, Imu, Kinematics, RawMessage
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -78,7 +77,6 @@ SETTLE_POLL_S = 0.025
 FALLBACK_MODES = {"land": "LAND", "hold": "HOLD"}
 MAX_RESUMES = 3  # link-loss fallbacks resumed per landing; a link flapping more often leaves it to PX4
 HOLDING_SINK_MPS = 0.5  # the hold keeps the vehicle: waiting for a sharper estimate costs no height
-SINK_WINDOW_S = 0.3  # the vertical motion that corroborates outputs-only evidence
 PARAM_REFRESH_S = 30.0  # re-read the PX4 parameters the service relies on this often while monitoring
 ENGAGE_MIN_SETPOINTS = 2  # PX4 wants setpoints streaming before OFFBOARD
 ENGAGE_STREAM_TIMEOUT_S = 0.5
@@ -89,7 +87,6 @@ FALLBACK_DISARM_WAIT_S = 120.0
 MAX_DIVERGED_REPLANS = 3  # divergence replans (sites, then below) flown in turn before handing over to PX4
 REENGAGE_RETRY_S = 1.5  # a re-engage request not yet shown by a heartbeat is not repeated sooner
 REENGAGE_WINDOW_S = 3.0  # a mode change seen this soon after the link came back was PX4's offboard-loss failsafe
-FEED_ERROR_LOG_S = 5.0
 WORSE_BY = 0.05  # a motor estimate must drop this much below the handled one to count as a new fault
 PX4_HOLD_MARGIN = 1.05  # PX4's own LAND needs this x weight with yaw held to hold a weak vehicle
 STOP_POLL_S = 0.5  # how often a wait for disarm looks for a stop request
@@ -193,7 +190,6 @@ class CompanionService:
         self._notifier = notifier or SystemdNotifier({})
         self._record = record or FlightRecord(None)
         self._detector = MotorDetector(vehicle, detector_config or DetectorConfig())
-        self._adapter = TelemetryAdapter(vehicle)
         self._calibrated = CalibratedVehicle(vehicle, cfg.calibration, self._record, self.now)
         t = cfg.tracking
         self._gains = tracker_gains or TrackerGains(
@@ -206,20 +202,16 @@ class CompanionService:
         self.result = ServiceResult()
         self.machine = StateMachine(self.now, self._on_transition)
         self._px4 = Px4Settings()  # until read
-        self._active: ActiveFlight | None = None  # the landing being flown
         self._can_hold: dict[tuple[Vehicle, tuple[float, ...]], bool] = {}  # see _px4_can_hold
         self._link: Link | None = None
         self._hub: TelemetryHub | None = None
+        self._feeds: SampleFeeds | None = None
         self._params: ParamGuard | None = None
         self._planner: LandingPlanner | None = None
-        self._home_lat_lon: tuple[float, float] | None = None
         self._stop_requested_at: float | None = None
-        self._feed_errors = 0
         self._reengage_requested_at = -math.inf
         self._resumes = 0
         self._ground_z_m = 0.0  # the ground level of the latest landing flown (home's until a plan names a site)
-        self._sink_history: deque[tuple[float, float]] = deque()  # (t, down speed) over SINK_WINDOW_S
-        self._last_feed_error_log = -math.inf
 
     # ----------------------------------------------------------------------------------------- plumbing
     def now(self) -> float:
@@ -251,6 +243,11 @@ class CompanionService:
         return self._hub
 
     @property
+    def feeds(self) -> SampleFeeds:
+        assert self._feeds is not None, "service not running"
+        return self._feeds
+
+    @property
     def params(self) -> ParamGuard:
         assert self._params is not None, "service not running"
         return self._params
@@ -264,6 +261,8 @@ class CompanionService:
         """Connect, then monitor and act until ``stop`` is set or a landing has finished."""
         hub = TelemetryHub.create(self._clock)
         self._hub = hub
+        self._feeds = SampleFeeds(hub, self._detector, TelemetryAdapter(self.vehicle), self._calibrated, self._record,
+                                  self.cfg.detection, self._clock, self._t0)
         own_pool = self._pool is None
         pool = self._pool or process_pool()
         self._planner = LandingPlanner(self.cfg, self.vehicle, self.now, self._clock, pool)
@@ -286,12 +285,7 @@ class CompanionService:
 
     async def _supervised(self, link: Link, hub: TelemetryHub, stop: asyncio.Event) -> None:
         async with asyncio.TaskGroup() as tg:
-            hub.actuators.subscribe(self._feed(hub.actuators.name, self._on_actuators))
-            hub.esc_status.subscribe(self._feed(hub.esc_status.name, self._on_esc_status))
-            hub.esc_info.subscribe(self._feed(hub.esc_info.name, self._on_esc_info))
-            hub.kinematics.subscribe(self._feed(hub.kinematics.name, self._on_kinematics))
-            hub.home.subscribe(self._feed(hub.home.name, self._on_home))
-            hub.imu.subscribe(self._feed(hub.imu.name, self._on_imu))
+            self.feeds.subscribe()
             helpers = [tg.create_task(c) for c in link.stream_coroutines()]
             helpers.append(tg.create_task(self._watchdog_pings()))
             try:
@@ -320,66 +314,6 @@ class CompanionService:
         while True:
             self._notifier.watchdog()
             await asyncio.sleep(interval)
-
-    def _feed(self, name: str, handle: Callable[[T, float], None]) -> Callable[[T, float], None]:
-        """``handle`` as a hub subscriber: every sample of a topic, on the service's clock, errors contained."""
-
-        def take(value: T, t_s: float) -> None:
-            try:
-                handle(value, t_s - self._t0)
-            except Exception:  # one bad sample (or a detector bug) must not take the service down
-                self._feed_errors += 1
-                if self._clock() - self._last_feed_error_log >= FEED_ERROR_LOG_S:
-                    self._last_feed_error_log = self._clock()
-                    log.exception("%s: handling a sample failed (%d so far)", name, self._feed_errors)
-
-        return take
-
-    def _on_actuators(self, value: ActuatorOutputs, t_s: float) -> None:
-        sample = self._adapter.actuator_outputs(value, t_s)
-        if sample is not None:
-            self._detector.update_actuators(sample)
-            self._calibrated.calibrator.on_commands(t_s, sample.commands)
-            self._record.write("actuator_outputs", t_s, active=value.active, actuator=list(value.actuator))
-
-    def _on_esc_status(self, value: RawMessage, t_s: float) -> None:
-        fields = self._adapter.parse_fields("esc_status", value.fields_json, "ESC_STATUS")
-        sample = None if fields is None else self._adapter.esc_status_fields(fields, t_s)
-        if sample is not None:
-            self._detector.update_esc(sample)
-            self._calibrated.calibrator.on_rpm(t_s, sample.index, sample.rpm)
-            self._record.write("esc_status", t_s, fields=dict(fields or {}))
-
-    def _on_esc_info(self, value: RawMessage, t_s: float) -> None:
-        fields = self._adapter.parse_fields("esc_info", value.fields_json, "ESC_INFO")
-        sample = None if fields is None else self._adapter.esc_info_fields(fields, t_s)
-        if sample is not None:
-            self._detector.update_esc_info(sample)
-            self._record.write("esc_info", t_s, fields=dict(fields or {}))
-
-    def _on_imu(self, imu: Imu, t_s: float) -> None:
-        """Every accelerometer sample to the landing's contact detector (the jolt of a touchdown is one sample)."""
-        if self._active is not None:
-            self._active.on_imu(t_s + self._t0, imu)
-
-    def _on_home(self, home: HomePosition, t_s: float) -> None:
-        self._home_lat_lon = (home.lat_deg, home.lon_deg)
-
-    def _on_kinematics(self, k: Kinematics, t_s: float) -> None:
-        h = self._sink_history
-        h.append((t_s, k.velocity_ned_mps[2]))
-        while h and h[0][0] < t_s - SINK_WINDOW_S:
-            h.popleft()
-        att, status = self.hub.attitude.value, self.hub.status.value
-        if att is not None and status is not None:
-            self._calibrated.calibrator.on_kinematics(
-                t_s, -k.velocity_ned_mps[2], -k.position_ned_m[2], att.euler_ned_rad[0], att.euler_ned_rad[1],
-                status.armed and status.in_air,
-            )
-        self._record.write(
-            "telemetry", t_s, position_ned_m=list(k.position_ned_m), velocity_ned_mps=list(k.velocity_ned_mps),
-            euler_ned_rad=list(att.euler_ned_rad) if att is not None else None,
-        )
 
     # ----------------------------------------------------------------------------------------- sequence
     async def _main(self, stop: asyncio.Event) -> None:
@@ -454,21 +388,12 @@ class CompanionService:
             return False
         return -kin.position_ned_m[2] >= self.cfg.safety.min_altitude_to_act_m
 
-    def _sinking(self) -> bool:
-        """The vehicle sinks faster and faster: the corroboration outputs-only evidence needs (see config)."""
-        c = self.cfg.detection
-        h = self._sink_history
-        if len(h) < 2 or h[-1][0] - h[0][0] < SINK_WINDOW_S / 2:
-            return False
-        (t0, v0), (t1, v1) = h[0], h[-1]
-        return v1 >= c.corroborating_sink_mps and (v1 - v0) / (t1 - t0) >= c.corroborating_accel_mps2
-
     def _acting_report(self) -> DetectionReport | None:
         if not self._detector.suspects_fault():  # every tick: a healthy vehicle costs no report
             return None
         report = self._detector.report(self.now())
         c = self.cfg.detection
-        sinking = self._sinking()
+        sinking = self.feeds.sinking()
 
         def acts(m: MotorReport) -> bool:
             if m.kind not in ("degraded", "failed") or m.limit_estimate >= c.act_below_e:
@@ -571,9 +496,9 @@ class CompanionService:
         self, limits: tuple[float, ...], decision: YawDecision, below: bool = False, below_allowed: bool = True
     ) -> Landing:
         estimate = estimated_limits(self.result.report) if self.result.report is not None else limits
-        sites = [] if below else resolve_sites(self.cfg.landing_sites, self._home_lat_lon)
+        sites = [] if below else resolve_sites(self.cfg.landing_sites, self.feeds.home_lat_lon)
         try:
-            zones = zones_from_config(self.cfg.keep_out, self._home_lat_lon)
+            zones = zones_from_config(self.cfg.keep_out, self.feeds.home_lat_lon)
         except InputError as e:  # geodetic zones but no home position yet: no plan may ignore them
             raise FallbackError(f"keep-out zones unusable: {e}") from None
         t_start = self._clock()
@@ -638,7 +563,7 @@ class CompanionService:
         relax = asyncio.create_task(self._relax_yaw(decision))  # parameters and setpoints in the same instant
         status = self.hub.status.value
         mode_before = "UNKNOWN" if status is None else status.flight_mode
-        self._active = flight
+        self.feeds.contact_imu = flight.on_imu
         try:
             self.result.yaw_level = decision.level.value
             await self._engage(stream, streamer)
@@ -690,7 +615,7 @@ class CompanionService:
                 task.cancel()
             await asyncio.gather(*pending, return_exceptions=True)
             stream_stop.set()
-            self._active = None
+            self.feeds.contact_imu = None
             self._ground_z_m = flight.ground_z_m
             ended = await asyncio.gather(stream, return_exceptions=True)
             self.result.setpoints_sent = streamer.stats.sent
