@@ -164,7 +164,8 @@ def mavsdk_connector(cfg: ServiceConfig, clock: Callable[[], float]) -> Connecto
     def connect(hub: TelemetryHub) -> AbstractAsyncContextManager[Link]:
         from companion.service.mavsdk_link import MavsdkLink
 
-        return MavsdkLink(cfg.connection.url, hub, cfg.connection.autopilot_timeout_s, clock)
+        c = cfg.connection
+        return MavsdkLink(c.url, hub, c.autopilot_timeout_s, clock, exclusive=c.exclusive)
 
     return connect
 
