@@ -639,10 +639,10 @@ def _polish(evaluate: Evaluator, enc: Encoding, x: FloatArray, fx: float, rounds
     return False
 
 
-def samples(problem: Problem, enc: Encoding, genes: FloatArray, nearest: bool = False) -> int:
-    """How many samples the individual's final time takes: rounded up, or to the nearest whole sample."""
-    t_f = float(pulses(enc, genes[None]).t_f[0]) / problem.tuning.sample_period_s
-    return max(2, round(t_f) if nearest else math.ceil(t_f - 1e-9))
+def samples(problem: Problem, enc: Encoding, genes: FloatArray) -> tuple[list[int], list[int]]:
+    """How many samples the final times of individuals (M, G) take: rounded up, and to the nearest sample."""
+    t_f = (pulses(enc, genes).t_f / problem.tuning.sample_period_s).tolist()
+    return [max(2, math.ceil(t - 1e-9)) for t in t_f], [max(2, round(t)) for t in t_f]
 
 
 def finalize(problem: Problem, enc: Encoding, genes: FloatArray, n: int | None = None) -> Trajectory:
@@ -651,7 +651,7 @@ def finalize(problem: Problem, enc: Encoding, genes: FloatArray, n: int | None =
     plan ends exactly."""
     dt = problem.tuning.sample_period_s
     x = genes[None]
-    n = samples(problem, enc, genes) if n is None else n
+    n = samples(problem, enc, x)[0][0] if n is None else n
     p = pulses(enc, x, t_final=n * dt)
     dirs = directions(enc, x)
     t_mid = ((np.arange(n, dtype=np.float64) + 0.5) * dt)[None, None, :]
@@ -694,13 +694,13 @@ def _first_feasible(problem: Problem, enc: Encoding, genes: list[FloatArray]) ->
     design when it rounds down; the bounds' search margins usually absorb it), then rounded up.
     """
     first: Trajectory | None = None
-    nearest = samples(problem, enc, genes[0], nearest=True)
-    attempts = [(genes[0], nearest)] if nearest < samples(problem, enc, genes[0]) else []
-    for x, n in [*attempts, *((x, None) for x in genes)]:
+    up, nearest = samples(problem, enc, np.stack(genes))
+    attempts = [(genes[0], nearest[0], False)] if nearest[0] < up[0] else []
+    for x, n, rounded_up in [*attempts, *zip(genes, up, [True] * len(genes), strict=True)]:
         traj = finalize(problem, enc, x, n)
         if check_trajectory(problem.bounds, traj, problem.tuning.active_fraction).feasible:
             return traj
-        if n is None:
+        if rounded_up:
             first = first or traj
     assert first is not None
     return first

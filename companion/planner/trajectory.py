@@ -13,6 +13,7 @@ rotational model (the vehicle spins; roll and pitch follow so that the thrust di
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 import numpy.typing as npt
@@ -129,10 +130,11 @@ def _spin_attitude(
     rates = spin_rates(yaw_moment, rate0, dt_s, vehicle)
     spin = np.concatenate([[0.0], np.cumsum(rates[:-1]) * dt_s])
     tilt = _tilt_rotation(direction)
-    offset = yaw0
-    for _ in range(3):  # the start yaw of a tilted attitude is not exactly its spin angle: correct it
-        first = euler_from_rotation(tilt[0] @ _rz(np.asarray(offset)))
-        offset += float(wrap_angle(yaw0 - first[2]))
+    # The start yaw of a tilted attitude is not its spin angle: the yaw of tilt Rz(offset) is the heading of its
+    # first column, tilt[:2, :2] (cos, sin)(offset) in the horizontal plane, so that column points along yaw0
+    # for (cos, sin)(offset) along tilt[:2, :2]^-1 (cos, sin)(yaw0).
+    heading = np.linalg.solve(tilt[0, :2, :2], np.array([math.cos(yaw0), math.sin(yaw0)]))
+    offset = math.atan2(float(heading[1]), float(heading[0]))
     return euler_from_rotation(tilt @ _rz(spin + offset))
 
 

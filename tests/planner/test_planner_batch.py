@@ -76,7 +76,7 @@ def test_every_flight_ends_at_the_target_at_touchdown_velocity_and_matches_its_r
     # the plan flown from the best seed, resampled at the sample period, follows the searched flight (its final
     # time is rounded up to a whole sample, so positions at the same fraction of the flight differ a little)
     x = enc.seeds[0]
-    traj = horizon.finalize(problem, enc, x, horizon.samples(problem, enc, x, nearest=True))
+    traj = horizon.finalize(problem, enc, x, horizon.samples(problem, enc, x[None])[1][0])
     fraction = np.linspace(0.0, 1.0, evaluate.n_grid + 1)
     resampled = np.stack([np.interp(fraction, traj.t_s / traj.t_s[-1], traj.position_m[:, j]) for j in range(3)], -1)
     assert np.max(np.abs(resampled - flight.position_m[0])) < 1.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
@@ -96,3 +97,19 @@ def test_spin_rates_follow_the_rotational_model(s500: Vehicle) -> None:
         expected.append(r)
         r += 0.05 * float(angular_acceleration(np.array([0.0, 0.0, r]), np.array([0.0, 0.0, m]), s500)[2])
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("yaw_mode", ["relaxed", "held"])
+@pytest.mark.parametrize("start_yaw_rad", [0.0, 1.2, -2.9])
+def test_a_plan_starts_at_the_start_yaw_with_its_thrust_pointed_as_planned(
+    s500: Vehicle, yaw_mode: str, start_yaw_rad: float
+) -> None:
+    # a moving start: the first sample is tilted, so its yaw is not simply the spin angle about the thrust axis
+    request = dataclasses.replace(
+        HEADLINE, start_velocity_mps=(3.0, -2.0, 0.0), start_yaw_rad=start_yaw_rad, yaw_mode=yaw_mode
+    )
+    tr = plan_landing(s500, request).trajectory
+    assert np.max(tr.tilt_rad[:2]) > 0.05
+    assert abs((tr.euler_rad[0, 2] - start_yaw_rad + np.pi) % (2 * np.pi) - np.pi) < 1e-9
+    # the positions come from these attitudes (eqs. 1-4): they still land on the target
+    np.testing.assert_allclose(tr.position_m[-1], request.target_m, atol=0.05)
