@@ -13,7 +13,8 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
   async generator cost more than the sample.
 - Rates follow the state: until the first setpoint, position/velocity and attitude come at
   ``MONITOR_STATE_RATE_HZ`` (monitoring needs only ESC telemetry and actuator outputs at full rate); the first
-  setpoint raises them to the rate the service asked for.
+  setpoint raises them to the rate the service asked for, and the IMU to ``FLIGHT_IMU_RATE_HZ`` (the contact
+  detector's touch cue).
 - Setpoints go out as raw SET_ATTITUDE_TARGET through MavlinkDirect, and OFFBOARD is entered with a raw
   DO_SET_MODE, instead of ``Offboard.set_attitude``/``start``: the plugin ignores body rates (the yaw-torque
   lever needs ``body_yaw_rate``) and re-sends its last setpoint at 20 Hz forever, even when this process is
@@ -83,6 +84,10 @@ INTERVAL_DEFAULT_US = 0.0  # SET_MESSAGE_INTERVAL: the autopilot's default rate
 RESTORE_TIMEOUT_S = 2.0  # closing: how long the streams' restore may take before the link goes anyway
 DRAIN_PERIOD_S = 0.01  # until setpoints stream, the loop takes samples every 10 ms (50 Hz streams: <= 1 each)
 MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first setpoint (sink cue: 0.3 s window)
+# Flying, the accelerometer comes at up to PX4's IMU rate (250 Hz on SIH and most flight controllers): a touchdown's
+# jolt is over within a sample or two (SIH stops a vehicle in one 4 ms step: 25-55 m/s^2 in one sample of its
+# logs), which 50 Hz sampling misses four times in five. PX4 sends at most what it has.
+FLIGHT_IMU_RATE_HZ = 250.0
 
 
 _MAVSDK_LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
@@ -403,7 +408,10 @@ class MavsdkLink:
         velocity and attitude at ``MONITOR_STATE_RATE_HZ`` until OFFBOARD is entered, then at ``rate_hz``.
         """
         self._rates = (rate_hz, esc_rate_hz)
-        await self._set_state_rates(rate_hz if self._raise_rates is not None else min(rate_hz, MONITOR_STATE_RATE_HZ))
+        if self._raise_rates is not None:  # flying already
+            await self._set_state_rates(rate_hz, max(rate_hz, FLIGHT_IMU_RATE_HZ))
+        else:
+            await self._set_state_rates(min(rate_hz, MONITOR_STATE_RATE_HZ), min(rate_hz, MONITOR_STATE_RATE_HZ))
         await self._guard("set_rate_actuator_output_status", self._telemetry.set_rate_actuator_output_status(rate_hz))
         await self._set_intervals((ESC_STATUS_ID, ESC_INFO_ID), 1e6 / esc_rate_hz)
         if self._exclusive and not self._quieted:
@@ -415,18 +423,18 @@ class MavsdkLink:
         for msg_id in msg_ids:
             await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
-    async def _set_state_rates(self, rate_hz: float) -> None:
+    async def _set_state_rates(self, rate_hz: float, imu_rate_hz: float) -> None:
         await self._guard("set_rate_position_velocity_ned", self._telemetry.set_rate_position_velocity_ned(rate_hz))
         await self._guard("set_rate_attitude_euler", self._telemetry.set_rate_attitude_euler(rate_hz))
         try:  # the accelerometer is a contact cue, not a necessity: its stream may be missing
-            await self._guard("set_rate_imu", self._telemetry.set_rate_imu(rate_hz))
+            await self._guard("set_rate_imu", self._telemetry.set_rate_imu(imu_rate_hz))
         except LinkError as e:
-            log.warning("no IMU stream at %.0f Hz (%s): ground contact from the estimate alone", rate_hz, e)
-        log.debug("position/velocity, attitude and IMU at %.0f Hz", rate_hz)
+            log.warning("no IMU stream at %.0f Hz (%s): ground contact from the estimate alone", imu_rate_hz, e)
+        log.debug("position/velocity and attitude at %.0f Hz, IMU at %.0f Hz", rate_hz, imu_rate_hz)
 
     async def _full_state_rates(self, rate_hz: float) -> None:
         try:
-            await self._set_state_rates(rate_hz)
+            await self._set_state_rates(rate_hz, max(rate_hz, FLIGHT_IMU_RATE_HZ))
         except LinkError as e:  # flying on the monitoring rates is degraded, not unsafe: PX4 holds the loop
             log.warning("could not raise the telemetry rates for flight: %s", e)
 
