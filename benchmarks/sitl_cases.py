@@ -7,7 +7,7 @@ height reaching 0, "stopped" is SIH's ground holding the vehicle (later where it
 SIH's ground only pushes back while the net force points down). Needs a PX4 SITL build
 with the SIH degradation parameters: ``COMPANION_PX4_BIN=/path/to/build/px4_sitl_default/bin/px4``.
 
-Usage: ``python benchmarks/sitl_cases.py [--case NAME ...] [--instance 1] [--json] [--keep DIR]``.
+Usage: ``python benchmarks/sitl_cases.py [--case NAME ...] [--instance 1] [--json] [--keep DIR] [--param N=V ...]``.
 About 1.5 min of real time per case.
 """
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -44,6 +45,21 @@ def row(r: CaseResult) -> list[str]:
             _f(r.max_tilt_deg, 0), _f(r.max_spin_dps, 0), _f(r.disarmed_s, 1), outcome, restored]
 
 
+def parse_params(items: list[str]) -> dict[str, float]:
+    """``NAME=VALUE`` items as PX4 parameters; ValueError naming the bad item."""
+    params: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not name.strip() or not math.isfinite(number):
+            raise ValueError(f"expected NAME=VALUE with a finite number, got {item!r}")
+        params[name.strip()] = number
+    return params
+
+
 def table(results: list[CaseResult]) -> str:
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(row(r)) + " |" for r in results]
@@ -57,7 +73,14 @@ def main() -> int:
     add_profile_option(parser)
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     parser.add_argument("--keep", type=Path, help="keep each case's run folder (PX4 log, service log, record) here")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="a PX4 parameter set after the vehicle's, repeatable (e.g. EKF2_ACC_NOISE=1.0)")
     args = parser.parse_args()
+    try:
+        px4_params = parse_params(args.param)
+    except ValueError as e:
+        print(f"error: --param: {e}", file=sys.stderr)
+        return 2
     lab = open_lab(args)
     if lab is None:
         return 2
@@ -66,7 +89,7 @@ def main() -> int:
     results: list[CaseResult] = []
     for case in chosen:
         print(f"{case.name} ...", file=sys.stderr, flush=True)
-        results.append(run_case(case, build, vehicle, profile_path(args), args.instance, args.keep))
+        results.append(run_case(case, build, vehicle, profile_path(args), args.instance, args.keep, px4_params))
         print(table(results[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps([r.to_dict() for r in results], indent=1))

@@ -299,8 +299,10 @@ def _measure(result: CaseResult, session: SitlSession, t_fault: float, states: l
 
 
 def run_case(case: Case, build: Px4Build, vehicle: Vehicle, profile_path: Path, instance: int,
-             keep_dir: Path | None = None) -> CaseResult:
-    """Fly one case; never raises for a vehicle or link problem (the result's ``error`` says what happened)."""
+             keep_dir: Path | None = None, px4_params: dict[str, float] | None = None) -> CaseResult:
+    """Fly one case; never raises for a vehicle or link problem (the result's ``error`` says what happened).
+
+    ``px4_params``: PX4 parameters set after the vehicle's (an experiment's, e.g. EKF2 noise tuned to SIH's IMU)."""
     inst = case.instance if case.instance is not None else instance
     result = CaseResult(case.name, inst)
     with tempfile.TemporaryDirectory(prefix=f"sitl-case-{inst}-") as tmp:
@@ -316,7 +318,7 @@ def run_case(case: Case, build: Px4Build, vehicle: Vehicle, profile_path: Path, 
                 if case.fault is not None and not session.can_degrade_motors():
                     result.skipped = STOCK_SIH
                     return result
-                session.configure(vehicle)
+                session.configure(vehicle, px4_params)
                 if case.fault is not None and not case.fault.esc_telemetry:
                     # a vehicle without ESC telemetry never had it: off before the service starts watching
                     session.link.set_param("SIH_ESC_EN", 0)
