@@ -43,10 +43,12 @@ from companion.sim.params import ParamStore
 from companion.sim.record import Event, Recorder
 from companion.sim.telemetry import Home, Snapshot, Telemetry
 from companion.sim.vehicle import Airframe, Battery, MotorState, hover_command
+from companion.sim.virtual_time import VirtualTimeLoop
 
 log = logging.getLogger(__name__)
 
 STEP_TIME_SLACK = 1e-6  # of a step: float error must not hold a due step back (a spin in simulated time)
+MAX_IDLE_SKIPS = 250  # simulated time: steps run back to back without a trip through the loop, at most (1 s)
 
 
 class FakeAutopilot:
@@ -341,6 +343,8 @@ class FakeAutopilot:
         max_behind = max(1, int(self.config.max_catchup_s / dt))
         t0 = loop.time() - self.steps * dt
         self.wall_start_s = time.perf_counter()
+        virtual = loop if isinstance(loop, VirtualTimeLoop) else None
+        idle_skips = 0
         while True:
             now = loop.time()
             target = int((now - t0) / dt + STEP_TIME_SLACK) + 1  # slack: a step due "now" is due
@@ -359,7 +363,12 @@ class FakeAutopilot:
                 log.exception("fake autopilot loop crashed at t=%.3f s", self.sim_time_s)
                 raise
             self.busy_s += time.perf_counter() - t_busy
-            await asyncio.sleep(max(0.0, t0 + self.steps * dt - loop.time()))
+            delay = max(0.0, t0 + self.steps * dt - loop.time())
+            if virtual is not None and idle_skips < MAX_IDLE_SKIPS and virtual.skip_idle(delay):
+                idle_skips += 1  # simulated time, nobody else due before the next step: no trip through the loop
+                continue
+            idle_skips = 0
+            await asyncio.sleep(delay)
 
     def _step(self) -> None:
         now = self.steps * self.dt_s

@@ -14,12 +14,18 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextvars
+import heapq
+import itertools
 import selectors
 import time
 from collections.abc import Callable, Coroutine
-from typing import Any, TypeVar
+from typing import Any, TypeVar, TypeVarTuple
 
 T = TypeVar("T")
+Ts = TypeVarTuple("Ts")
+# timers closer than this count as due together (asyncio pops every timer within its clock resolution, 1 ns)
+SAME_TIME_S = 1e-8
 
 
 class _JumpingSelector(selectors.DefaultSelector):
@@ -36,18 +42,64 @@ class _JumpingSelector(selectors.DefaultSelector):
         return ready
 
 
+class _Timer(asyncio.TimerHandle):
+    """A timer that fires after the timers made before it for the very same time.
+
+    asyncio's heap breaks such ties by its own history (which timers came and went before), so that a run that
+    merely skipped a trip through the loop (:meth:`VirtualTimeLoop.skip_idle`) would order them differently.
+    """
+
+    __slots__ = ("_seq",)
+
+    def __init__(self, seq: int, when: float, callback: Callable[..., object], args: tuple[Any, ...],
+                 loop: asyncio.AbstractEventLoop, context: contextvars.Context | None) -> None:
+        super().__init__(when, callback, args, loop, context)
+        self._seq = seq
+
+    def __lt__(self, other: asyncio.TimerHandle) -> bool:  # heapq orders by < alone
+        if isinstance(other, _Timer):
+            return (self.when(), self._seq) < (other.when(), other._seq)
+        return super().__lt__(other)
+
+
 class VirtualTimeLoop(asyncio.SelectorEventLoop):
-    """A selector event loop on simulated time, starting at ``start_s``."""
+    """A selector event loop on simulated time, starting at ``start_s``; timers due at the same time fire in the
+    order they were made."""
 
     def __init__(self, start_s: float = 0.0) -> None:
         self._now_s = start_s
+        self._timers_made = itertools.count()
         super().__init__(_JumpingSelector(self))
+
+    def call_at(self, when: float, callback: Callable[[*Ts], object], *args: *Ts,
+                context: contextvars.Context | None = None) -> asyncio.TimerHandle:
+        """:meth:`asyncio.BaseEventLoop.call_at` with a :class:`_Timer` (CPython 3.11-3.13's implementation)."""
+        self._check_closed()  # type: ignore[attr-defined]
+        timer = _Timer(next(self._timers_made), when, callback, args, self, context)
+        heapq.heappush(self._scheduled, timer)  # type: ignore[attr-defined]
+        timer._scheduled = True  # type: ignore[attr-defined]
+        return timer
 
     def time(self) -> float:
         return self._now_s
 
     def advance(self, seconds: float) -> None:
         self._now_s += seconds
+
+    def skip_idle(self, delay_s: float) -> bool:
+        """``await asyncio.sleep(delay_s)`` without the round trip through the loop, when nothing else would run
+        meanwhile: no callback is ready and no timer is due before the sleeper's (nor at the same time). Then the
+        clock advances exactly as that sleep's select would advance it and True is returned; else False (sleep).
+        """
+        if delay_s <= 0.0 or self._ready:  # type: ignore[attr-defined]
+            return False
+        now = self._now_s
+        when = now + delay_s  # as call_later computes the sleeper's timer
+        scheduled: list[asyncio.TimerHandle] = self._scheduled  # type: ignore[attr-defined]
+        if scheduled and scheduled[0].when() < when + SAME_TIME_S:
+            return False
+        self._now_s = now + (when - now)  # as _run_once: select(timeout = when - time()) advances by the timeout
+        return True
 
 
 def run_virtual(main: Coroutine[Any, Any, T], start_s: float = 0.0) -> T:
