@@ -173,7 +173,7 @@ def penalty(measures: list[Measure]) -> FloatArray:
     """Sum over constraints of the largest normalized excess (...,); 0 exactly when all hold."""
     kept = [m for m in measures if m.values.shape[-1]]
     assert kept
-    worst = np.stack([np.max(m.values, axis=-1) for m in kept], axis=-1)
+    worst = np.stack([m.values.max(axis=-1) for m in kept], axis=-1)
     bound = np.array([m.check.bound for m in kept])
     scale = np.array([m.check.scale for m in kept])
     total: FloatArray = np.sum(np.maximum(worst - bound, 0.0) / scale, axis=-1)

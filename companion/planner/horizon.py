@@ -63,6 +63,7 @@ _OFFSET, _CENTRE, _SPAN = 15, 16, 17
 _N_BOOST = 2  # fixed-level pulses along the tilted thrust axis: speeding up, and braking into the flare
 _MAX_LIFT = 0.5  # upward acceleration per unit of braking at the lift gene's 1 (the flare frees braking thrust)
 _N_SOLVED = 6  # pulses whose levels the terminal conditions fix (then the boosts, then the detour)
+_HORIZONTAL_PULSES = [0, 1, 2, 3, 6, 7]  # along, across and the boosts: they ramp as the turn-rate bound allows
 _DETOUR = np.array([1.0, -1.0, -1.0, 1.0])  # the detour's four pulses: out, stop, back, stop (no net motion)
 _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle) ...
 _DROP_G = 0.95  # ... or of this much when the descent is critical (the speed-up then waits: see the lag gene)
@@ -287,8 +288,8 @@ def _leg(
     v_end: float | FloatArray,
     a1: FloatArray,
     a2: FloatArray,
-    ramp1: FloatArray,
-    ramp2: FloatArray,
+    ramp1: float | FloatArray,
+    ramp2: float | FloatArray,
     boost1: tuple[FloatArray, FloatArray] | None = None,
     boost2: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -368,7 +369,7 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
     ``t_final`` overrides the final time (the fine resample).
     """
     g = genes.T
-    ramp = np.full(genes.shape[0], enc.ramp_s)
+    ramp = enc.ramp_s
     cruise = g[2] * enc.speed_h_mps
     a1, a2, a_c = g[0] * enc.accel_h_mps2, g[1] * enc.accel_h_mps2, g[3] * enc.accel_h_mps2
     # horizontal pulses tilt the thrust axis: they ramp slowly enough for the turn-rate bound (small-angle rate)
@@ -416,11 +417,12 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
         for k in range(_DETOUR.shape[0]):
             starts.append(centre + (k - 2) * quarter)
             ends.append(centre + (k - 1) * quarter)
-    ramps = [r1, r2, r_c, r_c, ramp, ramp, r1, r2] + [ramp] * (len(starts) - _N_SOLVED - _N_BOOST)
-    start = np.clip(np.stack(starts, axis=-1), 0.0, t_f[:, None])
-    end = np.clip(np.stack(ends, axis=-1), 0.0, t_f[:, None])
+    ramps = np.full((genes.shape[0], len(starts)), ramp)  # vertical pulses and the detour: the shortest ramp
+    ramps[:, _HORIZONTAL_PULSES] = np.stack([r1, r2, r_c, r_c, r1, r2], axis=-1)
+    start = np.minimum(np.maximum(np.stack(starts, axis=-1), 0.0), t_f[:, None])
+    end = np.minimum(np.maximum(np.stack(ends, axis=-1), 0.0), t_f[:, None])
     width = np.maximum(end - start, 2e-6)
-    r = np.minimum(np.stack(ramps, axis=-1), 0.5 * width)
+    r = np.minimum(ramps, 0.5 * width)
     return Pulses(t_f=t_f, start=start, fall=start + width - r, ramp=r)
 
 
@@ -450,7 +452,7 @@ def _solve_levels(m: FloatArray, rhs: FloatArray, fixed: FloatArray) -> FloatArr
     """All levels (P, K): the solved six from ``m`` (P, 6, K) and ``rhs`` (P, 6), then the fixed ones."""
     rhs = rhs - np.einsum("pik,pk->pi", m[:, :, _N_SOLVED:], fixed)
     sq = m[:, :, :_N_SOLVED]
-    scale = np.max(np.abs(sq), axis=(1, 2), keepdims=True)
+    scale = np.abs(sq).max(axis=(1, 2), keepdims=True)
     solved = np.linalg.solve(sq + _RIDGE * scale * np.eye(_N_SOLVED), rhs[..., None])[..., 0]
     return np.concatenate([solved, fixed], axis=1)
 
@@ -497,7 +499,7 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     # plan's last sample (the touchdown attitude, last so that the terminal check sees it). All of them in one
     # evaluation of the edges.
     n = n_grid + 1
-    grid = t_f * np.linspace(0.0, 1.0, n)  # (P, 1, N + 1)
+    grid = t_f * (np.arange(n) / n_grid)  # (P, 1, N + 1)
     corners = p.corners()
     k = corners.shape[1]
     last = p.t_f[:, None] - 0.5 * problem.tuning.sample_period_s
@@ -529,7 +531,7 @@ def fly(problem: Problem, enc: Encoding, genes: FloatArray, n_grid: int, n_zone:
     pos = problem.p0[:, None] + problem.v0[:, None] * grid + (w / 6.0) @ double
     zone_pos = None
     if n_zone:
-        zone_grid = t_f * np.linspace(0.0, 1.0, n_zone + 1)
+        zone_grid = t_f * (np.arange(n_zone + 1) / n_zone)
         za, zb = p.edges(zone_grid)
         zone_pos = np.swapaxes(
             problem.p0[:, None] + problem.v0[:, None] * zone_grid + (w / 6.0) @ (za * za * za - zb * zb * zb), 1, 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -30,23 +31,30 @@ class Problem:
     envelope: Envelope
     bounds: PlanBounds
 
-    @property
+    # Computed once per problem (the search reads them every generation), read-only since they are shared.
+    @cached_property
     def p0(self) -> FloatArray:
-        return np.asarray(self.request.start_m, dtype=np.float64)
+        return _read_only(self.request.start_m)
 
-    @property
+    @cached_property
     def v0(self) -> FloatArray:
-        return np.asarray(self.request.start_velocity_mps, dtype=np.float64)
+        return _read_only(self.request.start_velocity_mps)
 
-    @property
+    @cached_property
     def target(self) -> FloatArray:
-        return np.asarray(self.request.target_m, dtype=np.float64)
+        return _read_only(self.request.target_m)
 
-    @property
+    @cached_property
     def touchdown_velocity_mps(self) -> FloatArray:
         """What the plans aim for at touchdown: straight down, a fraction of the profile's limit."""
         vz = self.tuning.touchdown_fraction * self.bounds.touchdown_speed_max_mps
-        return np.array([0.0, 0.0, -vz])
+        return _read_only((0.0, 0.0, -vz))
+
+
+def _read_only(values: tuple[float, ...]) -> FloatArray:
+    out = np.array(values, dtype=np.float64)
+    out.setflags(write=False)
+    return out
 
 
 @dataclass(frozen=True)
