@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -76,6 +77,15 @@ def qcanonical(q: Quat) -> Quat:
     return q
 
 
+def euler_to_quat(roll: float, pitch: float, yaw: float) -> Quat:
+    """ZYX Euler angles -> unit quaternion ``[w, x, y, z]``: companion.frames.quat_from_euler on floats."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
+
+
 def dcm_z(q: Quat) -> Vec3:
     """Third column of the rotation matrix: the body z axis in world coordinates."""
     w, x, y, z = q
@@ -128,8 +138,7 @@ def _finite(v: float) -> bool:
 # ---------------------------------------------------------------------------------------------- data between parts
 
 
-@dataclass(frozen=True)
-class NedState:
+class NedState(NamedTuple):  # a named tuple: two are made every physics step
     """What the controller sees (the fake's estimator is the truth): NED position/velocity, FRD attitude/rates."""
 
     pos: Vec3
@@ -164,8 +173,7 @@ class AttitudeTarget:
     yaw_rate_ff: float = math.nan
 
 
-@dataclass(frozen=True)
-class RateTarget:
+class RateTarget(NamedTuple):
     """Rate-controller input (FRD rad/s) and normalized thrust, for offboard body-rate setpoints."""
 
     rates: Vec3
@@ -478,8 +486,7 @@ def normalized_allocation(vehicle: Vehicle) -> FloatArray:
     return a
 
 
-@dataclass(frozen=True)
-class Allocation:
+class Allocation(NamedTuple):
     commands: tuple[float, ...]  # one per motor, in [0, 1]
     unallocated: Vec3  # torque setpoint minus what the commands give (allocator's view)
 

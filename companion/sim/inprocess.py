@@ -15,7 +15,6 @@ from collections.abc import Callable, Coroutine
 from types import TracebackType
 from typing import Any, TypeVar
 
-from companion import frames
 from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import LinkError
 from companion.service.hub import TelemetryHub
@@ -30,6 +29,7 @@ from companion.service.telemetry import (
     RawMessage,
 )
 from companion.sim.autopilot import FakeAutopilot
+from companion.sim.controller import euler_to_quat
 from companion.sim.dialect import load_dialect
 from companion.sim.endpoint import COMPONENT_ID, stamp
 from companion.sim.modes import FlightMode
@@ -255,11 +255,11 @@ class InProcessLink:
         if not sp.is_finite() or not 0.0 <= sp.thrust <= 1.0:
             raise LinkError(f"refusing to send invalid setpoint {sp}")
         ident = self.identity
-        q = frames.quat_from_euler((sp.roll_rad, sp.pitch_rad, sp.yaw_rad))
+        q = euler_to_quat(sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
         torque = sp.yaw_torque
         self._send(self._tx.set_attitude_target_encode(
             int((self._clock() - self._boot) * 1000) & 0xFFFFFFFF, ident.system_id, ident.component_id,
-            TYPE_MASK_ATTITUDE if torque is None else TYPE_MASK_ATTITUDE_YAW_TORQUE, [float(c) for c in q],
+            TYPE_MASK_ATTITUDE if torque is None else TYPE_MASK_ATTITUDE_YAW_TORQUE, list(q),
             0.0, 0.0, 0.0 if torque is None else float(torque), float(sp.thrust),
         ))
         self.setpoints_sent += 1

@@ -31,14 +31,16 @@ class RigidBody:
         self.mass_kg = v.mass_kg
         self.gravity_mps2 = v.gravity_mps2
         drag = v.drag_lin_ns_per_m / v.mass_kg  # as the batched model: (k / m) * velocity
-        self._drag = (float(drag[0]), float(drag[1]), float(drag[2]))
         ix, iy, iz = (float(i) for i in v.inertia_kgm2)
         self._inertia = (ix, iy, iz)
-        self._gyro_coupling = ((iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz)
-        self._kq = tuple(float(k) for k in v.rot_drag_quad)
-        self._kl = tuple(float(k) for k in v.rot_damping_lin)
         jt = v.rotor_inertia_kgm2
-        self._jt = (jt / ix, jt / iy)
+        # what the derivative reads, in its order: drag / m, g, inertias, gyroscopic coupling, rotational drag
+        # (quadratic, linear) and the rotor's inertia over the body's
+        self._constants = (
+            float(drag[0]), float(drag[1]), float(drag[2]), self.gravity_mps2, ix, iy, iz,
+            (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz,
+            *(float(k) for k in v.rot_drag_quad), *(float(k) for k in v.rot_damping_lin), jt / ix, jt / iy,
+        )
         b, d = v.thrust_coeff, v.drag_coeff
         xy = v.motor_xy_flu_m
         # the mixer's rows (companion.model.mixer.mixer_matrix), summed over motors in order as _lincomb does
@@ -96,33 +98,31 @@ class RigidBody:
 
     # -- rigid body -----------------------------------------------------------------------------------------
 
-    def _rates(self, s: Sequence[float], u: tuple[float, float, float, float], gyro: float,
+    def _rates(self, s: Sequence[float], accel: float, torque: tuple[float, float, float], gyro: float,
                ext: Sequence[float] | None) -> tuple[float, float, float, float, float, float, float, float, float]:
         """``xdot = f(x, u)`` of companion.model.dynamics.state_derivative for one state, entries 3-11: ``s`` is
-        the velocities, angles and rates (the positions' derivative is the velocity itself)."""
+        the velocities, angles and rates (the positions' derivative is the velocity itself); ``accel`` is
+        ``u_z / m`` and ``torque`` the moments over the inertias, ``u_phi / I_x`` etc."""
         vx, vy, vz, phi, theta, psi, p, q, r = s
         sphi, cphi = math.sin(phi), math.cos(phi)
         sth, cth = math.sin(theta), math.cos(theta)
         spsi, cpsi = math.sin(psi), math.cos(psi)
-        a = u[0] / self.mass_kg
-        kx, ky, kz = self._drag
-        ax = (spsi * sphi + cpsi * sth * cphi) * a - kx * vx - 0.0
-        ay = (-cpsi * sphi + spsi * sth * cphi) * a - ky * vy - 0.0
-        az = (cth * cphi) * a - kz * vz - self.gravity_mps2
+        kx, ky, kz, g, ix, iy, iz, cx, cy, cz, kq0, kq1, kq2, kl0, kl1, kl2, jt0, jt1 = self._constants
+        tx, ty, tz = torque
+        ax = (spsi * sphi + cpsi * sth * cphi) * accel - kx * vx - 0.0
+        ay = (-cpsi * sphi + spsi * sth * cphi) * accel - ky * vy - 0.0
+        az = (cth * cphi) * accel - kz * vz - g
         if ext is not None:
             ax, ay, az = ax + ext[0], ay + ext[1], az + ext[2]
         tth = math.tan(theta)
-        ix, iy, iz = self._inertia
-        cx, cy, cz = self._gyro_coupling
-        kq, kl, jt = self._kq, self._kl, self._jt
         return (
             ax, ay, az,
             p + q * sphi * tth + r * cphi * tth,
             q * cphi - r * sphi,
             (q * sphi + r * cphi) / cth,
-            cx * q * r + u[1] / ix - (kq[0] * p * abs(p) + kl[0] * p) / ix + jt[0] * q * gyro,
-            cy * p * r + u[2] / iy - (kq[1] * q * abs(q) + kl[1] * q) / iy - jt[1] * p * gyro,
-            cz * p * q + u[3] / iz - (kq[2] * r * abs(r) + kl[2] * r) / iz,
+            cx * q * r + tx - (kq0 * p * abs(p) + kl0 * p) / ix + jt0 * q * gyro,
+            cy * p * r + ty - (kq1 * q * abs(q) + kl1 * q) / iy - jt1 * p * gyro,
+            cz * p * q + tz - (kq2 * r * abs(r) + kl2 * r) / iz,
         )
 
     def rk4(self, x: Sequence[float], u: tuple[float, float, float, float], dt_s: float, gyro: float,
@@ -132,14 +132,16 @@ class RigidBody:
         The positions enter no derivative, so the intermediate states carry entries 3-11 only; the positions'
         stages are those states' velocities (the same sums as over the full vectors)."""
         h = 0.5 * dt_s
+        ix, iy, iz = self._inertia
+        accel, torque = u[0] / self.mass_kg, (u[1] / ix, u[2] / iy, u[3] / iz)
         s0 = x[3:12]
-        d1 = self._rates(s0, u, gyro, ext)
+        d1 = self._rates(s0, accel, torque, gyro, ext)
         s1 = [a + h * b for a, b in zip(s0, d1, strict=True)]
-        d2 = self._rates(s1, u, gyro, ext)
+        d2 = self._rates(s1, accel, torque, gyro, ext)
         s2 = [a + h * b for a, b in zip(s0, d2, strict=True)]
-        d3 = self._rates(s2, u, gyro, ext)
+        d3 = self._rates(s2, accel, torque, gyro, ext)
         s3 = [a + dt_s * b for a, b in zip(s0, d3, strict=True)]
-        d4 = self._rates(s3, u, gyro, ext)
+        d4 = self._rates(s3, accel, torque, gyro, ext)
         w = dt_s / 6.0
         return [
             *(x[i] + w * (s0[i] + 2.0 * s1[i] + 2.0 * s2[i] + s3[i]) for i in range(3)),

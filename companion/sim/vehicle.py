@@ -13,6 +13,7 @@ import logging
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -22,7 +23,7 @@ from companion.model import motor
 from companion.model.layout import S
 from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle
-from companion.sim.controller import NedState
+from companion.sim.controller import NedState, euler_to_quat
 from companion.sim.draws import NormalDraws
 from companion.sim.physics import RigidBody
 
@@ -52,8 +53,7 @@ class Touchdown:
     tilt_rad: float
 
 
-@dataclass(frozen=True)
-class MotorState:
+class MotorState(NamedTuple):
     """One snapshot of the motors for telemetry and the record."""
 
     commands: tuple[float, ...]  # normalized, what the autopilot sent
@@ -169,16 +169,8 @@ class Airframe:
         x, y, z, vx, vy, vz, roll, pitch, yaw, p, q, r = self._x
         pitch_ned = -pitch
         yaw_ned = (math.pi / 2 - yaw + math.pi) % TWO_PI - math.pi
-        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-        cp, sp = math.cos(pitch_ned / 2), math.sin(pitch_ned / 2)
-        cy, sy = math.cos(yaw_ned / 2), math.sin(yaw_ned / 2)
         return NedState(
-            (y, x, -z),
-            (vy, vx, -vz),
-            (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-             cr * cp * sy - sr * sp * cy),
-            (p, -q, -r),
-            (roll, pitch_ned, yaw_ned),
+            (y, x, -z), (vy, vx, -vz), euler_to_quat(roll, pitch_ned, yaw_ned), (p, -q, -r), (roll, pitch_ned, yaw_ned)
         )
 
     # -- integration ---------------------------------------------------------------------------------------
