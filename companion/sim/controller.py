@@ -41,6 +41,7 @@ GRAVITY = 9.80665  # PX4's CONSTANTS_ONE_G
 NAN3: Vec3 = (math.nan, math.nan, math.nan)
 DESATURATION_EPS = 1e-12  # companion.model.mixer: an allocation entry this small does not count
 TORQUE_ENTRY_EPS = 1e-3  # PX4's normalization: a motor with a smaller roll/pitch entry does not count
+I_FACTOR_RATE_RADPS = math.radians(400.0)  # PX4 RateControl: the integrator slows down for errors near this
 YAW_TORQUE_CUTOFF_HZ = 2.0  # PX4 v1.16 MC_YAW_TQ_CUTOFF default: low-pass of the yaw torque setpoint
 
 
@@ -412,6 +413,7 @@ class RateController:
     D_CUTOFF_HZ = 30.0
 
     def __init__(self) -> None:
+        self._d_tau_s = 1.0 / (2.0 * math.pi * self.D_CUTOFF_HZ)  # of the D term's low-pass
         self._int = [0.0, 0.0, 0.0]
         self._prev_rates: Vec3 | None = None
         self._accel = [0.0, 0.0, 0.0]
@@ -427,7 +429,7 @@ class RateController:
 
     def update(self, rate_sp: Vec3, rates: Vec3, g: RateGains, dt: float, landed: bool) -> Vec3:
         if self._prev_rates is not None and dt > 0.0:
-            alpha = dt / (dt + 1.0 / (2.0 * math.pi * self.D_CUTOFF_HZ))
+            alpha = dt / (dt + self._d_tau_s)
             for i in range(3):
                 self._accel[i] += alpha * ((rates[i] - self._prev_rates[i]) / dt - self._accel[i])
         self._prev_rates = rates
@@ -441,7 +443,7 @@ class RateController:
                 err = min(err, 0.0)
             if self.sat_neg[i]:
                 err = max(err, 0.0)
-            i_factor = err / math.radians(400.0)
+            i_factor = err / I_FACTOR_RATE_RADPS
             i_factor = max(0.0, 1.0 - i_factor * i_factor)
             new = self._int[i] + i_factor * g.i[i] * err * dt
             if math.isfinite(new):
@@ -495,11 +497,13 @@ def _desaturation_gain(vec: list[float], sp: list[float], hi: float) -> float:
     """companion.model.mixer's computeDesaturationGain for one vector, bounds [0, ``hi``]."""
     k_min = k_max = 0.0
     for v, s in zip(vec, sp, strict=True):
-        if abs(v) <= DESATURATION_EPS:
+        if 0.0 <= s <= hi or abs(v) <= DESATURATION_EPS:  # in bounds: a gain of 0, which moves neither
             continue
-        k = (0.0 - s) / v if s < 0.0 else (hi - s) / v if s > hi else 0.0
-        k_min = min(k_min, k)
-        k_max = max(k_max, k)
+        k = (0.0 - s) / v if s < 0.0 else (hi - s) / v
+        if k < k_min:
+            k_min = k
+        elif k > k_max:
+            k_max = k
     return k_min + k_max
 
 
