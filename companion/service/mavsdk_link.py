@@ -71,17 +71,24 @@ SEND_FAILED_LOG = "Sending message failed"
 PX4_OFFBOARD_MAIN_MODE = 6
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_GET_MESSAGE_INTERVAL = 510
 ESC_INFO_ID = 290
 ESC_STATUS_ID = 291
 # SET_ATTITUDE_TARGET type_mask: ignore body roll/pitch rates (bits 0, 1); bit 2 ignores the yaw rate.
 TYPE_MASK_ATTITUDE = 0b0000_0111
 TYPE_MASK_ATTITUDE_YAW_TORQUE = 0b0000_0011
 # streams PX4's onboard MAVLink mode sends that the service never reads; MAVSDK parses every message it receives
-# (~40 us each here), so a link that nobody else uses turns them off (``exclusive``) and back on when it closes
+# (~40 us each here), so a link that nobody else uses turns them off (``exclusive``) and, when it closes, back to
+# the interval the autopilot reported for them before (MESSAGE_INTERVAL)
 UNREAD_STREAMS = {"ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33, "GPS_RAW_INT": 24, "VFR_HUD": 74}
 INTERVAL_OFF_US = -1.0  # SET_MESSAGE_INTERVAL: stop the stream
-INTERVAL_DEFAULT_US = 0.0  # SET_MESSAGE_INTERVAL: the autopilot's default rate
+# SET_MESSAGE_INTERVAL 0 is "the default rate", which PX4 (v1.16 configure_stream) turns into *unlimited*; so it
+# is only used for a stream PX4 reported as unlimited (MESSAGE_INTERVAL -1 on PX4; 0 there means not sent)
+INTERVAL_DEFAULT_US = 0.0
+PX4_INTERVAL_UNLIMITED_US = -1
+PX4_INTERVAL_NOT_SENT_US = 0
 RESTORE_TIMEOUT_S = 2.0  # closing: how long the streams' restore may take before the link goes anyway
+INTERVAL_QUERY_TIMEOUT_S = 1.0  # MESSAGE_INTERVAL replies: a stream without one in time is left alone
 DRAIN_PERIOD_S = 0.01  # until setpoints stream, the loop takes samples every 10 ms (50 Hz streams: <= 1 each)
 MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first setpoint (sink cue: 0.3 s window)
 # Flying, the accelerometer comes at up to PX4's IMU rate (250 Hz on SIH and most flight controllers): a touchdown's
@@ -257,7 +264,7 @@ class MavsdkLink:
         service does not read (:data:`UNREAD_STREAMS`) are turned off while the link is open."""
         self.url = url
         self._exclusive = exclusive
-        self._quieted = False  # UNREAD_STREAMS are off: restore them on close
+        self._quieted: dict[int, float] = {}  # streams turned off -> the interval to restore on close
         self.hub = hub
         self._timeout_s = timeout_s
         self._clock = clock
@@ -305,10 +312,11 @@ class MavsdkLink:
         if self._raise_rates is not None and not self._raise_rates.done():
             self._raise_rates.cancel()
         if self._quieted:
-            self._quieted = False
+            quieted, self._quieted = self._quieted, {}
             try:
                 async with asyncio.timeout(RESTORE_TIMEOUT_S):
-                    await self._set_intervals(UNREAD_STREAMS.values(), INTERVAL_DEFAULT_US)
+                    for msg_id, interval_us in quieted.items():
+                        await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
             except (LinkError, TimeoutError) as e:  # a vanished vehicle: its next boot restores them anyway
                 log.warning("could not restore the unread streams: %s", e)
         if self._mavsdk is not None:
@@ -415,9 +423,56 @@ class MavsdkLink:
         await self._guard("set_rate_actuator_output_status", self._telemetry.set_rate_actuator_output_status(rate_hz))
         await self._set_intervals((ESC_STATUS_ID, ESC_INFO_ID), 1e6 / esc_rate_hz)
         if self._exclusive and not self._quieted:
-            await self._set_intervals(UNREAD_STREAMS.values(), INTERVAL_OFF_US)
-            self._quieted = True
-            log.info("exclusive link: %s off", ", ".join(UNREAD_STREAMS))
+            await self._quiet_unread_streams()
+
+    async def _quiet_unread_streams(self) -> None:
+        """Turn off the unread streams the autopilot sends, remembering each one's interval for :meth:`close`."""
+        names = {msg_id: name for name, msg_id in UNREAD_STREAMS.items()}
+        for msg_id, interval_us in (await self._intervals_us(names)).items():
+            if interval_us == PX4_INTERVAL_NOT_SENT_US:
+                continue
+            await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, INTERVAL_OFF_US)
+            self._quieted[msg_id] = INTERVAL_DEFAULT_US if interval_us == PX4_INTERVAL_UNLIMITED_US else interval_us
+        log.info("exclusive link: %s off", ", ".join(names[i] for i in self._quieted) or "nothing")
+
+    async def _intervals_us(self, msg_ids: Iterable[int]) -> dict[int, int]:
+        """The autopilot's interval for each stream (GET_MESSAGE_INTERVAL, answered by MESSAGE_INTERVAL); a stream
+        without an answer within ``INTERVAL_QUERY_TIMEOUT_S`` is missing from the result."""
+        loop = asyncio.get_running_loop()
+        wanted = set(msg_ids)
+        got: dict[int, int] = {}
+        complete = asyncio.Event()
+
+        def take(msg_id: int, interval_us: int) -> None:  # on the loop
+            if msg_id in wanted:
+                got[msg_id] = interval_us
+                if wanted <= got.keys():
+                    complete.set()
+
+        def callback(msg: Any, _user_data: Any) -> None:  # a MAVSDK thread
+            self._keep_thread_state()
+            ident = self.identity
+            if msg.system_id != ident.system_id or msg.component_id != ident.component_id:
+                return
+            try:
+                fields = json.loads(msg.fields_json)
+                reply = (int(fields["message_id"]), int(fields["interval_us"]))
+            except (KeyError, ValueError, TypeError):
+                return
+            with contextlib.suppress(RuntimeError):  # a closed loop: the link is going away
+                loop.call_soon_threadsafe(take, *reply)
+
+        direct = _sync_plugin(self._direct)
+        handle = direct.subscribe_message("MESSAGE_INTERVAL", callback)
+        try:
+            for msg_id in wanted:
+                await self.command_long(MAV_CMD_GET_MESSAGE_INTERVAL, msg_id)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(INTERVAL_QUERY_TIMEOUT_S):
+                    await complete.wait()
+        finally:
+            direct.unsubscribe_message(handle)
+        return got
 
     async def _set_intervals(self, msg_ids: Iterable[int], interval_us: float) -> None:
         for msg_id in msg_ids:

@@ -19,6 +19,7 @@ from companion.service.mavsdk_link import (
     FLIGHT_IMU_RATE_HZ,
     INTERVAL_DEFAULT_US,
     INTERVAL_OFF_US,
+    MAV_CMD_GET_MESSAGE_INTERVAL,
     MONITOR_STATE_RATE_HZ,
     UNREAD_STREAMS,
     MavsdkLink,
@@ -144,20 +145,46 @@ class _Telemetry:
 
 
 class _Direct:
-    def __init__(self, calls: list[tuple[str, float]]) -> None:
+    """MavlinkDirect of an autopilot whose streams have the intervals in ``intervals_us`` (MESSAGE_INTERVAL replies
+    to GET_MESSAGE_INTERVAL come from another thread, as MAVSDK's callbacks do; a stream not in it never answers)."""
+
+    def __init__(self, calls: list[tuple[str, float]], intervals_us: dict[int, int]) -> None:
         self._calls = calls
+        self._intervals_us = intervals_us
+        self._plugin = self
+        self.subscribers: dict[int, Any] = {}
+
+    def subscribe_message(self, name: str, callback: Any) -> int:
+        assert name == "MESSAGE_INTERVAL"
+        self.subscribers[len(self.subscribers)] = callback
+        return len(self.subscribers) - 1
+
+    def unsubscribe_message(self, handle: int) -> None:
+        del self.subscribers[handle]
 
     async def send_command(self, msg: Any) -> Any:
         fields = json.loads(msg.fields_json)
-        self._calls.append((f"command {fields['command']} {fields['param1']:g}", fields["param2"]))
+        msg_id = int(fields["param1"])
+        if fields["command"] == MAV_CMD_GET_MESSAGE_INTERVAL:
+            if msg_id in self._intervals_us:
+                reply = SimpleNamespace(system_id=0, component_id=0, fields_json=json.dumps(
+                    {"message_id": msg_id, "interval_us": self._intervals_us[msg_id]}))
+                for callback in list(self.subscribers.values()):
+                    threading.Thread(target=callback, args=(reply, None)).start()
+        else:
+            self._calls.append((f"command {fields['command']} {fields['param1']:g}", fields["param2"]))
         return SimpleNamespace(fields_json=json.dumps({"result": 0}))
 
 
-def _scripted_link(calls: list[tuple[str, float]], exclusive: bool = False) -> MavsdkLink:
-    """A MAVSDK link whose telemetry rate calls and commands land in ``calls``."""
+def _scripted_link(
+    calls: list[tuple[str, float]], exclusive: bool = False, intervals_us: dict[int, int] | None = None
+) -> MavsdkLink:
+    """A MAVSDK link whose telemetry rate calls and SET commands land in ``calls``; the autopilot reports
+    ``intervals_us`` for its streams (default: each unread stream at 20 Hz)."""
     link = MavsdkLink("udpout://127.0.0.1:1", TelemetryHub.create(time.monotonic), exclusive=exclusive)
     link._telemetry = _Telemetry(calls)
-    link._direct = _Direct(calls)
+    link._direct = _Direct(calls, dict.fromkeys(UNREAD_STREAMS.values(), 50000) if intervals_us is None
+                           else intervals_us)
     return link
 
 
@@ -191,10 +218,25 @@ async def test_exclusive_link_turns_the_unread_streams_off_and_back_on_when_it_c
     assert sorted(off) == sorted((f"command 511 {i}", INTERVAL_OFF_US) for i in UNREAD_STREAMS.values())
     calls.clear()
     await link.close()
-    assert sorted(calls) == sorted((f"command 511 {i}", INTERVAL_DEFAULT_US) for i in UNREAD_STREAMS.values())
+    assert sorted(calls) == sorted((f"command 511 {i}", 50000) for i in UNREAD_STREAMS.values())
     calls.clear()
     await link.close()
     assert calls == []
+    assert link._direct._plugin.subscribers == {}  # the MESSAGE_INTERVAL subscription is gone
+
+
+async def test_exclusive_link_restores_what_px4_reported_and_leaves_silent_streams_alone() -> None:
+    """PX4 reports an unlimited stream as -1 and one it does not send as 0; SET_MESSAGE_INTERVAL 0 ("default")
+    makes a stream unlimited on PX4, so it is sent only for the stream that was unlimited before."""
+    gps, vfr, att_q = UNREAD_STREAMS["GPS_RAW_INT"], UNREAD_STREAMS["VFR_HUD"], UNREAD_STREAMS["ATTITUDE_QUATERNION"]
+    calls: list[tuple[str, float]] = []  # GLOBAL_POSITION_INT: no answer
+    link = _scripted_link(calls, exclusive=True, intervals_us={gps: -1, vfr: 100000, att_q: 0})
+    await link.request_rates(50.0, 50.0)
+    assert sorted(c for c in calls if c[1] == INTERVAL_OFF_US) == sorted(
+        (f"command 511 {i}", INTERVAL_OFF_US) for i in (gps, vfr))
+    calls.clear()
+    await link.close()
+    assert sorted(calls) == sorted([(f"command 511 {gps}", INTERVAL_DEFAULT_US), (f"command 511 {vfr}", 100000)])
 
 
 def test_exclusive_is_a_connection_key_off_by_default() -> None:
