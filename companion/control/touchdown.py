@@ -6,7 +6,8 @@ vehicle on the ground for 10-56 s. The cues here use the velocity estimate, the 
 thrust, all of which react within a few samples of the contact:
 
 - **stall**: the final descent was established, the tracker keeps asking to descend with at most hover thrust,
-  its reference at or below the vehicle, and the vertical speed has stalled: in free air less than hover thrust
+  its reference at or below the vehicle, and the vertical speed has stalled (under 30 % of the commanded descent,
+  not merely halved: the estimate wanders that much in the air): in free air less than hover thrust
   cannot stop a descent (PX4 SITL: a vehicle that had sunk below its reference and was braked towards it stalled
   2.6 m up with the command 3 % under a hover estimate 2 % high: a false stall, before the reference mattered),
   and only where the altitude estimate's error could put the vehicle on the ground (``floor_m`` + 0.5 m);
@@ -21,10 +22,12 @@ thrust, all of which react within a few samples of the contact:
   departures from its own running mean beyond ``TOUCH_EXCESS_MPS2`` (a jolt; a gust is gentler), summed over
   ``TOUCH_WINDOW_S``, are the speed the ground took away. The
   threshold adapts to the accelerometer's noise (``TOUCH_SIGMAS`` of it, never below ``TOUCH_IMPULSE_MPS``): a
-  touchdown at the final descent's 0.2 m/s gives ~0.15 m/s on the fake (noise 0.05 m/s^2), while PX4 SITL's
-  IMU (SIH, ~1 m/s^2 of noise at 50 Hz) leaves it a threshold of ~0.2 m/s, so there it only catches firmer
-  touchdowns. Only once the final descent is established (as for the stall): at the end of a faster descent the
-  drag and the braking read as more than the thrust (PX4 SITL: a false touch 3.2 m up);
+  touchdown at the final descent's 0.2 m/s gives ~0.15 m/s on the fake (noise 0.05 m/s^2). PX4 SITL's IMU (SIH,
+  ~1-1.7 m/s^2 of noise per sample) leaves it a threshold of ~0.15 m/s at 250 Hz (the link's flight rate), where
+  SIH's one-step stop of a 0.1-0.4 m/s touchdown is a single 25-55 m/s^2 sample; at 50 Hz that sample is missed
+  four times in five and the threshold is ~0.2 m/s. Only once the final descent is established (as for the
+  stall): at the end of a faster descent the drag and the braking read as more than the thrust (PX4 SITL: a
+  false touch 3.2 m up);
 - **floor**: the last resort, when the estimate does not show the stop at all (PX4's SIH holds a vehicle with
   hover thrust on its ground without a jolt in the velocity estimate): the estimated height went below the site
   by more than the estimate's possible error (``floor_m``).
@@ -39,14 +42,12 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-STALL_SPEED_FRACTION = 0.3  # descent below this share of the commanded descent speed is a stall ...
-STALL_DROP_FRACTION = 0.5  # ... or below this share of the fastest descent of the last HISTORY_S (PX4's estimate
-# creeps on at 0.1-0.2 m/s on the ground while the vehicle spins: SITL); slowing a descent that much takes thrust
-# above hover, so with at most hover thrust it is the ground
-# the drop criterion only holds for a descent near the commanded speed: a vehicle braking from a much faster one
-# (no plan, full thrust, SITL outputs-only cap 0.6: 0.8 -> 0.4 m/s) halves its speed in the air
-STALL_PEAK_FACTOR = 2.0
-STALL_TIME_S = 0.2  # ... once it lasted this long
+# Descent below this share of the commanded descent speed is a stall, once it lasted STALL_TIME_S. Not a drop to
+# half of the recent peak: PX4 SITL's estimate of a 0.2 m/s descent wanders 0.09-0.25 m/s, and such a halving
+# 1.4 m up (cap 0.4, thrust 4 % under hover) idled the vehicle into a 4.1 m/s hit; a vehicle SIH stops on its
+# ground (the estimate creeping on at 0.1-0.2 m/s) is felt by the touch cue at the IMU's full rate instead.
+STALL_SPEED_FRACTION = 0.3
+STALL_TIME_S = 0.2
 # ... and only where the estimate's own error (``floor_m``) could put the vehicle on the ground, with this slack:
 # on PX4 SITL (cap 0.5, at the site) a 0.2 m/s final descent slowed to 0.1 m/s 2.7 m up with the command 3 %
 # under hover; taken for the ground, the idled vehicle fell 2.7 m and hit at 4.5 m/s
@@ -180,10 +181,7 @@ class ContactDetector:
             settled_from = self._descending_since + ESTABLISH_MIN_S
             if t_s >= settled_from and down >= ESTABLISHED_FRACTION * descent_speed_mps:
                 self._established = True
-            peak = max((h[1] for h in self._history if h[0] >= settled_from), default=0.0)
             slow = STALL_SPEED_FRACTION * descent_speed_mps
-            if peak <= STALL_PEAK_FACTOR * descent_speed_mps:  # halving a descent much faster than asked for is braking
-                slow = max(slow, STALL_DROP_FRACTION * peak)
             low_enough = height_est_m <= self._c.floor_m + STALL_HEIGHT_SLACK_M
             stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust and pulled_down and low_enough
             if self._established and stalled:

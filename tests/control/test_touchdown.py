@@ -82,23 +82,45 @@ def test_repeated_sample_times_are_ignored() -> None:
     assert det.update(1.0, (0.0, 0.0, 0.0), 0.0, 2.0, False, 0.3, HOVER, HOVER) is None
 
 
-def test_contact_seen_although_the_estimate_creeps_on() -> None:
-    """PX4 SITL, spinning vehicle on the ground: the estimate still reads 0.2 m/s of descent after contact."""
+IMU_RATE_HZ = 250.0  # the MAVSDK link's flight rate
+SIH_ACCEL_NOISE_MPS2 = 1.7  # SIH's accelerometer, per sample, its noisiest axis
+
+
+def test_contact_felt_although_the_estimate_creeps_on() -> None:
+    """PX4 SITL, spinning vehicle: SIH stops it dead on its ground (one 4 ms step: a 0.3 m/s touchdown is one
+    ~75 m/s^2 sample) while the estimate still reads 0.2 m/s of descent; no cue from the estimate, the touch
+    cue at the IMU's full rate has it within that sample."""
     rng = np.random.default_rng(6)
-    n_air, n_ground = 100, 40
-    speeds = [0.47] * n_air + [0.2] * n_ground
-    heights = [1.0] * n_air + [0.0] * n_ground
-    thrusts = [0.598] * n_air + [0.585] * n_ground  # at hover in the air, 2 % below it on the ground (SITL)
     det = ContactDetector(CFG)
+    g = CFG.gravity_mps2
+    n_air, n_ground = 2500, 250  # 10 s of final descent, then 1 s on the ground, at 250 Hz
     seen = None
     for k in range(n_air + n_ground):
-        t = k / RATE_HZ
-        c = det.update(t, (0.0, 0.0, speeds[k] + rng.normal(0.0, 0.02)), 0.02, heights[k], True, 0.3, thrusts[k], 0.598)
+        t = k / IMU_RATE_HZ
+        if k % 5 == 0:  # the estimate at 50 Hz
+            on_ground = k >= n_air
+            det.update(t, (0.0, 0.0, 0.2 + rng.normal(0.0, 0.02)), 0.02, 0.6 if on_ground else 1.2, True, 0.2,
+                       0.585 if on_ground else 0.598, 0.598)
+        jolt = 0.3 * IMU_RATE_HZ if k == n_air else 0.0
+        c = det.update_imu(t, (0.0, 0.0, -(g + jolt + rng.normal(0.0, SIH_ACCEL_NOISE_MPS2))))
         if c is not None:
             seen = (c, t)
             break
-    assert seen is not None and seen[0].cue == "stall"
-    assert seen[1] - n_air / RATE_HZ <= 0.3
+    assert seen is not None and seen[0].cue == "touch"
+    assert seen[1] == n_air / IMU_RATE_HZ
+
+
+def test_no_stall_from_an_estimate_halving_its_descent_in_the_air() -> None:
+    """PX4 SITL, cap 0.4, 1.4 m up (estimate 1.1 m): the estimate of the 0.2 m/s descent fell from 0.22 to
+    0.085 m/s for 0.3 s with the command 4 % under hover; taken for the ground (a halved descent), the idled
+    vehicle hit at 4.1 m/s."""
+    det = ContactDetector(CFG)
+    t = 0.0
+    profile = [0.2] * 100 + [0.22, 0.2, 0.18, 0.15, 0.13, 0.11] + [0.09, 0.085] * 8 + [0.1, 0.12, 0.18, 0.2]
+    for k, down in enumerate(profile):
+        t += 1.0 / RATE_HZ
+        height = 1.4 - 0.2 * t
+        assert det.update(t, (0.2, 0.1, down), 0.02, height, True, 0.2, 0.524, 0.545) is None, k
 
 
 def test_no_contact_when_a_paused_descent_resumes_slowly() -> None:
