@@ -26,7 +26,6 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from companion.frames import euler_from_rotation, quat_from_euler
 from companion.model.layout import U
 from companion.model.mixer import YAW_HEADROOM, allocation_matrix
 from companion.profile import Vehicle
@@ -287,15 +286,11 @@ def attitude_from_thrust(thr_sp: Vec3, yaw_sp: float) -> Quat:
     nx = _norm(body_x)
     body_x = (body_x[0] / nx, body_x[1] / nx, body_x[2] / nx)
     body_y = _cross(body_z, body_x)
-    rot = np.array(
-        [
-            [body_x[0], body_y[0], body_z[0]],
-            [body_x[1], body_y[1], body_z[1]],
-            [body_x[2], body_y[2], body_z[2]],
-        ]
-    )
-    q = quat_from_euler(euler_from_rotation(rot))
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    # companion.frames.euler_from_rotation of the matrix with columns body_x, body_y, body_z, on floats
+    roll = math.atan2(body_y[2], body_z[2])
+    pitch = math.asin(_clamp(-body_x[2], -1.0, 1.0))
+    yaw = math.atan2(body_x[1], body_x[0])
+    return euler_to_quat(roll, pitch, yaw)
 
 
 class PositionController:
