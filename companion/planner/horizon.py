@@ -230,6 +230,7 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     climb_ratio = bounds.climb_speed_max_mps / max(bounds.horizontal_speed_max_mps, 1e-6)
     touchdown = float(-problem.touchdown_velocity_mps[2])
     critical = _descent_critical(problem, bounds, frame, accel_h)
+    accel_down = max(min((_DROP_G if critical else _MAX_DOWN_G) * g, g - bounds.thrust_min_n / m), 0.2)
     corners = _seeds(bounds, weight, g, accel_h, climb_ratio, touchdown, not critical)
     lo, hi = _LO, _HI.copy()
     if critical:
@@ -238,7 +239,12 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         # the speed-up may wait for the descent to gain its speed: a tilt-limited speed-up is fastest at hover
         # thrust, which a vehicle dropping into its descent does not have (the direct optimum drops first).
         hi[_CLIMB : _BOOST_END + 1] = 0.0
-        corners = corners + [[*c[:_LAG], 1.0] for c in corners[: len(_VERTICAL_VARIANTS) * len(_SEED_SCALES)]]
+        analytic = len(_VERTICAL_VARIANTS) * len(_SEED_SCALES)
+        waiting = [[*c[:_LAG], 1.0] for c in corners[:analytic]]
+        # Without the wait the speed-up shares the tilt with the drop: at the tilt bound the horizontal
+        # acceleration scales with the vertical thrust, by 1 - a_down / g (the seeds at hover thrust over-tilt).
+        sharing = [[c[0] * (1.0 - c[5] * accel_down / g), *c[1:]] for c in corners[:analytic]]
+        corners = sharing + corners[analytic:] + waiting
     else:
         hi[_LAG] = 0.0
     if room > 0.0:
@@ -262,7 +268,7 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         descent_v0_mps=-float(v0[2]),
         touchdown_mps=touchdown,
         accel_h_mps2=accel_h,
-        accel_down_mps2=max(min((_DROP_G if critical else _MAX_DOWN_G) * g, g - bounds.thrust_min_n / m), 0.2),
+        accel_down_mps2=accel_down,
         accel_up_mps2=max((bounds.thrust_max_n - weight) / m, 0.2),
         speed_h_mps=_DESIGN_MARGIN * bounds.horizontal_speed_max_mps,
         speed_down_mps=_DESIGN_MARGIN * bounds.descent_speed_max_mps,
