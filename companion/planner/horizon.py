@@ -233,20 +233,21 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     accel_down = max(min((_DROP_G if critical else _MAX_DOWN_G) * g, g - bounds.thrust_min_n / m), 0.2)
     corners = _seeds(bounds, weight, g, accel_h, climb_ratio, touchdown, not critical)
     lo, hi = _LO, _HI.copy()
+    analytic = len(_VERTICAL_VARIANTS) * len(_SEED_SCALES)
+    # A speed-up during the drop into the descent shares the tilt with it: at the tilt bound the horizontal
+    # acceleration scales with the vertical thrust, by 1 - a_down / g (the seeds at hover thrust over-tilt there).
+    sharing = [[c[0] * (1.0 - c[5] * accel_down / g), *c[1:]] for c in corners[:analytic]]
     if critical:
         # Climbing, lifting and boosting trade descent for horizontal acceleration: unless the horizontal leg is
         # clearly the longer one they only cost time (and mislead the search), so they are switched off. Instead
         # the speed-up may wait for the descent to gain its speed: a tilt-limited speed-up is fastest at hover
-        # thrust, which a vehicle dropping into its descent does not have (the direct optimum drops first).
+        # thrust, which a vehicle dropping into its descent does not have (the direct optimum drops first). Without
+        # the wait it always shares the drop (there is no slack to put the drop in): its seeds are the sharing ones.
         hi[_CLIMB : _BOOST_END + 1] = 0.0
-        analytic = len(_VERTICAL_VARIANTS) * len(_SEED_SCALES)
-        waiting = [[*c[:_LAG], 1.0] for c in corners[:analytic]]
-        # Without the wait the speed-up shares the tilt with the drop: at the tilt bound the horizontal
-        # acceleration scales with the vertical thrust, by 1 - a_down / g (the seeds at hover thrust over-tilt).
-        sharing = [[c[0] * (1.0 - c[5] * accel_down / g), *c[1:]] for c in corners[:analytic]]
-        corners = sharing + corners[analytic:] + waiting
+        corners = sharing + corners[analytic:] + [[*c[:_LAG], 1.0] for c in corners[:analytic]]
     else:
         hi[_LAG] = 0.0
+        corners = corners + sharing  # the drop shares the speed-up when the slack is short
     if room > 0.0:
         lo, hi = np.concatenate([_LO, _DETOUR_LO]), np.concatenate([hi, _DETOUR_HI])
         # going around: the lateral speed adds to the along-track speed, so slower cruises are seeded too
