@@ -10,7 +10,7 @@ thrust, all of which react within a few samples of the contact:
   not merely halved: the estimate wanders that much in the air): in free air less than hover thrust
   cannot stop a descent (PX4 SITL: a vehicle that had sunk below its reference and was braked towards it stalled
   2.6 m up with the command 3 % under a hover estimate 2 % high: a false stall, before the reference mattered),
-  and only where the altitude estimate's error could put the vehicle on the ground (``floor_m`` + 0.5 m);
+  and only where the altitude estimate's error could put the vehicle on the ground (``floor_m``);
 - **impact**: the descent speed collapses faster than the commanded thrust could brake it;
 - **upset**: the vehicle tilts beyond anything the tracker commands (it tipped over on the ground, or hit
   something);
@@ -48,10 +48,11 @@ from dataclasses import dataclass
 # ground (the estimate creeping on at 0.1-0.2 m/s) is felt by the touch cue at the IMU's full rate instead.
 STALL_SPEED_FRACTION = 0.3
 STALL_TIME_S = 0.2
-# ... and only where the estimate's own error (``floor_m``) could put the vehicle on the ground, with this slack:
-# on PX4 SITL (cap 0.5, at the site) a 0.2 m/s final descent slowed to 0.1 m/s 2.7 m up with the command 3 %
-# under hover; taken for the ground, the idled vehicle fell 2.7 m and hit at 4.5 m/s
-STALL_HEIGHT_SLACK_M = 0.5
+# ... and only where the estimate's own error (``floor_m``) could put the vehicle on the ground, with no slack.
+# PX4 SITL: a 0.2 m/s final descent slowed to 0.1 m/s 2.7 m up (cap 0.5) with the command 3 % under hover; with
+# the estimate 0.4 m high its vertical speed read 0.04 m/s for 0.2 s while the vehicle climbed at 0.15 m/s 0.95 m
+# up (scale 0.8, estimate 1.33 m, the command 4 % under a hover estimate that was high). Each, taken for the
+# ground, idled the vehicle into a 3-4.5 m/s hit; PX4's estimate read 0.04-0.87 m high at contact.
 ESTABLISHED_FRACTION = 0.6  # the descent counts as established once it reached this share of the command ...
 ESTABLISH_MIN_S = 0.5  # ... after being commanded for this long (what is left of an earlier motion does not count)
 # "below hover thrust": the command at least 2 % under the hover estimate. On PX4 SITL a steady 0.2 m/s descent in
@@ -182,7 +183,7 @@ class ContactDetector:
             if t_s >= settled_from and down >= ESTABLISHED_FRACTION * descent_speed_mps:
                 self._established = True
             slow = STALL_SPEED_FRACTION * descent_speed_mps
-            low_enough = height_est_m <= self._c.floor_m + STALL_HEIGHT_SLACK_M
+            low_enough = height_est_m <= self._c.floor_m
             stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust and pulled_down and low_enough
             if self._established and stalled:
                 self._stall_since = t_s if self._stall_since is None else self._stall_since

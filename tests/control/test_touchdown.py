@@ -256,6 +256,19 @@ def test_a_vehicle_braked_towards_its_reference_above_is_no_stall() -> None:
     assert contact is not None and contact.cue == "stall"
 
 
+def test_no_stall_from_an_estimate_that_reads_a_climb_as_a_slow_descent() -> None:
+    """PX4 SITL, scale 0.8, 0.95 m up: the vehicle climbed at 0.15 m/s, PX4's estimate (1.33 m, 0.4 m high) read
+    0.03-0.07 m/s of descent with the command 4 % under a hover estimate that was too high: above the estimate's
+    error (``floor_m``) a stall is no contact."""
+    det = ContactDetector(CFG)
+    t = 0.0
+    for k in range(200):
+        t = k / RATE_HZ
+        down = 0.2 if k < 60 else 0.04 + 0.02 * math.sin(k / 3.0)
+        height = 1.8 - 0.2 * min(t, 1.2) if k < 60 else 1.33
+        assert det.update(t, (0.05, 0.0, down), 0.02, height, True, 0.2, 0.955 * 0.597, 0.597) is None, k
+
+
 def test_no_stall_higher_up_than_the_estimates_error() -> None:
     """PX4 SITL, cap 0.5 at the site: the 0.2 m/s final descent slowed to 0.1 m/s 2.7 m up (estimate and truth
     alike) with the command 3 % under hover and the reference below: the same slowing 0.8 m up is the ground."""
