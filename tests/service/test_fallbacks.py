@@ -477,13 +477,17 @@ def test_link_stall_mid_landing_is_ridden_out(s500: Vehicle) -> None:
     assert_soft_landing(f, s500)
 
 
+STALL_AFTER_TRACK_S = 1.0  # early in the descent: a cap-0.6 vehicle 2 s into a plan that drops fast from the start
+# (13 m up when the fallback came) hits the ground before a resumed landing can take it
+
+
 def stall_into_the_fallback(pilot_mode: FlightMode | None = None) -> Callable[[SimFlight], Coroutine[Any, Any, None]]:
     """The link goes down in TRACK for longer than the ride-out (0.5 s here): the service falls back; the link
     returns as it does, with the vehicle in PX4's failsafe LAND (after a pilot chose ``pilot_mode``, if given)."""
 
     async def stall(f: SimFlight) -> None:
         await f.in_state(State.TRACK)
-        await asyncio.sleep(2.0)
+        await asyncio.sleep(STALL_AFTER_TRACK_S)
         f.fake.set_link(False)
         if pilot_mode is not None:
             await asyncio.sleep(1.5)
