@@ -22,6 +22,7 @@ from companion.campaign.flight import Case, fly_case
 from companion.campaign.grid import Grid
 from companion.campaign.results import RESULTS_NAME, finished_cases, read_rows, write_rows
 from companion.errors import InputError
+from companion.workers import die_with_parent
 
 log = logging.getLogger(__name__)
 
@@ -38,15 +39,17 @@ def _quiet_fly_case(case: Case) -> Rows:
     return fly_case(case)
 
 
-def _ignore_sigint() -> None:
-    """Workers leave Ctrl-C to the campaign: it stops handing out cases and lets the flights in progress end."""
+def _init_worker() -> None:
+    """Workers leave Ctrl-C to the campaign: it stops handing out cases and lets the flights in progress end; a
+    campaign killed outright takes them with it."""
+    die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _pool_results(cases: list[Case], workers: int) -> Iterator[Rows]:
     ctx = multiprocessing.get_context("spawn")  # no inherited event loop, threads or MAVSDK state
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                                initializer=_ignore_sigint) as pool:
+                                                initializer=_init_worker) as pool:
         futures = [pool.submit(_quiet_fly_case, c) for c in cases]
         try:
             for fut in concurrent.futures.as_completed(futures):

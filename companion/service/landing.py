@@ -28,6 +28,7 @@ from companion.planner.zones import KeepOutZone
 from companion.profile import Vehicle
 from companion.service.config import ServiceConfig
 from companion.service.sites import Site, landing_candidates
+from companion.workers import die_with_parent
 
 log = logging.getLogger(__name__)
 
@@ -144,6 +145,7 @@ def _warm_up_worker(vehicle: Vehicle) -> None:
 
 
 def _init_worker() -> None:
+    die_with_parent()  # a service killed outright leaves no planner behind
     # Ctrl-C reaches the whole process group; the service decides what to do, the worker just keeps quiet
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     keep_freed_memory()  # the planner's many small arrays: ~1.7x faster with freed memory kept for reuse
