@@ -244,8 +244,9 @@ def sitl_metrics(exp: dict[str, Any]) -> dict[str, Any]:
     return out
 # Why the fake misses a figure, where it does (a row outside target without an entry here is a new drift)
 _QUIET_IMU = ("the fake's IMU is 5-40x quieter than SIH's (accelerometer 0.05 against 0.4-1.2 m/s^2, gyro 0.003 "
-              "against 0.03-0.13 rad/s): with SIH's noise the service's contact cues noticed touchdowns 0.7-19 s "
-              "late on the fake, as on SITL, so the noise waits for cues robust to it")
+              "against 0.03-0.13 rad/s): the in-process link (simulated time) reads the IMU at 50 Hz, and there "
+              "SIH's noise made the contact cues notice touchdowns 0.7-19 s late; the MAVSDK link's 250 Hz copes "
+              "on SITL")
 _NO_ATTITUDE_ERROR = "the fake's attitude estimate is the truth (its estimator models position, velocity, altitude)"
 GAPS: dict[tuple[str, str], str] = {
     **{("healthy", f"{sensor}_std_{a}_{unit}"): _QUIET_IMU
