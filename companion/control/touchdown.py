@@ -59,6 +59,13 @@ ESTABLISH_MIN_S = 0.5  # ... after being commanded for this long (what is left o
 # the air kept the command within 1 % of hover while the estimate's vertical speed wandered 0.09-0.25 m/s (a
 # stall cue at 1.0 fired 2 m up); on the ground the tracker's feedback pulls the command 2-5 % under hover.
 HOVER_SLACK = 0.98
+# ... and at least 5 % under the mean command of the descent while it ran near the commanded speed: a steady
+# descent is flown at the vehicle's true hover thrust, which the hover estimate can overstate (fake, cap 0.72
+# with zero yaw feedback: an estimate 10 % high; the vehicle descended at 0.05-0.1 m/s with the command at its true
+# hover 0.2 m up, read as a stall; idled, it hit at 2.1 m/s). On the ground the tracker's feedback keeps pulling
+# the command down, so it gets there.
+DESCENT_SLACK = 0.95
+DESCENT_MIN_SAMPLES = 10  # commands of the steady descent before their mean counts
 IMPACT_DECEL_MPS2 = 9.0  # descent speed lost per second beyond what the thrust explains ...
 IMPACT_WINDOW_S = 0.1  # ... measured over at least this long (one sample's noise over 20 ms is 2-3 m/s^2)
 IMPACT_MIN_SPEED_MPS = 0.6  # an impact needs a descent at least this fast just before
@@ -102,6 +109,7 @@ class ContactDetector:
         self._c = config
         self._history: deque[tuple[float, float, float]] = deque()  # t, descent speed, horizontal speed
         self._established = False
+        self._descent_thrust = (0.0, 0)  # sum and count of the commands while the descent ran near its speed
         self._descending_since: float | None = None
         self._low_thrust_since: tuple[float, float] | None = None  # (t, descent speed) when the command went low
         self._stall_since: float | None = None
@@ -127,6 +135,13 @@ class ContactDetector:
             return False
         expected = (1.0 - CARRIED_THRUST_FRACTION) * self._c.gravity_mps2 * (t_s - t0)
         return down - down0 < CARRIED_GAIN_SHARE * expected
+
+    def _under_hover(self, thrust: float, hover_thrust: float) -> bool:
+        """Less thrust than the vehicle needs to hold its height: under the hover estimate and under what its
+        steady descent was flown with."""
+        total, n = self._descent_thrust
+        steady = total / n if n >= DESCENT_MIN_SAMPLES else math.inf
+        return thrust <= HOVER_SLACK * hover_thrust and thrust <= DESCENT_SLACK * steady
 
     def _speeds(self) -> tuple[float, float]:
         return max(h[1] for h in self._history), max(h[2] for h in self._history)
@@ -154,6 +169,7 @@ class ContactDetector:
         self._in_window = height_est_m <= self._c.window_height_m
         if not self._in_window:
             self._established = False
+            self._descent_thrust = (0.0, 0)
             self._stall_since = None
             return None
         cue = None
@@ -175,6 +191,7 @@ class ContactDetector:
             # be established again before its stopping can mean the ground
             self._stall_since = None
             self._established = False
+            self._descent_thrust = (0.0, 0)
             self._descending_since = None
         elif cue is None:
             if self._descending_since is None:
@@ -182,9 +199,11 @@ class ContactDetector:
             settled_from = self._descending_since + ESTABLISH_MIN_S
             if t_s >= settled_from and down >= ESTABLISHED_FRACTION * descent_speed_mps:
                 self._established = True
+                total, n = self._descent_thrust
+                self._descent_thrust = (total + thrust, n + 1)
             slow = STALL_SPEED_FRACTION * descent_speed_mps
             low_enough = height_est_m <= self._c.floor_m
-            stalled = down < slow and thrust <= HOVER_SLACK * hover_thrust and pulled_down and low_enough
+            stalled = down < slow and self._under_hover(thrust, hover_thrust) and pulled_down and low_enough
             if self._established and stalled:
                 self._stall_since = t_s if self._stall_since is None else self._stall_since
                 if t_s - self._stall_since >= STALL_TIME_S:

@@ -152,6 +152,17 @@ def test_an_estimate_below_the_floor_is_the_ground() -> None:
     assert h < -CFG.floor_m and h > -CFG.floor_m - 0.05
 
 
+def test_no_stall_at_the_command_the_descent_was_flown_with() -> None:
+    """Fake, cap 0.72, zero yaw feedback: the hover estimate 10 % high, the 0.2 m/s descent flown at 0.515 (the true
+    hover) slowed to 0.05 m/s 0.2 m up with the command unchanged: under the estimate, not under what the vehicle
+    needs; taken for the ground, the idled vehicle hit at 2.1 m/s."""
+    det = ContactDetector(CFG)
+    for k in range(200):
+        down = 0.2 if k < 100 else 0.05
+        thrust = 0.515 + 0.008 * math.sin(k)
+        assert det.update(k / RATE_HZ, (0.0, 0.0, down), 0.02, 0.5 - 0.001 * k, True, 0.2, thrust, 0.561) is None, k
+
+
 def test_no_stall_from_a_wandering_estimate_at_hover_thrust() -> None:
     """PX4 SITL, 2.3 m up: a 0.2 m/s descent whose estimate dipped to 0.09 m/s for 0.35 s, thrust within 1 %
     of hover: that is the estimate, not the ground."""
@@ -249,10 +260,11 @@ def test_a_vehicle_braked_towards_its_reference_above_is_no_stall() -> None:
         down = 0.3 if k < 50 else 0.02
         thrust = HOVER if k < 50 else 0.97 * HOVER
         assert det.update(t, (0.0, 0.0, down), 0.02, 2.2, True, 0.3, thrust, HOVER, pulled_down=k < 50) is None
-    # the reference comes down past the vehicle, on the ground with its estimate 0.9 m high: now a stall is it
+    # the reference comes down past the vehicle, on the ground with its estimate 0.9 m high, the tracker pulling
+    # the command further down (6 % under what the descent was flown with): now a stall is it
     contact = None
     for k in range(150, 170):
-        contact = contact or det.update(k / RATE_HZ, (0.0, 0.0, 0.02), 0.02, 0.9, True, 0.3, 0.97 * HOVER, HOVER)
+        contact = contact or det.update(k / RATE_HZ, (0.0, 0.0, 0.02), 0.02, 0.9, True, 0.3, 0.94 * HOVER, HOVER)
     assert contact is not None and contact.cue == "stall"
 
 
@@ -271,13 +283,14 @@ def test_no_stall_from_an_estimate_that_reads_a_climb_as_a_slow_descent() -> Non
 
 def test_no_stall_higher_up_than_the_estimates_error() -> None:
     """PX4 SITL, cap 0.5 at the site: the 0.2 m/s final descent slowed to 0.1 m/s 2.7 m up (estimate and truth
-    alike) with the command 3 % under hover and the reference below: the same slowing 0.8 m up is the ground."""
+    alike) with the command 3 % under hover and the reference below: the same slowing 0.8 m up, the command 6 %
+    under the descent's, is the ground."""
     def fly(height_m: float) -> Contact | None:
         det = ContactDetector(CFG)
         found = None
         for k in range(120):
             down = 0.2 if k < 60 else 0.1 - 0.001 * (k - 60)
-            thrust = HOVER if k < 60 else 0.97 * HOVER
+            thrust = HOVER if k < 60 else 0.94 * HOVER
             found = found or det.update(k / RATE_HZ, (0.0, 0.0, down), 0.02, height_m, True, 0.2, thrust, HOVER)
         return found
 
