@@ -380,6 +380,11 @@ class MavsdkLink:
 
         return callback
 
+    def _from_autopilot(self, msg: Any) -> bool:
+        """A MavlinkDirect message sent by the discovered autopilot (anyone else's is ignored)."""
+        ident = self.identity
+        return bool(msg.system_id == ident.system_id and msg.component_id == ident.component_id)
+
     def _raw_callback(self, topic: Topic[RawMessage]) -> Callable[[Any, Any], None]:
         """ESC frames as MavlinkDirect JSON, from the autopilot only; parsed once, by the detector's adapters."""
         keep, batches, clock = self._keep_thread_state, self.batches, self._clock
@@ -391,8 +396,7 @@ class MavsdkLink:
 
         def callback(msg: Any, _user_data: Any) -> None:
             keep()
-            ident = self.identity
-            if msg.system_id == ident.system_id and msg.component_id == ident.component_id:
+            if self._from_autopilot(msg):
                 batches.push(deliver, (RawMessage(msg.fields_json), clock()))
 
         return callback
@@ -416,10 +420,7 @@ class MavsdkLink:
         velocity and attitude at ``MONITOR_STATE_RATE_HZ`` until OFFBOARD is entered, then at ``rate_hz``.
         """
         self._rates = (rate_hz, esc_rate_hz)
-        if self._raise_rates is not None:  # flying already
-            await self._set_state_rates(rate_hz, max(rate_hz, FLIGHT_IMU_RATE_HZ))
-        else:
-            await self._set_state_rates(min(rate_hz, MONITOR_STATE_RATE_HZ), min(rate_hz, MONITOR_STATE_RATE_HZ))
+        await self._set_state_rates(rate_hz, flying=self._raise_rates is not None)
         await self._guard("set_rate_actuator_output_status", self._telemetry.set_rate_actuator_output_status(rate_hz))
         await self._set_intervals((ESC_STATUS_ID, ESC_INFO_ID), 1e6 / esc_rate_hz)
         if self._exclusive and not self._quieted:
@@ -451,8 +452,7 @@ class MavsdkLink:
 
         def callback(msg: Any, _user_data: Any) -> None:  # a MAVSDK thread
             self._keep_thread_state()
-            ident = self.identity
-            if msg.system_id != ident.system_id or msg.component_id != ident.component_id:
+            if not self._from_autopilot(msg):
                 return
             try:
                 fields = json.loads(msg.fields_json)
@@ -478,7 +478,12 @@ class MavsdkLink:
         for msg_id in msg_ids:
             await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
-    async def _set_state_rates(self, rate_hz: float, imu_rate_hz: float) -> None:
+    async def _set_state_rates(self, rate_hz: float, flying: bool) -> None:
+        """Flying: state at ``rate_hz``, the IMU at up to ``FLIGHT_IMU_RATE_HZ``; else both at the monitoring rate."""
+        if flying:
+            imu_rate_hz = max(rate_hz, FLIGHT_IMU_RATE_HZ)
+        else:
+            rate_hz = imu_rate_hz = min(rate_hz, MONITOR_STATE_RATE_HZ)
         await self._guard("set_rate_position_velocity_ned", self._telemetry.set_rate_position_velocity_ned(rate_hz))
         await self._guard("set_rate_attitude_euler", self._telemetry.set_rate_attitude_euler(rate_hz))
         try:  # the accelerometer is a contact cue, not a necessity: its stream may be missing
@@ -489,7 +494,7 @@ class MavsdkLink:
 
     async def _full_state_rates(self, rate_hz: float) -> None:
         try:
-            await self._set_state_rates(rate_hz, max(rate_hz, FLIGHT_IMU_RATE_HZ))
+            await self._set_state_rates(rate_hz, flying=True)
         except LinkError as e:  # flying on the monitoring rates is degraded, not unsafe: PX4 holds the loop
             log.warning("could not raise the telemetry rates for flight: %s", e)
 
