@@ -99,6 +99,8 @@ class InProcessLink:
         self._m = load_dialect()
         self._tx = self._m.MAVLink(None, srcSystem=COMPANION_SYSTEM_ID, srcComponent=COMPANION_COMPONENT_ID)
         self.identity = AutopilotIdentity(fake.config.system_id, COMPONENT_ID)
+        self._endpoint = fake.endpoint
+        self._system_id = self.identity.system_id
         self._status = FlightStatus(armed=False, in_air=False, landed_state="UNKNOWN", flight_mode="UNKNOWN")
         self._acks: dict[int, asyncio.Future[int]] = {}
         self._params: dict[str, asyncio.Future[float]] = {}
@@ -131,9 +133,9 @@ class InProcessLink:
     # -- receiving ------------------------------------------------------------------------------------------
 
     def _receive(self, msg: Any) -> None:
-        if self.fake.endpoint.link_up:
+        if self._endpoint.link_up:
             handler = self._handlers.get(msg.get_type())
-            if handler is not None and msg.get_srcSystem() == self.identity.system_id:
+            if handler is not None and msg.get_srcSystem() == self._system_id:
                 handler(msg)
 
     def _publish_status(self, **change: Any) -> None:
@@ -161,14 +163,15 @@ class InProcessLink:
         self.hub.imu.publish(Imu((float(msg.xacc), float(msg.yacc), float(msg.zacc))))
 
     def _on_actuators(self, msg: Any) -> None:
-        self.hub.actuators.publish(ActuatorOutputs(int(msg.active), tuple(float(a) for a in msg.actuator)))
+        self.hub.actuators.publish(ActuatorOutputs(int(msg.active), tuple(map(float, msg.actuator))))
 
     def _on_esc(self, msg: Any) -> None:
-        fields = msg.to_dict()
-        fields.pop("mavpackettype", None)
-        topic = self.hub.esc_status if msg.get_type() == "ESC_STATUS" else self.hub.esc_info
-        topic.publish(RawMessage(json.dumps({"message_id": msg.get_msgId(), "message_name": msg.get_type(),
-                                             **fields})))
+        name = msg.get_type()
+        fields = {"message_id": msg.get_msgId(), "message_name": name}
+        for field in msg.get_fieldnames():  # pymavlink's to_dict, without its "mavpackettype"
+            fields[field] = msg.format_attr(field)
+        topic = self.hub.esc_status if name == "ESC_STATUS" else self.hub.esc_info
+        topic.publish(RawMessage(json.dumps(fields)))
 
     def _on_home(self, msg: Any) -> None:
         self.hub.home.publish(HomePosition(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3))

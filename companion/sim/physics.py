@@ -8,8 +8,8 @@ gyroscopic term, drag terms). ``tests/sim/test_physics.py`` checks it against th
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
+from math import cos, pi, sin, sqrt, tan
 
 import numpy as np
 
@@ -17,7 +17,8 @@ from companion.model.motor import DegradationLaw
 from companion.profile import Vehicle
 
 State = list[float]  # 12 entries, layout companion.model.layout.S
-RPM_TO_RADPS = 2.0 * np.pi / 60.0
+Derivative = tuple[float, float, float, float, float, float, float, float, float, float, float, float]
+RPM_TO_RADPS = 2.0 * pi / 60.0  # a Python float: numpy scalars would slow every later step
 
 
 class RigidBody:
@@ -43,14 +44,12 @@ class RigidBody:
         )
         b, d = v.thrust_coeff, v.drag_coeff
         xy = v.motor_xy_flu_m
-        # the mixer's rows (companion.model.mixer.mixer_matrix), summed over motors in order as _lincomb does
-        self._mixer = [
-            [b * scales[i] for i in range(len(v.yaw_sign))],
-            [float(b * scales[i] * xy[i, 1]) for i in range(len(v.yaw_sign))],
-            [float(-b * scales[i] * xy[i, 0]) for i in range(len(v.yaw_sign))],
-            [float(d * scales[i] * s) for i, s in enumerate(v.yaw_sign)],
+        # per motor: its column of the mixer (companion.model.mixer.mixer_matrix) and its yaw sign; the sums run
+        # over the motors in order, as _lincomb does
+        self._per_motor = [
+            (b * k, float(b * k * xy[i, 1]), float(-b * k * xy[i, 0]), float(d * k * s), float(s))
+            for i, (k, s) in enumerate(zip(scales, v.yaw_sign, strict=True))
         ]
-        self._yaw_sign = [float(s) for s in v.yaw_sign]
         self._k_thr = v.thrust_model_factor
         self._idle2 = v.idle_rpm**2
         self._span2 = v.max_rpm**2 - self._idle2
@@ -63,12 +62,11 @@ class RigidBody:
     def rotor_targets(self, commands: Sequence[float], limits: Sequence[float],
                       laws: Sequence[DegradationLaw]) -> list[float]:
         """Rotor speeds [rpm] the motors settle at for clipped ``commands`` (the healthy curve, then the law)."""
-        k = self._k_thr
+        k, k1, idle2, span2, max_rpm = self._k_thr, 1.0 - self._k_thr, self._idle2, self._span2, self._max_rpm
         out = []
         for c, e, law in zip(commands, limits, laws, strict=True):
-            t = (1.0 - k) * c + k * c * c
-            w = math.sqrt(self._idle2 + t * self._span2)
-            out.append(e * w if law == "scale" else min(w, e * self._max_rpm))
+            w = sqrt(idle2 + (k1 * c + k * c * c) * span2)
+            out.append(e * w if law == "scale" else min(w, e * max_rpm))
         return out
 
     def lag(self, rpm: Sequence[float], target: Sequence[float], dt_s: float) -> list[float]:
@@ -78,45 +76,49 @@ class RigidBody:
             alpha = self._alpha[dt_s] = 1.0 - float(np.exp(-dt_s / self._tau_s))
         return [w + alpha * (t - w) for w, t in zip(rpm, target, strict=True)]
 
+    def loads(self, rpm: Sequence[float]) -> tuple[tuple[float, float, float, float], float]:
+        """Eqs. (16)-(19) and (15) in one pass over the motors: ``[u_z, u_phi, u_theta, u_psi]`` and the signed
+        sum of rotor speeds in rad/s, from rotor speeds [rpm] (each sum over the motors in order)."""
+        uz = ur = up = uy = gyro = 0.0
+        for (cz, cr, cp, cy, sign), w in zip(self._per_motor, rpm, strict=True):
+            w2 = w * w
+            uz = uz + cz * w2
+            ur = ur + cr * w2
+            up = up + cp * w2
+            uy = uy + cy * w2
+            gyro = gyro + sign * w
+        return (uz, ur, up, uy), gyro * RPM_TO_RADPS
+
     def inputs(self, rpm: Sequence[float]) -> tuple[float, float, float, float]:
         """Eqs. (16)-(19): ``[u_z, u_phi, u_theta, u_psi]`` from rotor speeds [rpm]."""
-        w2 = [w * w for w in rpm]
-        out = []
-        for row in self._mixer:
-            acc = 0.0
-            for c, w in zip(row, w2, strict=True):
-                acc = acc + c * w
-            out.append(acc)
-        return out[0], out[1], out[2], out[3]
+        return self.loads(rpm)[0]
 
     def gyro_radps(self, rpm: Sequence[float]) -> float:
         """Eq. (15): signed sum of rotor speeds, in rad/s."""
-        acc = 0.0
-        for s, w in zip(self._yaw_sign, rpm, strict=True):
-            acc = acc + s * w
-        return acc * RPM_TO_RADPS
+        return self.loads(rpm)[1]
 
     # -- rigid body -----------------------------------------------------------------------------------------
 
     def _rates(self, s: Sequence[float], accel: float, torque: tuple[float, float, float], gyro: float,
-               ext: Sequence[float] | None) -> tuple[float, float, float, float, float, float, float, float, float]:
-        """``xdot = f(x, u)`` of companion.model.dynamics.state_derivative for one state, entries 3-11: ``s`` is
-        the velocities, angles and rates (the positions' derivative is the velocity itself); ``accel`` is
-        ``u_z / m`` and ``torque`` the moments over the inertias, ``u_phi / I_x`` etc."""
+               ext: Sequence[float] | None) -> Derivative:
+        """``xdot = f(x, u)`` of companion.model.dynamics.state_derivative for one state: ``s`` is entries 3-11
+        (the velocities, angles and rates; the positions enter no derivative), ``accel`` is ``u_z / m`` and
+        ``torque`` the moments over the inertias, ``u_phi / I_x`` etc. All 12 entries are returned, the
+        positions' derivative being the velocity itself."""
         vx, vy, vz, phi, theta, psi, p, q, r = s
-        sphi, cphi = math.sin(phi), math.cos(phi)
-        sth, cth = math.sin(theta), math.cos(theta)
-        spsi, cpsi = math.sin(psi), math.cos(psi)
+        sphi, cphi = sin(phi), cos(phi)
+        sth, cth = sin(theta), cos(theta)
+        spsi, cpsi = sin(psi), cos(psi)
         kx, ky, kz, g, ix, iy, iz, cx, cy, cz, kq0, kq1, kq2, kl0, kl1, kl2, jt0, jt1 = self._constants
         tx, ty, tz = torque
-        ax = (spsi * sphi + cpsi * sth * cphi) * accel - kx * vx - 0.0
-        ay = (-cpsi * sphi + spsi * sth * cphi) * accel - ky * vy - 0.0
+        ax = (spsi * sphi + cpsi * sth * cphi) * accel - kx * vx  # the batched model subtracts 0.0 here: a no-op
+        ay = (-cpsi * sphi + spsi * sth * cphi) * accel - ky * vy
         az = (cth * cphi) * accel - kz * vz - g
         if ext is not None:
             ax, ay, az = ax + ext[0], ay + ext[1], az + ext[2]
-        tth = math.tan(theta)
+        tth = tan(theta)
         return (
-            ax, ay, az,
+            vx, vy, vz, ax, ay, az,
             p + q * sphi * tth + r * cphi * tth,
             q * cphi - r * sphi,
             (q * sphi + r * cphi) / cth,
@@ -134,16 +136,19 @@ class RigidBody:
         h = 0.5 * dt_s
         ix, iy, iz = self._inertia
         accel, torque = u[0] / self.mass_kg, (u[1] / ix, u[2] / iy, u[3] / iz)
+        rates = self._rates
         s0 = x[3:12]
-        d1 = self._rates(s0, accel, torque, gyro, ext)
-        s1 = [a + h * b for a, b in zip(s0, d1, strict=True)]
-        d2 = self._rates(s1, accel, torque, gyro, ext)
-        s2 = [a + h * b for a, b in zip(s0, d2, strict=True)]
-        d3 = self._rates(s2, accel, torque, gyro, ext)
-        s3 = [a + dt_s * b for a, b in zip(s0, d3, strict=True)]
-        d4 = self._rates(s3, accel, torque, gyro, ext)
+        d1 = rates(s0, accel, torque, gyro, ext)
+        d2 = rates(_stage(s0, d1, h), accel, torque, gyro, ext)
+        d3 = rates(_stage(s0, d2, h), accel, torque, gyro, ext)
+        d4 = rates(_stage(s0, d3, dt_s), accel, torque, gyro, ext)
         w = dt_s / 6.0
-        return [
-            *(x[i] + w * (s0[i] + 2.0 * s1[i] + 2.0 * s2[i] + s3[i]) for i in range(3)),
-            *(a + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s0, d1, d2, d3, d4, strict=True)),
-        ]
+        return [a + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, d1, d2, d3, d4, strict=True)]
+
+
+def _stage(s: Sequence[float], d: Derivative, k: float) -> tuple[float, ...]:
+    """An RK4 stage's state, entries 3-11: ``s + k * d`` (``d`` a full derivative, its entries 3-11 used)."""
+    s0, s1, s2, s3, s4, s5, s6, s7, s8 = s
+    _, _, _, d0, d1, d2, d3, d4, d5, d6, d7, d8 = d
+    return (s0 + k * d0, s1 + k * d1, s2 + k * d2, s3 + k * d3, s4 + k * d4, s5 + k * d5, s6 + k * d6,
+            s7 + k * d7, s8 + k * d8)

@@ -151,6 +151,17 @@ class Telemetry:
             "HIGHRES_IMU": self._highres_imu,
         }
         self._ids = {int(getattr(mavlink, f"MAVLINK_MSG_ID_{name}")): name for name in self._builders}
+        n_motors = len(vehicle.yaw_sign)
+        pos = ((noise.position_m, 2), (noise.altitude_m, 1), (noise.velocity_mps, 3))
+        # the white noise of each message, in the order its builder draws it: (sigma, count) per term
+        self._terms: dict[str, tuple[tuple[float, int], ...]] = {
+            "LOCAL_POSITION_NED": pos, "GLOBAL_POSITION_INT": pos, "GPS_RAW_INT": pos,
+            "ATTITUDE": ((noise.attitude_rad, 3), (noise.rate_radps, 3)),
+            # applied to the quaternion's vector part: half the angle
+            "ATTITUDE_QUATERNION": ((noise.attitude_rad / 2.0, 3), (noise.rate_radps, 3)),
+            "HIGHRES_IMU": ((noise.accel_mps2, 3), (noise.rate_radps, 3)),
+            "ESC_STATUS": ((noise.rpm_fraction, n_motors), (noise.current_fraction, n_motors)),
+        }
         self._streams: dict[str, _Stream] = {}
         for name, default_hz in DEFAULT_STREAM_RATES_HZ.items():
             hz = float(rates_hz.get(name, default_hz))
@@ -222,23 +233,14 @@ class Telemetry:
 
     def _noise_terms(self, name: str) -> tuple[tuple[float, int], ...]:
         """The white noise of message ``name``, in the order its builder draws it: (sigma, count) per term."""
-        nz = self.noise
-        if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT"):
-            return (nz.position_m, 2), (nz.altitude_m, 1), (nz.velocity_mps, 3)
-        if name == "ATTITUDE":
-            return (nz.attitude_rad, 3), (nz.rate_radps, 3)
-        if name == "ATTITUDE_QUATERNION":  # applied to the quaternion's vector part: half the angle
-            return (nz.attitude_rad / 2.0, 3), (nz.rate_radps, 3)
-        if name == "HIGHRES_IMU":
-            return (nz.accel_mps2, 3), (nz.rate_radps, 3)
-        if name == "ESC_STATUS" and self.esc_telemetry:
-            n = len(self.vehicle.yaw_sign)
-            return (nz.rpm_fraction, n), (nz.current_fraction, n)
-        return ()
+        if name == "ESC_STATUS" and not self.esc_telemetry:
+            return ()
+        return self._terms.get(name, ())
 
     def _noise(self, name: str) -> list[list[float]]:
         """Draw the noise of message ``name`` (:meth:`_noise_terms`): one list per term."""
-        return [self._n(sigma, k) for sigma, k in self._noise_terms(name)]
+        n = self._n
+        return [n(sigma, k) for sigma, k in self._noise_terms(name)]
 
     def _latlon(self, north_m: float, east_m: float) -> tuple[int, int]:
         lat0 = math.radians(self.home.lat_deg)
@@ -293,11 +295,10 @@ class Telemetry:
         return self._mav.extended_sys_state_encode(self._m.MAV_VTOL_STATE_UNDEFINED, snap.landed_state)
 
     def _attitude_noisy(self, snap: Snapshot) -> tuple[list[float], list[float]]:
-        na, nr = self._noise("ATTITUDE")
-        e = [snap.euler_ned[i] + na[i] for i in range(3)]
-        e[2] = (e[2] + math.pi) % (2.0 * math.pi) - math.pi
-        r = [snap.rates_frd[i] + nr[i] for i in range(3)]
-        return e, r
+        (n0, n1, n2), (m0, m1, m2) = self._noise("ATTITUDE")
+        roll, pitch, yaw = snap.euler_ned
+        p, q, r = snap.rates_frd
+        return [roll + n0, pitch + n1, (yaw + n2 + math.pi) % (2.0 * math.pi) - math.pi], [p + m0, q + m1, r + m2]
 
     def _attitude(self, snap: Snapshot) -> Any:
         e, r = self._attitude_noisy(snap)
@@ -313,20 +314,18 @@ class Telemetry:
         return self._mav.attitude_quaternion_encode(self._ms(snap), w / n, x / n, y / n, z / n, r[0], r[1], r[2])
 
     def _pos_vel(self, snap: Snapshot, name: str) -> tuple[list[float], list[float]]:
-        nxy, nz, nvel = self._noise(name)
-        npos = nxy + nz
-        return (
-            [snap.pos_ned[i] + npos[i] for i in range(3)],
-            [snap.vel_ned[i] + nvel[i] for i in range(3)],
-        )
+        (nn, ne), (nd,), (vn, ve, vd) = self._noise(name)
+        n, e, d = snap.pos_ned
+        vx, vy, vz = snap.vel_ned
+        return [n + nn, e + ne, d + nd], [vx + vn, vy + ve, vz + vd]
 
     def _highres_imu(self, snap: Snapshot) -> Any:
         """The accelerometer and gyro (fields_updated: the accelerometer and gyro bits only)."""
-        na, nr = self._noise("HIGHRES_IMU")
-        a = [snap.accel_frd[i] + na[i] for i in range(3)]
-        r = [snap.rates_frd[i] + nr[i] for i in range(3)]
-        return self._mav.highres_imu_encode(self._us(snap), a[0], a[1], a[2], r[0], r[1], r[2], 0.0, 0.0, 0.0,
-                                            0.0, 0.0, 0.0, 0.0, HIGHRES_IMU_ACCEL_GYRO)
+        (n0, n1, n2), (m0, m1, m2) = self._noise("HIGHRES_IMU")
+        ax, ay, az = snap.accel_frd
+        p, q, r = snap.rates_frd
+        return self._mav.highres_imu_encode(self._us(snap), ax + n0, ay + n1, az + n2, p + m0, q + m1, r + m2, 0.0,
+                                            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, HIGHRES_IMU_ACCEL_GYRO)
 
     def _local_position(self, snap: Snapshot) -> Any:
         p, v = self._pos_vel(snap, "LOCAL_POSITION_NED")
@@ -443,12 +442,14 @@ class Telemetry:
     def _esc_status(self, snap: Snapshot) -> Any | None:
         if not self.esc_telemetry:
             return None
-        n = len(snap.motors.rpm)
         nr, nc = self._noise("ESC_STATUS")
-        rpm = [round(max(0.0, snap.motors.rpm[i] * (1.0 + nr[i]))) if snap.esc_online[i] else 0 for i in range(n)]
-        current = [max(0.0, snap.esc_current_a[i] * (1.0 + nc[i])) if snap.esc_online[i] else 0.0 for i in range(n)]
-        voltage = [snap.battery_voltage_v if snap.esc_online[i] else 0.0 for i in range(n)]
-        return self._mav.esc_status_encode(0, self._us(snap), rpm, voltage, current)
+        online = snap.esc_online
+        rpm = [round(max(0.0, w * (1.0 + n))) if up else 0
+               for w, n, up in zip(snap.motors.rpm, nr, online, strict=True)]
+        current = [max(0.0, i * (1.0 + n)) if up else 0.0
+                   for i, n, up in zip(snap.esc_current_a, nc, online, strict=True)]
+        volts = snap.battery_voltage_v
+        return self._mav.esc_status_encode(0, self._us(snap), rpm, [volts if up else 0.0 for up in online], current)
 
     def _esc_info(self, snap: Snapshot) -> Any | None:
         if not self.esc_telemetry:

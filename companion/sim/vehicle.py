@@ -34,6 +34,8 @@ LAWS: tuple[DegradationLaw, DegradationLaw] = ("cap", "scale")
 IMU_FILTER_S = 0.01  # the accelerometer's low-pass (PX4 filters its IMU at ~30 Hz)
 TWO_PI = 2.0 * math.pi
 MAX_SPEED_RATIO = 1.5  # of the ESC current model: rotor speed over max rpm is clipped here
+# state indices as plain ints for the per-step code (indexing a list with an IntEnum member costs ten times more)
+_Z, _VX, _VY, _VZ = int(S.Z), int(S.VX), int(S.VY), int(S.VZ)
 
 
 @dataclass(frozen=True)
@@ -195,18 +197,19 @@ class Airframe:
             target = clipped
         self._commands = clipped
         rpm = self._rpm = body.lag(self._rpm, target, dt)
-        u = body.inputs(rpm)
+        u, gyro = body.loads(rpm)
         ext = self._update_gust(dt)
         if self.contact:
             ext = None  # the ground takes the gust
         before = self._x
-        x = self._x = body.rk4(before, u, dt, body.gyro_radps(rpm), ext)
+        x = self._x = body.rk4(before, u, dt, gyro, ext)
         touchdown = self._ground(u[0])
         # the acceleration of the step, ground reaction included, through the IMU's low-pass filter
         k = dt / (IMU_FILTER_S + dt)
         acc = self._accel_enu
-        for i in range(3):
-            acc[i] += k * ((x[S.VX + i] - before[S.VX + i]) / dt - acc[i])
+        acc[0] += k * ((x[_VX] - before[_VX]) / dt - acc[0])
+        acc[1] += k * ((x[_VY] - before[_VY]) / dt - acc[1])
+        acc[2] += k * ((x[_VZ] - before[_VZ]) / dt - acc[2])
         return touchdown
 
     def specific_force_frd(self) -> tuple[float, float, float]:
@@ -226,7 +229,7 @@ class Airframe:
 
     def _ground(self, thrust_n: float) -> Touchdown | None:
         x = self._x
-        if x[S.Z] > 0.0:
+        if x[_Z] > 0.0:
             self.contact = False
             return None
         event = None
