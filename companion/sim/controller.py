@@ -41,6 +41,7 @@ NAN3: Vec3 = (math.nan, math.nan, math.nan)
 DESATURATION_EPS = 1e-12  # companion.model.mixer: an allocation entry this small does not count
 TORQUE_ENTRY_EPS = 1e-3  # PX4's normalization: a motor with a smaller roll/pitch entry does not count
 I_FACTOR_RATE_RADPS = math.radians(400.0)  # PX4 RateControl: the integrator slows down for errors near this
+SATURATION_EPS = 1e-6  # unallocated torque beyond this: the axis is saturated (its integrator stops growing)
 YAW_TORQUE_CUTOFF_HZ = 2.0  # PX4 v1.16 MC_YAW_TQ_CUTOFF default: low-pass of the yaw torque setpoint
 
 
@@ -58,8 +59,16 @@ def qmul(a: Quat, b: Quat) -> Quat:
     )
 
 
-def qconj(q: Quat) -> Quat:
-    return (q[0], -q[1], -q[2], -q[3])
+def qmul_conj(a: Quat, b: Quat) -> Quat:
+    """The conjugate of ``a`` times ``b``."""
+    aw, ax, ay, az = a[0], -a[1], -a[2], -a[3]
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
 
 
 def qnormalize(q: Quat) -> Quat:
@@ -384,22 +393,20 @@ def attitude_rate_setpoint(q: Quat, target: AttitudeTarget, g: AttitudeGains) ->
     qd_red = q_between(e_z, e_z_d)
     # a 180 degree tilt error has no unique reduced attitude: take the full one
     qd_red = qd if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5 else qmul(qd_red, q)
-    q_mix = qcanonical(qmul(qconj(qd_red), qd))
+    q_mix = qcanonical(qmul_conj(qd_red, qd))
     w = _clamp(q_mix[0], -1.0, 1.0)
     z = _clamp(q_mix[3], -1.0, 1.0)
     yw = g.yaw_weight
     qd = qmul(qd_red, (math.cos(yw * math.acos(w)), 0.0, 0.0, math.sin(yw * math.asin(z))))
-    qe = qcanonical(qmul(qconj(q), qd))
-    rate = [2.0 * qe[1] * g.p[0], 2.0 * qe[2] * g.p[1], 2.0 * qe[3] * g.p[2]]
-    if _finite(target.yaw_rate_ff):
-        wz = world_z_in_body(q)
-        for i in range(3):
-            rate[i] += wz[i] * target.yaw_rate_ff
-    return (
-        _clamp(rate[0], -g.rate_max[0], g.rate_max[0]),
-        _clamp(rate[1], -g.rate_max[1], g.rate_max[1]),
-        _clamp(rate[2], -g.rate_max[2], g.rate_max[2]),
-    )
+    qe = qcanonical(qmul_conj(q, qd))
+    kr, kp, ky = g.p
+    rr, rp, ry = 2.0 * qe[1] * kr, 2.0 * qe[2] * kp, 2.0 * qe[3] * ky
+    ff = target.yaw_rate_ff
+    if _finite(ff):
+        wx, wy, wz = world_z_in_body(q)
+        rr, rp, ry = rr + wx * ff, rp + wy * ff, ry + wz * ff
+    mr, mp, my = g.rate_max
+    return _clamp(rr, -mr, mr), _clamp(rp, -mp, mp), _clamp(ry, -my, my)
 
 
 class RateController:
@@ -423,15 +430,19 @@ class RateController:
         return (self._int[0], self._int[1], self._int[2])
 
     def update(self, rate_sp: Vec3, rates: Vec3, g: RateGains, dt: float, landed: bool) -> Vec3:
-        if self._prev_rates is not None and dt > 0.0:
+        accel = self._accel
+        prev = self._prev_rates
+        if prev is not None and dt > 0.0:
             alpha = dt / (dt + self._d_tau_s)
             for i in range(3):
-                self._accel[i] += alpha * ((rates[i] - self._prev_rates[i]) / dt - self._accel[i])
+                accel[i] += alpha * ((rates[i] - prev[i]) / dt - accel[i])
         self._prev_rates = rates
-        out = [0.0, 0.0, 0.0]
+        integral = self._int
+        out = []
         for i in range(3):
-            err = rate_sp[i] - rates[i]
-            out[i] = _clamp(g.p[i] * err + self._int[i] - g.d[i] * self._accel[i] + g.ff[i] * rate_sp[i], -1.0, 1.0)
+            sp = rate_sp[i]
+            err = sp - rates[i]
+            out.append(_clamp(g.p[i] * err + integral[i] - g.d[i] * accel[i] + g.ff[i] * sp, -1.0, 1.0))
             if landed:
                 continue
             if self.sat_pos[i]:
@@ -440,15 +451,13 @@ class RateController:
                 err = max(err, 0.0)
             i_factor = err / I_FACTOR_RATE_RADPS
             i_factor = max(0.0, 1.0 - i_factor * i_factor)
-            new = self._int[i] + i_factor * g.i[i] * err * dt
-            if math.isfinite(new):
-                self._int[i] = _clamp(new, -g.int_lim[i], g.int_lim[i])
+            new = integral[i] + i_factor * g.i[i] * err * dt
+            # a non-finite step is dropped; the limit applies at once either way, so MC_YR_INT_LIM=0 clears an
+            # integrator frozen by a zero I gain
+            lim = g.int_lim[i]
+            integral[i] = _clamp(new if math.isfinite(new) else integral[i], -lim, lim)
         if landed:
             self.reset_integral()
-        else:
-            # the limit applies at once, so MC_YR_INT_LIM=0 clears an integrator frozen by a zero I gain
-            for i in range(3):
-                self._int[i] = _clamp(self._int[i], -g.int_lim[i], g.int_lim[i])
         return (out[0], out[1], out[2])
 
 
@@ -527,6 +536,14 @@ def desaturate(mix: list[float], columns: tuple[list[float], ...], yaw: float) -
     return [0.0 if s < 0.0 else 1.0 if s > 1.0 else s for s in sp]
 
 
+def _within_unit(values: list[float]) -> bool:
+    """Every value in [0, 1] (NaN is not)."""
+    for v in values:  # noqa: SIM110 (a loop: twice as fast as all() over a generator, twice per step)
+        if not 0.0 <= v <= 1.0:
+            return False
+    return True
+
+
 class Allocator:
     """PX4's sequential desaturation with bounds [0, 1] on the normalized motor commands."""
 
@@ -542,10 +559,11 @@ class Allocator:
         # Fast path: when neither the thrust+roll+pitch mix nor the full mix leaves [0, 1], every
         # desaturation gain is zero and the result is the plain mix.
         rows = self._rows
-        pre = [t * thrust + r * torque[0] + p * torque[1] for t, r, p, _ in rows]
-        if all(0.0 <= v <= 1.0 for v in pre):
-            full = [pre[i] + rows[i][3] * torque[2] for i in range(len(rows))]
-            if all(0.0 <= v <= 1.0 for v in full):
+        roll, pitch, yaw = torque
+        pre = [t * thrust + r * roll + p * pitch for t, r, p, _ in rows]
+        if _within_unit(pre):
+            full = [v + row[3] * yaw for v, row in zip(pre, rows, strict=True)]
+            if _within_unit(full):
                 return Allocation(tuple(full), (0.0, 0.0, 0.0))
         u = desaturate(pre, self._columns, torque[2])
         achieved = (self._effectiveness @ np.array(u)).tolist()
@@ -575,22 +593,24 @@ class Cascade:
         self._yaw_torque = 0.0
 
     def step_attitude(self, target: AttitudeTarget, est: NedState, dt: float, landed: bool) -> Allocation:
-        rate_sp = attitude_rate_setpoint(est.q, target, self.gains.attitude)
-        return self.step_rates(RateTarget(rate_sp, target.thrust), est, dt, landed)
+        return self._step(attitude_rate_setpoint(est.q, target, self.gains.attitude), target.thrust, est, dt, landed)
 
     def step_rates(self, target: RateTarget, est: NedState, dt: float, landed: bool) -> Allocation:
-        torque = self.rate.update(target.rates, est.rates, self.gains.rate, dt, landed)
+        return self._step(target.rates, target.thrust, est, dt, landed)
+
+    def _step(self, rate_sp: Vec3, thrust_sp: float, est: NedState, dt: float, landed: bool) -> Allocation:
+        torque = self.rate.update(rate_sp, est.rates, self.gains.rate, dt, landed)
         # PX4 AlphaFilter: alpha = dt / (tau + dt), on the yaw torque only ("high frequency torque caused by rotor
         # acceleration"); the allocator and its saturation feedback see the filtered value
         self._yaw_torque += dt / (self._yaw_tau_s + dt) * (torque[2] - self._yaw_torque)
         torque = (torque[0], torque[1], self._yaw_torque)
-        thrust = _clamp(target.thrust, 0.0, 1.0)
+        thrust = _clamp(thrust_sp, 0.0, 1.0)
         alloc = self.allocator.allocate(thrust, torque)
-        for i in range(3):
-            ua = alloc.unallocated[i]
-            self.rate.sat_pos[i] = ua > 1e-6
-            self.rate.sat_neg[i] = ua < -1e-6
-        self.last_rate_sp = target.rates
+        ur, up, uy = alloc.unallocated
+        rate = self.rate
+        rate.sat_pos = [ur > SATURATION_EPS, up > SATURATION_EPS, uy > SATURATION_EPS]
+        rate.sat_neg = [ur < -SATURATION_EPS, up < -SATURATION_EPS, uy < -SATURATION_EPS]
+        self.last_rate_sp = rate_sp
         self.last_torque = torque
         self.last_thrust = thrust
         return alloc

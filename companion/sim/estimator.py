@@ -44,18 +44,25 @@ class EstimatorModel:
         self._alt = 0.0
         self._vz = 0.0
         self._stress = 0.0
+        self._dt = math.nan  # the step the factors below are for
+        self._alt_factors = self._vz_factors = (0.0, 0.0)
 
-    def _ou(self, x: float, sigma: float, tau_s: float, dt: float) -> float:
+    def _ou(self, x: float, sigma: float, factors: tuple[float, float]) -> float:
+        """One step of an OU process of std ``sigma``: ``factors`` are the decay and the noise's gain."""
         if sigma <= 0.0:
             return 0.0
-        a = math.exp(-dt / tau_s)
-        return a * x + sigma * math.sqrt(1.0 - a * a) * self._draws.one()
+        a, gain = factors
+        return a * x + gain * self._draws.one()
 
     def step(self, truth: NedState, dt: float) -> NedState:
         c = self._c
-        alt = self._ou(self._alt, c.altitude_bias_m, c.altitude_tau_s, dt)
+        if dt != self._dt:
+            self._dt = dt
+            self._alt_factors = _ou_factors(c.altitude_bias_m, c.altitude_tau_s, dt)
+            self._vz_factors = _ou_factors(c.vertical_speed_bias_mps, c.vertical_speed_tau_s, dt)
+        alt = self._ou(self._alt, c.altitude_bias_m, self._alt_factors)
         self._alt = min(max(alt, -c.max_altitude_bias_m), c.max_altitude_bias_m)
-        self._vz = self._ou(self._vz, c.vertical_speed_bias_mps, c.vertical_speed_tau_s, dt)
+        self._vz = self._ou(self._vz, c.vertical_speed_bias_mps, self._vz_factors)
         stressed = truth.vel[2] > FAST_SINK_MPS
         target = c.stressed_speed_bias_mps if stressed else 0.0
         self._stress += (target - self._stress) * min(dt / c.vertical_speed_tau_s, 1.0)
@@ -64,3 +71,9 @@ class EstimatorModel:
         pos = (truth.pos[0], truth.pos[1], truth.pos[2] - self._alt)  # NED: a positive bias reads higher
         vel = (truth.vel[0], truth.vel[1], truth.vel[2] + self._vz + self._stress)
         return NedState(pos, vel, truth.q, truth.rates, truth.euler)
+
+
+def _ou_factors(sigma: float, tau_s: float, dt: float) -> tuple[float, float]:
+    """An OU step's decay ``exp(-dt / tau)`` and its noise gain ``sigma sqrt(1 - decay^2)``."""
+    a = math.exp(-dt / tau_s)
+    return a, sigma * math.sqrt(1.0 - a * a)

@@ -167,6 +167,7 @@ class Telemetry:
             hz = float(rates_hz.get(name, default_hz))
             interval = 1.0 / hz if hz > 0.0 else 0.0
             self._streams[name] = _Stream(interval, interval, 0.0)
+        self._next_due_s = 0.0  # no stream is due before this (a lower bound: the earliest next_s)
 
     def bind(self, mav: Any) -> None:
         self._mav = mav
@@ -189,6 +190,7 @@ class Telemetry:
         else:
             s.interval_s = max(interval_us * 1e-6, 0.001)
         s.next_s = now_s
+        self._next_due_s = min(self._next_due_s, now_s)
         log.debug("stream %s interval %.4f s", name, s.interval_s)
         return True
 
@@ -200,14 +202,21 @@ class Telemetry:
         return round(s * 1e6) if s > 0 else -1
 
     def due(self, now_s: float) -> list[str]:
-        out = []
+        """The streams due at ``now_s``, in their fixed order; each is then scheduled for its next time."""
+        out: list[str] = []
+        if now_s < self._next_due_s:
+            return out
+        earliest = math.inf
         for name, s in self._streams.items():
-            if s.interval_s <= 0.0 or now_s < s.next_s:
+            if s.interval_s <= 0.0:
                 continue
-            s.next_s += s.interval_s
-            if s.next_s <= now_s:  # fell behind (or just enabled): do not burst
-                s.next_s = now_s + s.interval_s
-            out.append(name)
+            if now_s >= s.next_s:
+                s.next_s += s.interval_s
+                if s.next_s <= now_s:  # fell behind (or just enabled): do not burst
+                    s.next_s = now_s + s.interval_s
+                out.append(name)
+            earliest = min(earliest, s.next_s)
+        self._next_due_s = earliest
         return out
 
     def build(self, name: str, snap: Snapshot) -> Any | None:
