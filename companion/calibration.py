@@ -32,7 +32,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from companion.model.motor import rpm_from_command
+from companion.model.motor import rpm_from_command_float
 from companion.profile import Vehicle, scaled_vehicle
 
 FloatArray = npt.NDArray[np.float64]
@@ -127,9 +127,9 @@ class _Bin:
     start_s: float
     steady: bool = True
     rpm_n: int = 0
-    rpm2: FloatArray = field(default_factory=lambda: np.zeros(0))  # sum of cos(tilt) w_i^2 per motor
+    rpm2: list[float] = field(default_factory=list)  # sum of cos(tilt) w_i^2 per motor (floats: per sample)
     cmd_n: int = 0
-    curve2: FloatArray = field(default_factory=lambda: np.zeros(0))  # sum of cos(tilt) w(c_i)^2 per motor
+    curve2: list[float] = field(default_factory=list)  # sum of cos(tilt) w(c_i)^2 per motor
     cmd_sum: float = 0.0  # sum of cos(tilt) * mean command
     first: tuple[float, float] | None = None  # (t, up speed)
     last: tuple[float, float] | None = None
@@ -154,8 +154,8 @@ class Calibrator:
         self._bins: deque[_BinResult] = deque(maxlen=self.config.window_bins)
         self._bin: _Bin | None = None
         self._cos_tilt = 1.0
-        self._rpm = np.full(self.n, math.nan)
-        self._limits = np.ones(self.n)  # known speed limits of degraded motors (fractions of max rpm)
+        self._rpm = [math.nan] * self.n
+        self._limit_rpm = [vehicle.max_rpm] * self.n  # known speed limits of degraded motors
         self._last_t = -math.inf
         xy = vehicle.motor_xy_flu_m
         # moment balance: thrust, roll (y), pitch (-x) and yaw (drag) rows, per unit of w_i^2 and scale s_i
@@ -168,7 +168,7 @@ class Calibrator:
 
     def set_motor_limits(self, limits: tuple[float, ...]) -> None:
         """Degraded motors' estimated speed limits: commands beyond them do not turn into speed."""
-        self._limits = np.minimum(1.0, np.asarray(limits, dtype=np.float64))
+        self._limit_rpm = [min(1.0, e) * self.vehicle.max_rpm for e in limits]
 
     def reset(self) -> None:
         """Forget the estimate (the vehicle changed: a fault, a touchdown)."""
@@ -197,24 +197,24 @@ class Calibrator:
         if index + len(rpm) < self.n:
             return  # the rest of the set comes in the next message
         b = self._current(t_s)
-        if np.all(np.isfinite(self._rpm)):
-            if b.rpm_n == 0:
-                b.rpm2 = np.zeros(self.n)
-            b.rpm2 += self._cos_tilt * self._rpm**2
+        if all(math.isfinite(w) for w in self._rpm):
+            cos_tilt = self._cos_tilt
+            b.rpm2 = [cos_tilt * w * w for w in self._rpm] if b.rpm_n == 0 else [
+                s + cos_tilt * w * w for s, w in zip(b.rpm2, self._rpm, strict=True)]
             b.rpm_n += 1
-        self._rpm[:] = math.nan
+        self._rpm = [math.nan] * self.n
 
     def on_commands(self, t_s: float, commands: tuple[float, ...]) -> None:
         """PX4's normalized motor commands (0..1)."""
-        c = np.asarray(commands[: self.n], dtype=np.float64)
-        if len(c) < self.n or not np.all(np.isfinite(c)):
+        c = commands[: self.n]
+        if len(c) < self.n or not all(math.isfinite(x) for x in c):
             return
         b = self._current(t_s)
-        w = np.minimum(rpm_from_command(c, self.vehicle), self._limits * self.vehicle.max_rpm)
-        if b.cmd_n == 0:
-            b.curve2 = np.zeros(self.n)
-        b.curve2 += self._cos_tilt * w**2
-        b.cmd_sum += self._cos_tilt * float(np.mean(c))
+        v, cos_tilt = self.vehicle, self._cos_tilt
+        w = [min(rpm_from_command_float(x, v), limit) for x, limit in zip(c, self._limit_rpm, strict=True)]
+        b.curve2 = [cos_tilt * x * x for x in w] if b.cmd_n == 0 else [
+            s + cos_tilt * x * x for s, x in zip(b.curve2, w, strict=True)]
+        b.cmd_sum += cos_tilt * (sum(c) / self.n)
         b.cmd_n += 1
 
     def _current(self, t_s: float) -> _Bin:
@@ -236,11 +236,11 @@ class Calibrator:
         accel = (b.last[1] - b.first[1]) / dt
         if abs(accel) > self.config.max_accel_mps2:
             return
-        rpm2 = b.rpm2 / b.rpm_n if b.rpm_n >= MIN_ROTOR_SAMPLES_PER_BIN else None
+        rpm2 = np.array(b.rpm2) / b.rpm_n if b.rpm_n >= MIN_ROTOR_SAMPLES_PER_BIN else None
         ok_cmd = b.cmd_n >= MIN_ROTOR_SAMPLES_PER_BIN
         if rpm2 is None and not ok_cmd:
             return
-        self._bins.append(_BinResult(accel, rpm2, b.curve2 / b.cmd_n if ok_cmd else None,
+        self._bins.append(_BinResult(accel, rpm2, np.array(b.curve2) / b.cmd_n if ok_cmd else None,
                                      b.cmd_sum / b.cmd_n if ok_cmd else None))
 
     # ---- output ---------------------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ from typing import Literal, Protocol
 
 from companion.detect.samples import ActuatorSample, EscInfoSample, EscSample, Sample
 from companion.errors import InputError
-from companion.model.motor import command_from_pwm
+from companion.model.motor import command_from_pwm_float
 from companion.profile import Vehicle
 
 logger = logging.getLogger(__name__)
@@ -187,12 +187,11 @@ class TelemetryAdapter:
         if active is not None:
             valid = [k < active if self.active_is_count else bool(active >> k & 1) for k in range(self.n_motors)]
             raw = tuple(v if ok else math.nan for v, ok in zip(raw, valid, strict=True))
-        # a handful of scalars: plain floats (NaN compares False), numpy only for the PWM -> command map
+        # a handful of scalars: plain floats (NaN compares False, and maps to NaN)
         if self.output_units == "pwm_us":
             v = self.vehicle
             stopped_below = 0.5 * (v.pwm_disarmed_us + v.pwm_min_us)
-            mapped: list[float] = command_from_pwm([0.0 if math.isnan(x) else x for x in raw], v).tolist()
-            commands = tuple(math.nan if math.isnan(x) else c for x, c in zip(raw, mapped, strict=True))
+            commands = tuple(command_from_pwm_float(x, v) for x in raw)
             running = tuple(x >= stopped_below for x in raw)
         else:
             commands = tuple(math.nan if math.isnan(x) else min(max(x, 0.0), 1.0) for x in raw)

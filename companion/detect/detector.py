@@ -39,7 +39,7 @@ from companion.detect.outputs import OutputsEvidence, OutputsView
 from companion.detect.rpm import RpmEvidence, RpmView
 from companion.detect.samples import ActuatorSample, EscInfoSample, EscSample, Sample
 from companion.errors import InputError
-from companion.model.motor import DegradationLaw, rpm_from_command
+from companion.model.motor import DegradationLaw, rpm_from_command_float
 from companion.profile import Vehicle
 
 logger = logging.getLogger(__name__)
@@ -169,7 +169,8 @@ class MotorDetector:
             raise InputError(f"actuator sample has {len(sample.commands)} outputs, the vehicle {self.n} motors")
         self._last_actuators_s = sample.t_s
         # each command's healthy speed, once for both paths (a stopped or unknown output: the idle speed)
-        speeds = rpm_from_command([0.0 if math.isnan(c) else c for c in sample.commands], self.vehicle)
+        v = self.vehicle
+        speeds = tuple(rpm_from_command_float(0.0 if math.isnan(c) else c, v) for c in sample.commands)
         if self.config.use_rpm:
             self._rpm.on_actuators(sample, speeds)
         if self.config.use_outputs:

@@ -154,6 +154,7 @@ class OutputsEvidence:
         self.span = vehicle.max_rpm**2 - vehicle.idle_rpm**2
         # (t_end, dt, held commands, their w(c)^2, |Omega| [rad/s]): the last outputs_window_s
         self.segments: deque[_Segment] = deque()
+        self.omega_peaks: deque[tuple[float, float]] = deque()  # (t_end, |Omega|) of segments, |Omega| decreasing
         self.rpm_to_radps = (self.vehicle.yaw_sign * (2.0 * math.pi / 60.0)).tolist()
         self.sum = [0.0] * n_motors
         self.total_s = 0.0
@@ -163,12 +164,13 @@ class OutputsEvidence:
 
     def _restart(self) -> None:
         self.segments.clear()
+        self.omega_peaks.clear()
         self.sum = [0.0] * self.n
         self.total_s = 0.0
         self.last = None
         self._reached = None
 
-    def on_actuators(self, sample: ActuatorSample, speeds: FloatArray) -> None:
+    def on_actuators(self, sample: ActuatorSample, speeds: tuple[float, ...]) -> None:
         """``speeds``: each command's healthy steady-state rpm (:func:`~companion.model.motor.rpm_from_command`)."""
         cfg = self.config
         t = sample.t_s
@@ -181,27 +183,33 @@ class OutputsEvidence:
             return  # not newer: the adapter orders the stream, a replay may not
         if self.last is None or t - self.last[0] > _MAX_GAP_S:
             self._restart()
-            self.last = (t, c, speeds[:n].tolist())
+            self.last = (t, c, list(speeds[:n]))
             return
         t_prev, c_prev, w_prev = self.last
         dt = t - t_prev
-        self.last = (t, c, speeds[:n].tolist())
+        self.last = (t, c, list(speeds[:n]))
         rpm2 = [w * w for w in w_prev]
         omega = abs(sum(w * k for w, k in zip(w_prev, self.rpm_to_radps, strict=True)))
         self.segments.append((t, dt, c_prev, rpm2, omega))
+        peaks = self.omega_peaks  # the window's largest |Omega| at its front, without a scan per sample
+        while peaks and peaks[-1][1] <= omega:
+            peaks.pop()
+        peaks.append((t, omega))
         acc = [s + x * dt for s, x in zip(self.sum, c_prev, strict=True)]
         self.total_s += dt
         while self.segments[0][0] <= t - cfg.outputs_window_s:
             _, dt_old, c_old, _, _ = self.segments.popleft()
             acc = [s - x * dt_old for s, x in zip(acc, c_old, strict=True)]
             self.total_s -= dt_old
+        while peaks[0][0] <= t - cfg.outputs_window_s:
+            peaks.popleft()
         self.sum = acc
         self._reached = None
         mean = [s / self.total_s for s in acc]
         if self.total_s < 0.8 * cfg.outputs_window_s or sum(mean) / n < cfg.outputs_min_command:
             return
         self.flying_s += dt
-        omega_max = max(seg[4] for seg in self.segments)
+        omega_max = peaks[0][1]
         # a saturated weak motor leaves too little roll/pitch authority for the bound to hold on the other pair
         saturated = any(p.latched is not None and p.latched.saturated for p in self.pairs)
         for p in self.pairs:

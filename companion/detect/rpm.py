@@ -164,7 +164,7 @@ class RpmEvidence:
 
     # ---- inputs ---------------------------------------------------------------------------------------------
 
-    def on_actuators(self, sample: ActuatorSample, speeds: FloatArray) -> None:
+    def on_actuators(self, sample: ActuatorSample, speeds: tuple[float, ...]) -> None:
         """``speeds``: each command's healthy steady-state rpm (:func:`~companion.model.motor.rpm_from_command`
         of the commands, NaN read as 0)."""
         t = sample.t_s
@@ -173,7 +173,8 @@ class RpmEvidence:
             return  # the lag model cannot be rewound; the adapter already orders each stream
         n = self.n
         running = tuple(r and not math.isnan(c) for c, r in zip(sample.commands[:n], sample.running[:n], strict=True))
-        target = np.minimum(np.where(running, speeds[:n], 0.0)[:, None], self.caps)
+        target = np.minimum(np.array([s if r else 0.0 for s, r in zip(speeds[:n], running, strict=True)])[:, None],
+                            self.caps)
         w = np.zeros((n, self.g)) if last is None else lag_step(last.w, last.target, t - last.t_s, self.vehicle)
         self.snapshots.append(_Snapshot(t, w, target, tuple(target[:, -1].tolist()), running))
         since = self.running_since
@@ -189,7 +190,7 @@ class RpmEvidence:
         snap = next((s for s in reversed(self.snapshots) if s.t_s <= t), None)
         if snap is None or t - snap.t_s > cfg.actuator_timeout_s:
             return
-        n, g = self.n, self.g
+        n = self.n
         m = [math.nan] * n
         for k, rpm in enumerate(sample.rpm):
             if 0 <= sample.index + k < n:
@@ -197,47 +198,54 @@ class RpmEvidence:
         grace, since = cfg.arm_grace_s, self.running_since
         # NaN compares False: no rpm, or not running (running_since NaN)
         used = tuple(snap.running[i] and not math.isnan(m[i]) and t - since[i] >= grace for i in range(n))
-        if not any(used):
+        motors = [i for i in range(n) if used[i]]
+        if not motors:
             return
+        # a few array operations on (n, 2G) per sample: this runs at the ESC rate for as long as the service does
         w = lag_step(snap.w, snap.target, t - snap.t_s, self.vehicle)
-        pred = np.empty((n, 2 * g))
-        pred[:, :g] = w
-        np.multiply(self.e_grid, w[:, -1:], out=pred[:, g:])
+        pred = np.concatenate((w, self.e_grid * w[:, -1:]), axis=1)
         sigma, lam = [], []
+        noise_abs2, lag_gain, t_last = cfg.rpm_noise_abs_rpm**2, self._lag_gain, self.t_last
         for i, (rpm, target, speed) in enumerate(zip(m, snap.target_healthy, w[:, -1].tolist(), strict=True)):
-            noise, lag = cfg.rpm_noise_frac * rpm, self._lag_gain * abs(target - speed)
-            sigma.append(math.sqrt(noise * noise + cfg.rpm_noise_abs_rpm**2 + lag * lag))
-            lam.append(math.exp(-max(t - self.t_last[i], 0.0) / cfg.memory_s))  # never seen: 0
+            noise, lag = cfg.rpm_noise_frac * rpm, lag_gain * abs(target - speed)
+            sigma.append(math.sqrt(noise * noise + noise_abs2 + lag * lag))
+            lam.append(math.exp(-max(t - t_last[i], 0.0) / cfg.memory_s))  # never seen: 0
         m_col, sigma_col, lam_col = np.array((m, sigma, lam))[:, :, None]
         ell = self._truncated((m_col - pred) / sigma_col)
-        for i, tr in enumerate(self.tracks):
-            if tr.sudden is not None and used[i]:
-                ell[i] = self._score(t, m[i], sigma[i], pred[i], tr.sudden)
-        # the motors this sample is evidence for: all of them (views, updated in place) or some (copies)
-        rows = slice(None) if all(used) else np.flatnonzero(used)
-        ell_u = ell[rows]
-        likelihood = self.L[rows]
-        likelihood *= lam_col[rows]
-        likelihood += ell_u
-        self.L[rows] = likelihood
+        for i in motors:
+            sudden = self.tracks[i].sudden
+            if sudden is not None:
+                ell[i] = self._score(t, m[i], sigma[i], pred[i], sudden)
+        if len(motors) == n:  # the common case: every row, in place
+            likelihood, cusum, start = self.L, self.C, self.C_start
+            likelihood *= lam_col
+            likelihood += ell
+            cusum += ell[:, self.healthy : self.healthy + 1] - ell
+        else:  # the motors this sample is evidence for: copies, written back
+            rows = np.array(motors)
+            ell_u = ell[rows]
+            likelihood, cusum, start = self.L[rows], self.C[rows], self.C_start[rows]
+            likelihood *= lam_col[rows]
+            likelihood += ell_u
+            cusum += ell_u[:, self.healthy : self.healthy + 1] - ell_u
         self._estimates = None
-        cusum = self.C[rows]
-        cusum += ell_u[:, self.healthy : self.healthy + 1] - ell_u
         cusum -= cfg.cusum_drift
         # a run starts at the first sample that lifts C above one sample's worth of noise; cap hypotheses
         # above the motor's speed score exactly like "healthy", so C can rest at a small value for long
-        start = self.C_start[rows]
-        self.C_start[rows] = np.where(cusum <= cfg.sample_deficit, math.nan, np.where(np.isnan(start), t, start))
+        quiet = cusum <= cfg.sample_deficit
+        np.copyto(start, t, where=np.isnan(start))
+        np.copyto(start, math.nan, where=quiet)
         np.maximum(cusum, 0.0, out=cusum)
-        self.C[rows] = cusum
+        if len(motors) < n:
+            self.L[rows], self.C[rows], self.C_start[rows] = likelihood, cusum, start
         history = self.history
         history.append(_Evidence(t, tuple(m), tuple(sigma), pred, used))
         while t - history[0].t_s > cfg.history_s:
             history.popleft()
         # the largest CUSUM of any hypothesis bounds that of the degraded ones: most samples stop there
-        for i, peak in zip(np.flatnonzero(used).tolist(), cusum.max(axis=1).tolist(), strict=True):
+        for i, peak in zip(motors, cusum.max(axis=1).tolist(), strict=True):
             self.n_eff[i] = lam[i] * self.n_eff[i] + 1.0
-            self.t_last[i] = t
+            t_last[i] = t
             self._step(i, t, ell, peak)
 
     def _truncated(self, r: FloatArray) -> FloatArray:

@@ -9,7 +9,8 @@ Degradation of motor i with limit ``e`` (fraction of max rotor speed):
 
 from __future__ import annotations
 
-from typing import Literal
+import math
+from typing import Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -18,12 +19,32 @@ from companion.profile import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
 DegradationLaw = Literal["cap", "scale"]
+Num = TypeVar("Num", float, FloatArray)  # the curve's arithmetic, shared by the array and the per-sample paths
+
+
+def _thrust_fraction(c: Num, vehicle: Vehicle) -> Num:
+    """The curve's thrust for a command already clipped to [0, 1]."""
+    k = vehicle.thrust_model_factor
+    return (1.0 - k) * c + k * c * c
+
+
+def _rpm2(t: Num, vehicle: Vehicle) -> Num:
+    """The squared rotor speed for a thrust fraction."""
+    idle2 = vehicle.idle_rpm**2
+    return idle2 + t * (vehicle.max_rpm**2 - idle2)
+
+
+def _command(pwm_us: Num, vehicle: Vehicle) -> Num:
+    """The unclipped normalized command of a PWM output."""
+    return (pwm_us - vehicle.pwm_min_us) / (vehicle.pwm_max_us - vehicle.pwm_min_us)
+
+
+def _clipped(c: float) -> float:
+    return min(max(c, 0.0), 1.0)
 
 
 def thrust_fraction_from_command(command: npt.ArrayLike, vehicle: Vehicle) -> FloatArray:
-    c = np.clip(np.asarray(command, dtype=np.float64), 0.0, 1.0)
-    k = vehicle.thrust_model_factor
-    return (1.0 - k) * c + k * c * c
+    return _thrust_fraction(np.clip(np.asarray(command, dtype=np.float64), 0.0, 1.0), vehicle)
 
 
 def command_from_thrust_fraction(fraction: npt.ArrayLike, vehicle: Vehicle) -> FloatArray:
@@ -36,9 +57,12 @@ def command_from_thrust_fraction(fraction: npt.ArrayLike, vehicle: Vehicle) -> F
 
 def rpm_from_command(command: npt.ArrayLike, vehicle: Vehicle) -> FloatArray:
     """Steady-state rotor speed [rpm] of a healthy motor for a normalized command in [0, 1]."""
-    t = thrust_fraction_from_command(command, vehicle)
-    idle2 = vehicle.idle_rpm**2
-    return np.sqrt(idle2 + t * (vehicle.max_rpm**2 - idle2))
+    return np.sqrt(_rpm2(thrust_fraction_from_command(command, vehicle), vehicle))
+
+
+def rpm_from_command_float(command: float, vehicle: Vehicle) -> float:
+    """:func:`rpm_from_command` of one command, on a plain float (the per-sample paths: no array overhead)."""
+    return math.sqrt(_rpm2(_thrust_fraction(_clipped(command), vehicle), vehicle))
 
 
 def command_from_rpm(rpm: npt.ArrayLike, vehicle: Vehicle) -> FloatArray:
@@ -55,8 +79,12 @@ def pwm_from_command(command: npt.ArrayLike, vehicle: Vehicle) -> FloatArray:
 
 
 def command_from_pwm(pwm_us: npt.ArrayLike, vehicle: Vehicle) -> FloatArray:
-    p = np.asarray(pwm_us, dtype=np.float64)
-    return np.clip((p - vehicle.pwm_min_us) / (vehicle.pwm_max_us - vehicle.pwm_min_us), 0.0, 1.0)
+    return np.clip(_command(np.asarray(pwm_us, dtype=np.float64), vehicle), 0.0, 1.0)
+
+
+def command_from_pwm_float(pwm_us: float, vehicle: Vehicle) -> float:
+    """:func:`command_from_pwm` of one output, on a plain float."""
+    return _clipped(_command(pwm_us, vehicle))
 
 
 def degraded_rpm(
