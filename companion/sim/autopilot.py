@@ -48,6 +48,7 @@ from companion.sim.virtual_time import VirtualTimeLoop
 log = logging.getLogger(__name__)
 
 STEP_TIME_SLACK = 1e-6  # of a step: float error must not hold a due step back (a spin in simulated time)
+TRUTH_STREAM = "HIL_STATE_QUATERNION"  # the one stream that reads the snapshot's ground truth
 MAX_IDLE_SKIPS = 250  # simulated time: steps run back to back without a trip through the loop, at most (1 s)
 
 
@@ -415,7 +416,7 @@ class FakeAutopilot:
                 self.telemetry.skip(name)
                 continue
             if snap is None:
-                snap = self.snapshot(t)
+                snap = self.snapshot(t, truth=TRUTH_STREAM in due)
             msg = self.telemetry.build(name, snap)
             if msg is not None:
                 self.endpoint.send(msg)
@@ -431,7 +432,9 @@ class FakeAutopilot:
         self.commander.crashed = True
         self.commander.disarm(t, force=True, reason="diverged")
 
-    def snapshot(self, t: float) -> Snapshot:
+    def snapshot(self, t: float, truth: bool = True) -> Snapshot:
+        """What the streams report at ``t``; ``truth`` False leaves out the ground truth (only the truth stream
+        reads it)."""
         est = self._est if self._est is not None else self.airframe.ned_state()
         ms = self.airframe.motor_state()
         currents = self.battery.esc_currents(ms.rpm, self.vehicle.max_rpm)
@@ -455,7 +458,7 @@ class FakeAutopilot:
             battery_current_a=self.battery.current_a,
             battery_consumed_mah=self.battery.consumed_mah,
             battery_remaining=self.battery.remaining,
-            truth=self.airframe.ned_state(),
+            truth=self.airframe.ned_state() if truth else None,
         )
 
     def _record_state(self, t: float) -> None:
@@ -481,7 +484,7 @@ class FakeAutopilot:
         )
 
     def send_heartbeat(self) -> None:
-        self.endpoint.send(self.telemetry.heartbeat(self.snapshot(self.sim_time_s)))
+        self.endpoint.send(self.telemetry.heartbeat(self.snapshot(self.sim_time_s, truth=False)))
 
 
     def deliver(self, msg: Any, addr: Address) -> None:

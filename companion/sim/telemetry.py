@@ -162,6 +162,9 @@ class Telemetry:
             "HIGHRES_IMU": ((noise.accel_mps2, 3), (noise.rate_radps, 3)),
             "ESC_STATUS": ((noise.rpm_fraction, n_motors), (noise.current_fraction, n_motors)),
         }
+        # the same per entry, for the messages whose every term is on (drawn in one go)
+        self._sigmas = {name: [sigma for sigma, k in terms for _ in range(k)]
+                        for name, terms in self._terms.items() if all(sigma > 0.0 for sigma, _ in terms)}
         self._streams: dict[str, _Stream] = {}
         for name, default_hz in DEFAULT_STREAM_RATES_HZ.items():
             hz = float(rates_hz.get(name, default_hz))
@@ -246,10 +249,16 @@ class Telemetry:
             return ()
         return self._terms.get(name, ())
 
-    def _noise(self, name: str) -> list[list[float]]:
-        """Draw the noise of message ``name`` (:meth:`_noise_terms`): one list per term."""
-        n = self._n
-        return [n(sigma, k) for sigma, k in self._noise_terms(name)]
+    def _noise(self, name: str) -> list[float]:
+        """Draw the noise of message ``name`` (:meth:`_noise_terms`): all terms' entries in one list."""
+        terms = self._noise_terms(name)
+        sigmas = self._sigmas.get(name)
+        if terms and sigmas is not None:
+            return [v * sigma for v, sigma in zip(self._draws.take(len(sigmas)), sigmas, strict=True)]
+        out: list[float] = []
+        for sigma, k in terms:
+            out += self._n(sigma, k)
+        return out
 
     def _latlon(self, north_m: float, east_m: float) -> tuple[int, int]:
         lat0 = math.radians(self.home.lat_deg)
@@ -304,7 +313,7 @@ class Telemetry:
         return self._mav.extended_sys_state_encode(self._m.MAV_VTOL_STATE_UNDEFINED, snap.landed_state)
 
     def _attitude_noisy(self, snap: Snapshot) -> tuple[list[float], list[float]]:
-        (n0, n1, n2), (m0, m1, m2) = self._noise("ATTITUDE")
+        n0, n1, n2, m0, m1, m2 = self._noise("ATTITUDE")
         roll, pitch, yaw = snap.euler_ned
         p, q, r = snap.rates_frd
         return [roll + n0, pitch + n1, (yaw + n2 + math.pi) % (2.0 * math.pi) - math.pi], [p + m0, q + m1, r + m2]
@@ -315,22 +324,22 @@ class Telemetry:
 
     def _attitude_quaternion(self, snap: Snapshot) -> Any:
         # small-angle noise applied to the quaternion's vector part, then renormalized
-        na, nr = self._noise("ATTITUDE_QUATERNION")
+        n0, n1, n2, m0, m1, m2 = self._noise("ATTITUDE_QUATERNION")
         w, x, y, z = snap.q
-        x, y, z = x + na[0], y + na[1], z + na[2]
+        x, y, z = x + n0, y + n1, z + n2
         n = math.sqrt(w * w + x * x + y * y + z * z)
-        r = [snap.rates_frd[i] + nr[i] for i in range(3)]
-        return self._mav.attitude_quaternion_encode(self._ms(snap), w / n, x / n, y / n, z / n, r[0], r[1], r[2])
+        p, q, r = snap.rates_frd
+        return self._mav.attitude_quaternion_encode(self._ms(snap), w / n, x / n, y / n, z / n, p + m0, q + m1, r + m2)
 
     def _pos_vel(self, snap: Snapshot, name: str) -> tuple[list[float], list[float]]:
-        (nn, ne), (nd,), (vn, ve, vd) = self._noise(name)
+        nn, ne, nd, vn, ve, vd = self._noise(name)
         n, e, d = snap.pos_ned
         vx, vy, vz = snap.vel_ned
         return [n + nn, e + ne, d + nd], [vx + vn, vy + ve, vz + vd]
 
     def _highres_imu(self, snap: Snapshot) -> Any:
         """The accelerometer and gyro (fields_updated: the accelerometer and gyro bits only)."""
-        (n0, n1, n2), (m0, m1, m2) = self._noise("HIGHRES_IMU")
+        n0, n1, n2, m0, m1, m2 = self._noise("HIGHRES_IMU")
         ax, ay, az = snap.accel_frd
         p, q, r = snap.rates_frd
         return self._mav.highres_imu_encode(self._us(snap), ax + n0, ay + n1, az + n2, p + m0, q + m1, r + m2, 0.0,
@@ -451,8 +460,9 @@ class Telemetry:
     def _esc_status(self, snap: Snapshot) -> Any | None:
         if not self.esc_telemetry:
             return None
-        nr, nc = self._noise("ESC_STATUS")
         online = snap.esc_online
+        noise = self._noise("ESC_STATUS")
+        nr, nc = noise[:len(online)], noise[len(online):]
         rpm = [round(max(0.0, w * (1.0 + n))) if up else 0
                for w, n, up in zip(snap.motors.rpm, nr, online, strict=True)]
         current = [max(0.0, i * (1.0 + n)) if up else 0.0
