@@ -21,6 +21,14 @@ from companion.service.hub import TelemetryHub
 
 # PX4 parameters stored as INT32; everything else the service touches is FLOAT.
 INT_PARAMS = frozenset({"COM_OBL_RC_ACT", "SYS_FAILURE_EN", "COM_ACT_FAIL_ACT", "MAV_1_CONFIG"})
+# ESC_INFO (online and failure flags, error counts, temperatures) changes far more slowly than the rotor speed in
+# ESC_STATUS: PX4's own onboard rate (10 Hz) is enough, and every message costs the link its parse and hand-over
+ESC_INFO_MAX_RATE_HZ = 10.0
+
+
+def esc_info_rate_hz(esc_rate_hz: float) -> float:
+    """The ESC_INFO rate a link asks for when the service wants ESC telemetry at ``esc_rate_hz``."""
+    return min(esc_rate_hz, ESC_INFO_MAX_RATE_HZ)
 
 
 @dataclass(frozen=True)
@@ -41,7 +49,9 @@ class Link(Protocol):
         """Telemetry consumers (they publish into :attr:`hub`); the service runs them in its TaskGroup."""
         ...
 
-    async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None: ...
+    async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None:
+        """Telemetry at ``rate_hz``, ESC_STATUS at ``esc_rate_hz`` and ESC_INFO at :func:`esc_info_rate_hz`."""
+        ...
 
     async def get_param(self, name: str) -> float: ...
 

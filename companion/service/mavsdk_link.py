@@ -10,7 +10,8 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
   callback thread turns each sample into its value and queues it; the first sample after a quiet spell wakes the
   loop at once, later ones are delivered by a drain every ``DRAIN_PERIOD_S`` while samples keep coming (one
   callback per drain while monitoring). The asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue +
-  async generator cost more than the sample.
+  async generator cost more than the sample. Accelerometer samples (250 Hz in flight) never wake the loop
+  themselves: they go with the next other sample.
 - Rates follow the state: until the first setpoint, position/velocity and attitude come at
   ``MONITOR_STATE_RATE_HZ`` (monitoring needs only ESC telemetry and actuator outputs at full rate); the first
   setpoint raises them to the rate the service asked for, and the IMU to ``FLIGHT_IMU_RATE_HZ`` (the contact
@@ -51,7 +52,7 @@ from companion import frames
 from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import LinkError
 from companion.service.hub import TelemetryHub, Topic
-from companion.service.link import INT_PARAMS, AutopilotIdentity
+from companion.service.link import INT_PARAMS, AutopilotIdentity, esc_info_rate_hz
 from companion.service.telemetry import (
     ActuatorOutputs,
     AttitudeState,
@@ -95,6 +96,9 @@ MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first 
 # jolt is over within a sample or two (SIH stops a vehicle in one 4 ms step: 25-55 m/s^2 in one sample of its
 # logs), which 50 Hz sampling misses four times in five. PX4 sends at most what it has.
 FLIGHT_IMU_RATE_HZ = 250.0
+# Accelerometer samples do not wake the event loop: they ride with the next other sample (a few ms later in flight,
+# where four other streams come at 50 Hz), or wake it when this many have queued up (the other streams stopped)
+LAZY_BACKLOG = 8
 
 
 _MAVSDK_LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
@@ -146,12 +150,14 @@ class _Batches:
         self.delivered = 0
         self.batches = 0  # loop wakeups (or drain timers) that delivered samples
 
-    def push(self, deliver: Deliver, value: Any) -> None:
+    def push(self, deliver: Deliver, value: Any, wake: bool = True) -> None:
+        """Queue a sample; ``wake`` False: deliver it with the next sample that wakes the loop (or once
+        ``LAZY_BACKLOG`` samples are queued)."""
         with self._lock:
             if self._closed:
                 return
             self._pending.append((deliver, value))
-            if self._armed:
+            if self._armed or (not wake and len(self._pending) < LAZY_BACKLOG):
                 return
             self._armed = True
         with contextlib.suppress(RuntimeError):  # a closed loop: the link is going away
@@ -333,22 +339,23 @@ class MavsdkLink:
         self.batches = batches
         hub = self.hub
         tel, direct = _sync_plugin(self._telemetry), _sync_plugin(self._direct)
-        streams: list[tuple[Any, str, Callable[[Any], Any], Stamp]] = [
-            # (plugin, stream, value from the MAVSDK sample [MAVSDK thread], what takes it and its arrival [loop])
-            (tel, "position_velocity_ned", _kinematics, hub.kinematics.publish),
-            (tel, "attitude_euler", _attitude, hub.attitude.publish),
-            (tel, "actuator_output_status", _actuators, hub.actuators.publish),
-            (tel, "home", _home, hub.home.publish),
-            (tel, "imu", _imu, hub.imu.publish),
-            (tel, "armed", bool, lambda v, t: self._publish_status(t, armed=v)),
-            (tel, "in_air", bool, lambda v, t: self._publish_status(t, in_air=v)),
-            (tel, "landed_state", _name, lambda v, t: self._publish_status(t, landed_state=v)),
-            (tel, "flight_mode", _name, lambda v, t: self._publish_status(t, flight_mode=v)),
+        streams: list[tuple[Any, str, Callable[[Any], Any], Stamp, bool]] = [
+            # (plugin, stream, value from the MAVSDK sample [MAVSDK thread], what takes it and its arrival [loop],
+            # whether a sample wakes the loop)
+            (tel, "position_velocity_ned", _kinematics, hub.kinematics.publish, True),
+            (tel, "attitude_euler", _attitude, hub.attitude.publish, True),
+            (tel, "actuator_output_status", _actuators, hub.actuators.publish, True),
+            (tel, "home", _home, hub.home.publish, True),
+            (tel, "imu", _imu, hub.imu.publish, False),
+            (tel, "armed", bool, lambda v, t: self._publish_status(t, armed=v), True),
+            (tel, "in_air", bool, lambda v, t: self._publish_status(t, in_air=v), True),
+            (tel, "landed_state", _name, lambda v, t: self._publish_status(t, landed_state=v), True),
+            (tel, "flight_mode", _name, lambda v, t: self._publish_status(t, flight_mode=v), True),
         ]
         handles: list[tuple[Any, str, Any]] = []
         try:
-            for plugin, stream, convert, deliver in streams:
-                handle = getattr(plugin, f"subscribe_{stream}")(self._callback(convert, deliver))
+            for plugin, stream, convert, deliver, wake in streams:
+                handle = getattr(plugin, f"subscribe_{stream}")(self._callback(convert, deliver, wake))
                 handles.append((plugin, stream, handle))
             for name, topic in (("ESC_STATUS", hub.esc_status), ("ESC_INFO", hub.esc_info)):
                 handles.append((direct, "message", direct.subscribe_message(name, self._raw_callback(topic))))
@@ -360,9 +367,9 @@ class MavsdkLink:
             for plugin, stream, handle in handles:
                 getattr(plugin, f"unsubscribe_{stream}")(handle)
 
-    def _callback(self, convert: Callable[[Any], Any], take: Stamp) -> Callable[[Any, Any], None]:
+    def _callback(self, convert: Callable[[Any], Any], take: Stamp, wake: bool) -> Callable[[Any, Any], None]:
         """A MAVSDK-thread callback: the sample's value and its arrival time, queued for the loop (the detector's
-        lag model needs when a sample arrived, not when its batch was drained)."""
+        lag model and the touch cue need when a sample arrived, not when its batch was drained)."""
         keep, batches, clock = self._keep_thread_state, self.batches, self._clock
         assert batches is not None
 
@@ -376,7 +383,7 @@ class MavsdkLink:
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
                 return
-            batches.push(deliver, (value, clock()))
+            batches.push(deliver, (value, clock()), wake)
 
         return callback
 
@@ -416,13 +423,15 @@ class MavsdkLink:
     async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None:
         """Ask for the streams the stages need (SET_MESSAGE_INTERVAL).
 
-        ESC telemetry and actuator outputs (the detector's evidence) come at full rate from now on; position,
-        velocity and attitude at ``MONITOR_STATE_RATE_HZ`` until OFFBOARD is entered, then at ``rate_hz``.
+        ESC_STATUS and actuator outputs (the detector's evidence) come at full rate from now on, ESC_INFO at
+        :func:`~companion.service.link.esc_info_rate_hz`; position, velocity and attitude at
+        ``MONITOR_STATE_RATE_HZ`` until OFFBOARD is entered, then at ``rate_hz``.
         """
         self._rates = (rate_hz, esc_rate_hz)
         await self._set_state_rates(rate_hz, flying=self._raise_rates is not None)
         await self._guard("set_rate_actuator_output_status", self._telemetry.set_rate_actuator_output_status(rate_hz))
-        await self._set_intervals((ESC_STATUS_ID, ESC_INFO_ID), 1e6 / esc_rate_hz)
+        await self._set_intervals((ESC_STATUS_ID,), 1e6 / esc_rate_hz)
+        await self._set_intervals((ESC_INFO_ID,), 1e6 / esc_info_rate_hz(esc_rate_hz))
         if self._exclusive and not self._quieted:
             await self._quiet_unread_streams()
 

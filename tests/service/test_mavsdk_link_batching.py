@@ -15,10 +15,12 @@ from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import ConfigError
 from companion.service.config import parse_config
 from companion.service.hub import TelemetryHub, Topic
+from companion.service.link import ESC_INFO_MAX_RATE_HZ
 from companion.service.mavsdk_link import (
     FLIGHT_IMU_RATE_HZ,
     INTERVAL_DEFAULT_US,
     INTERVAL_OFF_US,
+    LAZY_BACKLOG,
     MAV_CMD_GET_MESSAGE_INTERVAL,
     MONITOR_STATE_RATE_HZ,
     UNREAD_STREAMS,
@@ -75,6 +77,26 @@ async def test_distinct_streams_share_one_drain() -> None:
     assert got[:5] == ["a0", "b0", "c0", "d0", "e0"]
     # 100 samples of 5 streams in 20 bursts, 4 bursts per period: one wakeup or timer per period, not per sample
     assert batches.batches < 20
+
+
+@pytest.mark.parametrize("period_s", [PERIOD_S, 0.0])  # monitoring, and one sample per iteration in flight
+async def test_lazy_samples_ride_with_the_next_waking_one_or_wake_the_loop_when_they_pile_up(period_s: float) -> None:
+    loop = asyncio.get_running_loop()
+    batches = _Batches(loop, period_s)
+    got: list[str] = []
+    for k in range(3):  # accelerometer samples alone: nothing is delivered
+        await asyncio.to_thread(batches.push, got.append, f"imu{k}", False)
+    await asyncio.sleep(3 * PERIOD_S)
+    assert got == [] and batches.batches == 0
+    await asyncio.to_thread(batches.push, got.append, "esc", True)  # a waking sample takes them along, in order
+    await asyncio.sleep(3 * PERIOD_S)
+    assert got == ["imu0", "imu1", "imu2", "esc"]
+    got.clear()
+    for k in range(LAZY_BACKLOG):  # the other streams stopped: a backlog wakes the loop by itself
+        await asyncio.to_thread(batches.push, got.append, f"imu{k}", False)
+    await asyncio.sleep(3 * PERIOD_S)
+    batches.close()
+    assert got == [f"imu{k}" for k in range(LAZY_BACKLOG)]
 
 
 async def test_a_subscriber_sees_every_sample_of_a_stream_even_two_in_one_batch() -> None:
@@ -195,7 +217,7 @@ async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
     assert dict(calls) == {
         "position_velocity_ned": MONITOR_STATE_RATE_HZ, "attitude_euler": MONITOR_STATE_RATE_HZ,
         "imu": MONITOR_STATE_RATE_HZ, "actuator_output_status": 50.0,
-        "command 511 291": 20000.0, "command 511 290": 20000.0,
+        "command 511 291": 20000.0, "command 511 290": 1e6 / ESC_INFO_MAX_RATE_HZ,  # ESC_INFO at PX4's own rate
     }
     calls.clear()
     await link.start_offboard()
