@@ -42,7 +42,7 @@ from companion.sim.modes import FlightMode
 from companion.sim.params import ParamStore
 from companion.sim.record import Event, Recorder
 from companion.sim.telemetry import Home, Snapshot, Telemetry
-from companion.sim.vehicle import Airframe, Battery, MotorState, hover_command
+from companion.sim.vehicle import Airframe, Battery, MotorState, hover_command, numpy_order_sum
 from companion.sim.virtual_time import VirtualTimeLoop
 
 log = logging.getLogger(__name__)
@@ -372,7 +372,37 @@ class FakeAutopilot:
             await asyncio.sleep(delay)
 
     def _step(self) -> None:
-        now = self.steps * self.dt_s
+        dt = self.dt_s
+        now = self.steps * dt
+        if self._faults and self._faults[0].at_s <= now:
+            self._apply_faults(now)
+        airframe, commander = self.airframe, self.commander
+        est = self._est if self._est is not None else airframe.ned_state()
+        touchdown = airframe.step(commander.control(est, now), commander.armed, dt)
+        self.steps = steps = self.steps + 1
+        t = steps * dt
+        if not airframe.is_finite():
+            self._diverged(t)
+        # PX4's estimate, shared by telemetry now and the controller next step (PX4 flies on its estimate)
+        self._est = self._estimator.step(airframe.ned_state(), dt)
+        if touchdown is not None:
+            commander.on_touchdown(touchdown, t)
+        if steps % self._battery_every == 0:
+            currents = self.battery.esc_currents(airframe.motor_state().rpm, self.vehicle.max_rpm)
+            # numpy's order of additions, not sum()'s (the battery's figures stay as they were)
+            self.battery.step(numpy_order_sum(currents), self._battery_every * dt)
+        if commander.changed:
+            commander.changed = False
+            if self.config.heartbeat_on_change:
+                self.send_heartbeat()
+        due = self.telemetry.due(t)
+        if due:
+            self._send_streams(due, t)
+        if self._recorder is not None and steps % self._record_every == 0:
+            self._record_state(t)
+
+    def _apply_faults(self, now: float) -> None:
+        """The scheduled faults due at ``now``, as parameter changes."""
         while self._faults and self._faults[0].at_s <= now:
             f = self._faults.pop(0)
             self.motor_change_source = "scheduled"
@@ -381,30 +411,6 @@ class FakeAutopilot:
                 self.params.set(f"SIM_MOT{f.motor}_EFF", f.effectiveness)
             finally:
                 self.motor_change_source = "param"
-        est = self._est if self._est is not None else self.airframe.ned_state()
-        commands = self.commander.control(est, now)
-        touchdown = self.airframe.step(commands, self.commander.armed, self.dt_s)
-        self.steps += 1
-        t = self.steps * self.dt_s
-        if not self.airframe.is_finite():
-            self._diverged(t)
-        # PX4's estimate, shared by telemetry now and the controller next step (PX4 flies on its estimate)
-        self._est = self._estimator.step(self.airframe.ned_state(), self.dt_s)
-        if touchdown is not None:
-            self.commander.on_touchdown(touchdown, t)
-        if self.steps % self._battery_every == 0:
-            currents = self.battery.esc_currents(self.airframe.motor_state().rpm, self.vehicle.max_rpm)
-            # np.sum, not sum(): numpy's order of additions (the battery's figures stay as they were)
-            self.battery.step(float(np.sum(currents)), self._battery_every * self.dt_s)
-        if self.commander.changed:
-            self.commander.changed = False
-            if self.config.heartbeat_on_change:
-                self.send_heartbeat()
-        due = self.telemetry.due(t)
-        if due:
-            self._send_streams(due, t)
-        if self._recorder is not None and self.steps % self._record_every == 0:
-            self._record_state(t)
 
     def _send_streams(self, due: list[str], t: float) -> None:
         """Build and send the ``due`` streams from one snapshot; a stream an in-process peer does not read is

@@ -292,18 +292,16 @@ class Commander:
                 self._landed_since = None
                 self._took_off = True
                 self._emit(now, "liftoff", {"mode": self.mode.name})
+        elif contact and (self.cascade.last_thrust < 0.7 * self._p("MPC_THR_HOVER") or not self.armed):
+            if self._contact_since is None:
+                self._contact_since = now
+            elif now - self._contact_since >= LANDED_CONFIRM_S:
+                self.landed = True
+                self._landed_since = now
+                self.changed = True
+                self._emit(now, "landed", {"mode": self.mode.name})
         else:
-            low = self.cascade.last_thrust < 0.7 * self._p("MPC_THR_HOVER") or not self.armed
-            if contact and low:
-                if self._contact_since is None:
-                    self._contact_since = now
-                elif now - self._contact_since >= LANDED_CONFIRM_S:
-                    self.landed = True
-                    self._landed_since = now
-                    self.changed = True
-                    self._emit(now, "landed", {"mode": self.mode.name})
-            else:
-                self._contact_since = None
+            self._contact_since = None
 
         if self.armed and self.landed and self._landed_since is not None and self.mode is not FlightMode.OFFBOARD:
             t_land, t_pre = self._p("COM_DISARM_LAND"), self._p("COM_DISARM_PRFLT")
@@ -312,8 +310,8 @@ class Commander:
             elif not self._took_off and t_pre > 0.0 and now - max(self._armed_at, self._landed_since) >= t_pre:
                 self.disarm(now, force=False, reason="auto_disarm_preflight")
 
-        takeoff_done = abs(est.pos[2] + self._takeoff_alt_m) < TAKEOFF_ACCEPT_M
-        if self.mode is FlightMode.TAKEOFF and not self.landed and takeoff_done:
+        if (self.mode is FlightMode.TAKEOFF and not self.landed
+                and abs(est.pos[2] + self._takeoff_alt_m) < TAKEOFF_ACCEPT_M):
             self._set_mode(FlightMode.HOLD, now, est, "takeoff_complete")
 
     def control(self, est: NedState, now: float) -> tuple[float, ...]:

@@ -28,6 +28,8 @@ XML_PATH = Path(__file__).resolve().parent / "_dialect" / "companion_px4.xml"
 _PACKAGE_CACHE = Path(__file__).resolve().parent / "_dialect" / "generated"
 _MODULE_PREFIX = "companion_px4_"
 ENV_CACHE_DIR = "COMPANION_DIALECT_DIR"
+_CURRENT = _MODULE_PREFIX + "current"  # sys.modules alias of the dialect last loaded, with its inputs' signature
+_SIGNATURE_ATTR = "_companion_inputs"
 
 
 class DialectError(CompanionError):
@@ -48,17 +50,24 @@ def _common_xml() -> Path:
     return path
 
 
-def _cache_key() -> str:
-    """Hash of everything the generated code depends on: our XML, pymavlink's XMLs and its generator."""
+def _inputs() -> list[Path]:
+    """Everything the generated code depends on: our XML, pymavlink's XMLs and its generator."""
     base = _pymavlink_dir()
+    xmls = [base / "dialects" / "v20" / name for name in ("common.xml", "standard.xml", "minimal.xml")]
+    return [XML_PATH, *(p for p in xmls if p.exists()), base / "generator" / "mavgen_python.py"]
+
+
+def _cache_key(inputs: list[Path]) -> str:
+    """Hash of the inputs' contents."""
     h = hashlib.sha256()
-    h.update(XML_PATH.read_bytes())
-    for name in ("common.xml", "standard.xml", "minimal.xml"):
-        p = base / "dialects" / "v20" / name
-        if p.exists():
-            h.update(p.read_bytes())
-    h.update((base / "generator" / "mavgen_python.py").read_bytes())
+    for p in inputs:
+        h.update(p.read_bytes())
     return h.hexdigest()[:16]
+
+
+def _signature(inputs: list[Path]) -> tuple[tuple[str, int, int], ...]:
+    """The inputs' paths, sizes and modification times: unchanged, the hash is too."""
+    return tuple((str(p), st.st_size, st.st_mtime_ns) for p in inputs for st in (p.stat(),))
 
 
 def _writable_dir(path: Path) -> bool:
@@ -112,11 +121,22 @@ def _generate(target: Path) -> None:
 
 
 def load_dialect() -> ModuleType:
-    """Import (generating on first use) the dialect module; cached in ``sys.modules`` per process."""
-    key = _cache_key()
-    name = _MODULE_PREFIX + key
+    """Import (generating on first use) the dialect module; cached in ``sys.modules`` per process.
+
+    The inputs are hashed again only when their sizes or modification times change (a fake autopilot asks for
+    the dialect several times, and hashing them took a millisecond each time)."""
+    current = sys.modules.get(_CURRENT)
+    if current is not None:
+        known: tuple[tuple[str, int, int], ...] = getattr(current, _SIGNATURE_ATTR)
+        with contextlib.suppress(OSError):  # an input gone: look again
+            if _signature([Path(p) for p, _, _ in known]) == known:
+                return current
+    inputs = _inputs()
+    signature = _signature(inputs)
+    name = _MODULE_PREFIX + _cache_key(inputs)
     loaded = sys.modules.get(name)
     if loaded is not None:
+        _remember(loaded, signature)
         return loaded
     target = cache_dir() / f"{name}.py"
     if not target.exists():
@@ -131,4 +151,10 @@ def load_dialect() -> ModuleType:
     except Exception as e:
         del sys.modules[name]
         raise DialectError(f"generated dialect {target} does not import: {e}") from e
+    _remember(module, signature)
     return module
+
+
+def _remember(module: ModuleType, signature: tuple[tuple[str, int, int], ...]) -> None:
+    setattr(module, _SIGNATURE_ATTR, signature)
+    sys.modules[_CURRENT] = module

@@ -34,6 +34,7 @@ LAWS: tuple[DegradationLaw, DegradationLaw] = ("cap", "scale")
 IMU_FILTER_S = 0.01  # the accelerometer's low-pass (PX4 filters its IMU at ~30 Hz)
 TWO_PI = 2.0 * math.pi
 MAX_SPEED_RATIO = 1.5  # of the ESC current model: rotor speed over max rpm is clipped here
+NUMPY_PAIRWISE_MIN = 8  # np.sum adds this many terms or more pairwise, fewer left to right
 # state indices as plain ints for the per-step code (indexing a list with an IntEnum member costs ten times more)
 _Z, _VX, _VY, _VZ = int(S.Z), int(S.VX), int(S.VY), int(S.VZ)
 
@@ -245,6 +246,17 @@ class Airframe:
             x[S.ROLL] = x[S.PITCH] = 0.0
             x[S.P] = x[S.Q] = x[S.R] = 0.0
         return event
+
+
+def numpy_order_sum(values: Sequence[float]) -> float:
+    """``float(np.sum(values))`` without the array: numpy adds fewer than eight terms left to right (more,
+    pairwise, which is left to numpy)."""
+    if not values or len(values) >= NUMPY_PAIRWISE_MIN:
+        return float(np.sum(values))
+    total = float(values[0])
+    for v in values[1:]:
+        total = total + v
+    return total
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from companion.model.mixer import gyro_speed_radps, inputs_from_rotor_speeds
 from companion.profile import Vehicle
 from companion.sim.controller import desaturate, normalized_allocation
 from companion.sim.physics import RigidBody
-from companion.sim.vehicle import Airframe
+from companion.sim.vehicle import Airframe, numpy_order_sum
 
 DT_S = 0.004
 # sin/cos/tan may differ from numpy's in the last bit; nothing else may
@@ -98,3 +98,11 @@ def test_scalar_allocation_is_the_models_sequential_desaturation(s500: Vehicle) 
         assert got == expected.tolist()
         saturated += bool(np.any((expected <= 0.0) | (expected >= 1.0)))
     assert saturated > 100  # the desaturation itself was exercised
+
+
+def test_numpy_order_sum_is_np_sum_to_the_last_bit() -> None:
+    rng = np.random.default_rng(5)
+    for n in (1, 4, 6, 7, 9):
+        for _ in range(2000):
+            values = (rng.uniform(0.0, 12.0, n) ** rng.uniform(0.5, 3.0, n)).tolist()
+            assert numpy_order_sum(values) == float(np.sum(values))
