@@ -43,6 +43,7 @@ PILOTS: tuple[Pilot, Pilot] = ("companion", "px4")
 OUTCOMES = ("landed", "flying", "crashed")
 SAMPLE_PERIOD_S = 0.02  # ground-truth tilt and spin sampled at 50 Hz
 TOUCHDOWN_GRACE_S = 1.0  # a flight ends this long after its first touchdown (a bounce still shows)
+_ROLL, _PITCH, _R = int(S.ROLL), int(S.PITCH), int(S.R)  # plain ints index a tuple ten times faster
 COM_OBL_RC_ACT_LAND = 4.0  # a companion without RC: offboard loss -> Land (as the demo and SITL sessions)
 
 
@@ -83,10 +84,10 @@ class _Truth:
 async def _sample(fake: FakeAutopilot, onset_s: float, truth: _Truth) -> None:
     while not fake.events_of("touchdown"):
         if fake.sim_time_s >= onset_s:
-            x = fake.airframe.x
-            tilt = math.acos(max(-1.0, min(1.0, math.cos(x[S.ROLL]) * math.cos(x[S.PITCH]))))
+            x = fake.airframe.state
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(x[_ROLL]) * math.cos(x[_PITCH]))))
             truth.max_tilt_rad = max(truth.max_tilt_rad, tilt)
-            truth.max_spin_radps = max(truth.max_spin_radps, abs(float(x[S.R])))
+            truth.max_spin_radps = max(truth.max_spin_radps, abs(x[_R]))
         await asyncio.sleep(SAMPLE_PERIOD_S)
 
 

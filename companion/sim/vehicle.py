@@ -120,6 +120,11 @@ class Airframe:
         self._x = x.tolist()
 
     @property
+    def state(self) -> tuple[float, ...]:
+        """The state as :attr:`x` has it, as a tuple of floats (no array: for readers that sample it often)."""
+        return tuple(self._x)
+
+    @property
     def rpm(self) -> FloatArray:
         """Rotor speeds [rpm] (PX4 order): a copy."""
         return np.array(self._rpm)
