@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -58,7 +58,8 @@ _LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 _HI = np.array([1.5, 1.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0, 1.0, 1.0, 1.0, 1.0])
 _DETOUR_LO = np.array([-1.0, 0.05, 0.2])
 _DETOUR_HI = np.array([1.0, 0.95, 1.0])
-_STRETCH, _CLIMB, _LIFT, _BOOST_START, _BOOST_END, _LAG = 9, 10, 11, 12, 13, 14
+_DELAY, _STRETCH, _CLIMB, _LIFT, _BOOST_START, _BOOST_END, _LAG = 7, 9, 10, 11, 12, 13, 14
+_DROP = 4  # the pulse that drops into the descent
 _OFFSET, _CENTRE, _SPAN = 15, 16, 17
 _N_BOOST = 2  # fixed-level pulses along the tilted thrust axis: speeding up, and braking into the flare
 _MAX_LIFT = 0.5  # upward acceleration per unit of braking at the lift gene's 1 (the flare frees braking thrust)
@@ -67,11 +68,15 @@ _HORIZONTAL_PULSES = [0, 1, 2, 3, 6, 7]  # along, across and the boosts: they ra
 _DETOUR = np.array([1.0, -1.0, -1.0, 1.0])  # the detour's four pulses: out, stop, back, stop (no net motion)
 _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle) ...
 _DROP_G = 0.95  # ... or of this much when the descent is critical (the speed-up then waits: see the lag gene)
+_MIN_SHARE = 0.5  # a speed-up that shares the drop keeps at least this much of its acceleration knot
 _BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin) gets the detour genes
 _DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
 _ZONE_GRID_S = 0.4  # with zones, positions are checked at least this often (plus half a step's travel of room)
 _VERTICAL_VARIANTS = ((1.0, 1.0), (0.8, 0.25), (0.25, 0.2))  # (down, up) knots of the seeds: all out to gentle
+_CRITICAL_VARIANTS = ((0.12, 0.3), (0.1, 0.35))  # ... and those of seeds that brake into the flare, critical
+_CRITICAL_DELAY = 0.4  # their drop's delay knot
 _SEED_SCALES = (1.0, 0.95, 0.9)  # the analytic seeds' horizontal knots, all out and a little gentler
+_N_BOOSTED = 2  # the boosted seeds brake at the first this many of those scales
 _DETOUR_CRUISE = (1.0, 0.9, 0.8)  # cruise knots of the detour seeds ...
 _DETOUR_SLOWER = (0, 2)  # ... all of them for these seeds (all out, gentle vertical), the first for the others
 _HORIZONTAL_LEAD = 1.25  # couplings are searched only when the horizontal leg is this much longer than the descent
@@ -112,6 +117,7 @@ class Encoding:
     lo: FloatArray
     hi: FloatArray
     detour_max_m: float  # lateral offset at the offset gene's +-1; 0: no detour genes
+    drop_share: float  # critical descents: the speed-up's acceleration knot scales by 1 - this * down knot
     seeds: FloatArray  # initial members besides the random ones
 
     @property
@@ -159,6 +165,7 @@ def _detour_room(problem: Problem, frame: FloatArray) -> tuple[float, list[tuple
 
 def _seeds(
     bounds: PlanBounds,
+    tilt_rad: float,
     weight_n: float,
     g: float,
     accel_h: float,
@@ -168,15 +175,17 @@ def _seeds(
 ) -> list[list[float]]:
     """Initial members: the bang-coast-bang at full thrust and tilt, and the all-out corners.
 
-    At the tilt limit a thrust vector with vertical acceleration ``k a`` per horizontal ``a`` gives
+    ``tilt_rad`` is the tilt the encoding flies level at: the bound's, or less when the thrust cannot hold level
+    flight there (a weak vehicle: the seeds at the bound's tilt overloaded it). At that tilt a thrust vector with
+    vertical acceleration ``k a`` per horizontal ``a`` gives
     ``a = g tan(tilt) / (1 - k tan(tilt))``; all of the usable thrust is spent when
     ``k = (1 - W / (T cos(tilt))) / tan(tilt)``. That coupling is the climb gene while speeding up (up to the
     climb limit at cruise speed) and the lift gene while braking (up to what stops the descent at touchdown
     speed); the knots follow, then a few less aggressive copies. Without the couplings (``coupled`` False: the
     descent is critical) the bang-coast-bang flies at the tilt limit at hover thrust, and there are no boosts.
     """
-    tan_tilt = math.tan(bounds.tilt_max_rad)
-    k_full = max(0.0, (1.0 - weight_n / (bounds.thrust_max_n * math.cos(bounds.tilt_max_rad))) / tan_tilt)
+    tan_tilt = math.tan(tilt_rad)
+    k_full = max(0.0, (1.0 - weight_n / (bounds.thrust_max_n * math.cos(tilt_rad))) / tan_tilt)
     k_full = k_full if coupled else 0.0
     stop_descent = (bounds.descent_speed_max_mps - touchdown_mps) / max(bounds.horizontal_speed_max_mps, 1e-6)
     k_climb, k_lift = min(k_full, climb_ratio), min(k_full, _MAX_LIFT, max(stop_descent, 0.0))
@@ -193,7 +202,7 @@ def _seeds(
     # the speed-up's climb front-loaded as a boost (full thrust first, level flight after), braking as above
     boosted = [
         [1.0, a[1] * f, *a[2:10], 0.0, a[11], 1.0, 0.0, 0.0]
-        for f in (1.0, 0.95)
+        for f in _SEED_SCALES[:_N_BOOSTED]
         for a in analytic[: len(_VERTICAL_VARIANTS)]
         if coupled
     ]
@@ -231,7 +240,7 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     touchdown = float(-problem.touchdown_velocity_mps[2])
     critical = _descent_critical(problem, bounds, frame, accel_h)
     accel_down = max(min((_DROP_G if critical else _MAX_DOWN_G) * g, g - bounds.thrust_min_n / m), 0.2)
-    corners = _seeds(bounds, weight, g, accel_h, climb_ratio, touchdown, not critical)
+    corners = _seeds(bounds, tilt, weight, g, accel_h, climb_ratio, touchdown, not critical)
     lo, hi = _LO, _HI.copy()
     analytic = len(_VERTICAL_VARIANTS) * len(_SEED_SCALES)
     # A speed-up during the drop into the descent shares the tilt with it: at the tilt bound the horizontal
@@ -242,9 +251,18 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         # clearly the longer one they only cost time (and mislead the search), so they are switched off. Instead
         # the speed-up may wait for the descent to gain its speed: a tilt-limited speed-up is fastest at hover
         # thrust, which a vehicle dropping into its descent does not have (the direct optimum drops first). Without
-        # the wait it always shares the drop (there is no slack to put the drop in): its seeds are the sharing ones.
+        # the wait it shares the drop (there is no slack to put the drop in): the encoding scales its acceleration
+        # knot by the sharing factor (see ``drop_share``), so that the knot's 1 is the tilt limit at every down
+        # knot (as a fixed scale the limit was a thin ridge between the two knots, where the search stalled).
+        # Braking likewise shares the flare's thrust, (1 + a_up / g): seeds with a gentle drop and a firmer flare.
         hi[_CLIMB : _BOOST_END + 1] = 0.0
-        corners = sharing + corners[analytic:] + [[*c[:_LAG], 1.0] for c in corners[:analytic]]
+        up_g = max((bounds.thrust_max_n - weight) / m, 0.2) / g
+        flaring = [
+            [c[0], c[1] * (1.0 + up * up_g), *c[2:5], down, up, _CRITICAL_DELAY, *c[8:]]
+            for c in corners[: analytic : len(_VERTICAL_VARIANTS)]
+            for down, up in _CRITICAL_VARIANTS
+        ]
+        corners = [*corners[:analytic], *([*c[:_LAG], 1.0] for c in corners), *flaring]
     else:
         hi[_LAG] = 0.0
         corners = corners + sharing  # the drop shares the speed-up when the slack is short
@@ -260,7 +278,7 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     slope = 1.0 / math.tan(max(tilt, 1e-3))
     boosts = np.array([[*frame[0, :2], slope], [*-frame[0, :2], slope]])
     detour = np.repeat(frame[1:2], _DETOUR.shape[0] if room > 0.0 else 0, axis=0)
-    return Encoding(
+    enc = Encoding(
         directions=np.concatenate([np.repeat(frame, 2, axis=0), boosts, detour]),
         along_m=float(frame[0] @ d),
         along_v0_mps=float(v0[0]),
@@ -284,8 +302,28 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
         lo=lo,
         hi=hi,
         detour_max_m=room,
+        drop_share=accel_down / g if critical else 0.0,
         seeds=np.asarray(corners, dtype=np.float64),
     )
+    if critical or enc.detour:
+        return enc
+    timed = _drop_after_speed_up(enc, enc.seeds[: analytic + _N_BOOSTED * len(_VERTICAL_VARIANTS)])
+    return replace(enc, seeds=np.concatenate([enc.seeds, timed]))
+
+
+def _drop_after_speed_up(enc: Encoding, seeds: FloatArray) -> FloatArray:
+    """``seeds`` with the drop into the descent timed to start as the along-track speed-up ends.
+
+    With slack to place the drop in, the direct optimum drops right then; the seeds' fixed delay knot put the drop
+    inside a full-tilt speed-up (over-tilted: infeasible seeds, and a search that started from gentler ones).
+    """
+    latest = seeds.copy()
+    latest[:, _DELAY] = 1.0
+    p = pulses(enc, latest)
+    slack = p.start[:, _DROP]
+    out = seeds.copy()
+    out[:, _DELAY] = np.clip((p.fall[:, 0] + p.ramp[:, 0]) / np.maximum(slack, 1e-9), 0.0, 1.0)
+    return out
 
 
 def _leg(
@@ -378,7 +416,8 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
     g = genes.T
     ramp = enc.ramp_s
     cruise = g[2] * enc.speed_h_mps
-    a1, a2, a_c = g[0] * enc.accel_h_mps2, g[1] * enc.accel_h_mps2, g[3] * enc.accel_h_mps2
+    share = np.maximum(1.0 - (1.0 - g[_LAG]) * g[5] * enc.drop_share, _MIN_SHARE)
+    a1, a2, a_c = g[0] * share * enc.accel_h_mps2, g[1] * enc.accel_h_mps2, g[3] * enc.accel_h_mps2
     # horizontal pulses tilt the thrust axis: they ramp slowly enough for the turn-rate bound (small-angle rate)
     # Boosts: thrust beyond level flight along the tilted axis, first while speeding up (until the climb speed is
     # spent) and last while braking (until the descent is stopped); they give the along-track speed changes a

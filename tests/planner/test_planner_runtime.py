@@ -40,8 +40,10 @@ def test_a_seed_reproduces_the_plan_exactly(s500: Vehicle, strategy: str, algori
 
 
 def test_different_seeds_search_differently(s500: Vehicle) -> None:
-    a = plan_landing(s500, HEADLINE)
-    b = plan_landing(s500, dataclasses.replace(HEADLINE, seed=8))
+    # with a weak motor: healthy, an analytic seed is already the best and the search stops on it whatever the seed
+    weak = dataclasses.replace(HEADLINE, motor_limits=(1.0, 0.6, 1.0, 1.0))
+    a = plan_landing(s500, weak)
+    b = plan_landing(s500, dataclasses.replace(weak, seed=8))
     assert a.stats.evaluations != b.stats.evaluations or not np.array_equal(
         a.trajectory.thrust_n, b.trajectory.thrust_n
     )
@@ -100,10 +102,13 @@ def test_scouting_more_members_first_keeps_the_population(s500: Vehicle, algorit
 def test_the_polish_stops_at_the_deadline(s500: Vehicle) -> None:
     # no generations: scouting, then the compass search; the clock allows one of its four rounds
     tuning = PlannerTuning(horizon=dataclasses.replace(HorizonConfig(), max_generations=0))
+    scouting = dataclasses.replace(tuning, horizon=dataclasses.replace(tuning.horizon, polish_rounds=0))
+    scouted = plan_landing(s500, HEADLINE, scouting).stats.evaluations  # the seeds, or the population if more
     free = plan_landing(s500, HEADLINE, tuning, clock=FakeClock(0.01))
     plan = plan_landing(s500, dataclasses.replace(HEADLINE, deadline_s=0.025), tuning, clock=FakeClock(0.01))
     rounds = tuning.horizon.polish_rounds
-    per_round = (free.stats.evaluations - tuning.horizon.population) // rounds
+    per_round = (free.stats.evaluations - scouted) // rounds
+    assert scouted >= tuning.horizon.population and per_round > 0
     assert not free.stats.stopped_by_deadline and plan.stats.stopped_by_deadline
-    assert plan.stats.evaluations == tuning.horizon.population + per_round
+    assert plan.stats.evaluations == scouted + per_round
     assert plan.feasible or any(v.startswith("deadline") for v in plan.report.violations)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import statistics
 from collections.abc import Callable
 
 import pytest
@@ -39,3 +41,35 @@ def test_headline_lands_in_about_fourteen_seconds(s500: Vehicle) -> None:
     # The direct optimal-control optimum of the same model and constraints is 13.03 s (benchmarks/planner.py).
     plan = plan_landing(s500, PlanRequest(start_m=(100.0, 100.0, 20.0), target_m=(0.0, 0.0, 0.0), seed=1))
     assert plan.landing_time_s is not None and plan.landing_time_s <= 1.10 * 13.03
+
+
+# Two cases of the development sets (benchmarks/planner.py's generator, seeds 33 and 31; never the held-out ones):
+# the direct optimum of the same model and constraints (CasADi/IPOPT), and a bound on the median landing time of
+# seeds 0-2 that the seeds before it missed (12.20 and 9.20 s).
+SEEDED = {
+    # x500, horizontal leg clearly the longer: the seeds' drop used to fall inside the full-tilt speed-up
+    "drop after the speed-up": (
+        "x500",
+        PlanRequest(start_m=(139.9, 8.5, 22.2), target_m=(17.7, 5.4, 0.0), motor_limits=(1.0, 1.0, 0.99, 1.0)),
+        11.54, 12.05,
+    ),
+    # S500, critical descent: the speed-up shares the drop, braking the flare
+    "critical descent": (
+        "s500",
+        PlanRequest(start_m=(-49.2, -49.7, 20.7), target_m=(5.9, 13.4, 0.0), motor_limits=(1.0, 1.0, 0.79, 1.0)),
+        8.65, 9.10,
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(SEEDED))
+def test_seeded_searches_land_nearer_the_optimum(request: pytest.FixtureRequest, case: str) -> None:
+    profile, landing, optimum_s, bound_s = SEEDED[case]
+    vehicle: Vehicle = request.getfixturevalue(profile)
+    times = []
+    for seed in range(3):
+        plan = plan_landing(vehicle, dataclasses.replace(landing, seed=seed))
+        assert plan.feasible, plan.report.violations
+        assert plan.landing_time_s is not None and plan.landing_time_s >= optimum_s
+        times.append(plan.landing_time_s)
+    assert statistics.median(times) <= bound_s
