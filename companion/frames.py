@@ -12,24 +12,39 @@ yaw_ned = pi/2 - yaw_enu.
 
 Quaternions are ``[w, x, y, z]`` (MAVLink order), Hamilton convention, rotating body vectors into the world.
 Collective thrust: PX4's normalized thrust is ``hover_thrust * thrust_n / weight_n`` (not tilt-compensated).
-All functions take and return arrays with a leading batch shape.
+All functions take and return arrays with a leading batch shape, except the ``*_floats`` ones: the same
+conversions of one vector on plain floats, for the per-setpoint paths (numpy's per-call cost on 3-vectors was
+most of a setpoint's); they share the arithmetic with the array versions.
 """
 
 from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+Num = TypeVar("Num", float, FloatArray)
+Vec3 = tuple[float, float, float]
 
 _ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 _FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
 
 
+def _wrap(a: Num) -> Num:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def wrap_angle(angle_rad: npt.ArrayLike) -> FloatArray:
     """Wrap to [-pi, pi)."""
-    a = np.asarray(angle_rad, dtype=np.float64)
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+    return _wrap(np.asarray(angle_rad, dtype=np.float64))
+
+
+def wrap_angle_float(angle_rad: float) -> float:
+    return _wrap(float(angle_rad))
 
 
 def enu_to_ned(v_enu: npt.ArrayLike) -> FloatArray:
@@ -42,6 +57,14 @@ def ned_to_enu(v_ned: npt.ArrayLike) -> FloatArray:
     """Position or velocity (..., 3) from NED (PX4) to ENU (paper)."""
     v = np.asarray(v_ned, dtype=np.float64)
     return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+
+
+def ned_to_enu_floats(v: Sequence[float]) -> Vec3:
+    """:func:`ned_to_enu` of one vector (the swap is its own inverse: also ENU -> NED)."""
+    return (float(v[1]), float(v[0]), -float(v[2]))
+
+
+enu_to_ned_floats = ned_to_enu_floats
 
 
 def flu_to_frd(v_flu: npt.ArrayLike) -> FloatArray:
@@ -95,21 +118,27 @@ def enu_flu_rotation_to_ned_frd(r_enu_flu: npt.ArrayLike) -> FloatArray:
     return _ENU_TO_NED @ np.asarray(r_enu_flu, dtype=np.float64) @ _FLU_TO_FRD
 
 
+def _quat(cr: Num, sr: Num, cp: Num, sp: Num, cy: Num, sy: Num) -> tuple[Num, Num, Num, Num]:
+    """The quaternion from the cosines and sines of the half angles."""
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
 def quat_from_euler(euler: npt.ArrayLike) -> FloatArray:
     """ZYX Euler angles (..., 3) -> unit quaternion (..., 4) ``[w, x, y, z]`` (as MAVLink and MAVSDK use)."""
-    e = np.asarray(euler, dtype=np.float64)
-    cr, sr = np.cos(e[..., 0] / 2), np.sin(e[..., 0] / 2)
-    cp, sp = np.cos(e[..., 1] / 2), np.sin(e[..., 1] / 2)
-    cy, sy = np.cos(e[..., 2] / 2), np.sin(e[..., 2] / 2)
-    return np.stack(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ],
-        axis=-1,
-    )
+    h = np.asarray(euler, dtype=np.float64) / 2
+    c, s = np.cos(h), np.sin(h)
+    return np.stack(_quat(c[..., 0], s[..., 0], c[..., 1], s[..., 1], c[..., 2], s[..., 2]), axis=-1)
+
+
+def quat_from_euler_floats(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
+    """:func:`quat_from_euler` of one attitude."""
+    r, p, y = roll_rad / 2, pitch_rad / 2, yaw_rad / 2
+    return _quat(math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y))
 
 
 def euler_from_quat(q: npt.ArrayLike) -> FloatArray:
@@ -142,17 +171,36 @@ def attitude_from_acceleration_ned(
     """
     a = np.asarray(accel_ned_mps2, dtype=np.float64)
     yaw = np.asarray(yaw_ned_rad, dtype=np.float64)
-    f = mass_kg * (a - np.array([0.0, 0.0, gravity_mps2]))
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    # thrust vector in the yaw-aligned (heading) frame
-    fx = cy * f[..., 0] + sy * f[..., 1]
-    fy = -sy * f[..., 0] + cy * f[..., 1]
-    fz = f[..., 2]
-    thrust = np.sqrt(fx * fx + fy * fy + fz * fz)
-    safe = np.where(thrust > 1e-9, thrust, 1.0)
+    fx, fy, fz, thrust2 = _heading_thrust(a[..., 0], a[..., 1], a[..., 2], np.cos(yaw), np.sin(yaw), mass_kg,
+                                          gravity_mps2)
+    thrust = np.sqrt(thrust2)
+    safe = np.where(thrust > _NO_THRUST_N, thrust, 1.0)
     roll = np.arcsin(np.clip(fy / safe, -1.0, 1.0))
     pitch = np.arctan2(-fx, -fz)
     return roll, pitch, thrust
+
+
+def attitude_from_acceleration_ned_floats(
+    accel_ned_mps2: Sequence[float], yaw_ned_rad: float, mass_kg: float, gravity_mps2: float
+) -> Vec3:
+    """:func:`attitude_from_acceleration_ned` of one acceleration."""
+    fx, fy, fz, thrust2 = _heading_thrust(accel_ned_mps2[0], accel_ned_mps2[1], accel_ned_mps2[2],
+                                          math.cos(yaw_ned_rad), math.sin(yaw_ned_rad), mass_kg, gravity_mps2)
+    thrust = math.sqrt(thrust2)
+    safe = thrust if thrust > _NO_THRUST_N else 1.0
+    return math.asin(min(max(fy / safe, -1.0), 1.0)), math.atan2(-fx, -fz), thrust
+
+
+_NO_THRUST_N = 1e-9
+
+
+def _heading_thrust(ax: Num, ay: Num, az: Num, cy: Num, sy: Num, mass_kg: float,
+                    gravity_mps2: float) -> tuple[Num, Num, Num, Num]:
+    """The thrust vector ``m (a - g)`` in the yaw-aligned (heading) frame, and its squared norm."""
+    f0, f1, fz = mass_kg * ax, mass_kg * ay, mass_kg * (az - gravity_mps2)
+    fx = cy * f0 + sy * f1
+    fy = -sy * f0 + cy * f1
+    return fx, fy, fz, fx * fx + fy * fy + fz * fz
 
 
 EARTH_RADIUS_M = 6_371_000.0

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -208,14 +209,14 @@ class Tracker:
         return [end[0], end[1], min(self._descent_z, top)], [0.0, 0.0, -speed], [0.0, 0.0, 0.0], True
 
     def update(
-        self, t_s: float, position_ned_m: FloatArray, velocity_ned_mps: FloatArray, yaw_ned_rad: float
+        self, t_s: float, position_ned_m: Sequence[float], velocity_ned_mps: Sequence[float], yaw_ned_rad: float
     ) -> tuple[AttitudeSetpoint, TrackingStatus]:
         """One control step at plan time ``t_s`` (seconds since engage), on Python floats (numpy's per-call cost
         on 3-vectors was most of a setpoint's)."""
         dt = 0.0 if self._last_t is None else min(max(t_s - self._last_t, 0.0), 0.2)
         self._last_t = t_s
-        p = frames.ned_to_enu(position_ned_m).tolist()
-        v = frames.ned_to_enu(velocity_ned_mps).tolist()
+        p = list(frames.ned_to_enu_floats(position_ned_m))
+        v = frames.ned_to_enu_floats(velocity_ned_mps)
         self._horizontal_speed = math.hypot(v[0], v[1])
         g = self._g
         p_ref, v_ref, a_ref, descending = self._reference(t_s, dt, p[2])
@@ -226,8 +227,8 @@ class Tracker:
         a_cmd = [a + kp[k] * e_p[k] + kd[k] * e_v[k] for k, a in enumerate(a_ref)]
 
         a_clamped = self._clamp(a_cmd)
-        acc_ned = frames.enu_to_ned(a_clamped)
-        roll, pitch, thrust_n = frames.attitude_from_acceleration_ned(
+        acc_ned = frames.enu_to_ned_floats(a_clamped)
+        roll, pitch, thrust_n = frames.attitude_from_acceleration_ned_floats(
             acc_ned, yaw_ned_rad, self._v.mass_kg, self._v.gravity_mps2
         )
         raw = float(frames.thrust_n_to_normalized(thrust_n, self._hover, self._v.weight_n))
@@ -244,7 +245,7 @@ class Tracker:
         if not (saturated and correction > 0) and not (descending and correction < 0):
             lo, hi = self._hover_bounds
             self._hover = min(max(self._hover + correction, lo), hi)
-        sp = AttitudeSetpoint(float(roll), float(pitch), float(frames.wrap_angle(yaw_ned_rad)), thrust)
+        sp = AttitudeSetpoint(roll, pitch, frames.wrap_angle_float(yaw_ned_rad), thrust)
         status = TrackingStatus(
             position_error_m=math.sqrt(e_p[0] * e_p[0] + e_p[1] * e_p[1] + e_p[2] * e_p[2]),
             velocity_error_mps=math.sqrt(e_v[0] * e_v[0] + e_v[1] * e_v[1] + e_v[2] * e_v[2]),

@@ -173,7 +173,7 @@ class ActiveFlight:
         dt = 0.0 if self._last_t is None else now - self._last_t
         self._last_t = now
         sp, self.status = self._tracker.update(
-            now - self._plan_t0, np.asarray(kin.position_ned_m), np.asarray(kin.velocity_ned_mps), att.euler_ned_rad[2]
+            now - self._plan_t0, kin.position_ned_m, kin.velocity_ned_mps, att.euler_ned_rad[2]
         )
         roll, pitch = att.euler_ned_rad[0], att.euler_ned_rad[1]
         tilt = math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))

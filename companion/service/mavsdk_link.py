@@ -557,14 +557,14 @@ class MavsdkLink:
             # setpoints stream: samples go to the loop as they come, so no drain timer's batch lands on a setpoint
             # tick (coalescing cost 1-2 ms of setpoint p99 here); monitoring is where the wakeups add up
             self.batches.period_s = 0.0
-        q = frames.quat_from_euler((sp.roll_rad, sp.pitch_rad, sp.yaw_rad))
+        q = frames.quat_from_euler_floats(sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
         torque = sp.yaw_torque
         fields = {
             "time_boot_ms": int((self._clock() - self._boot) * 1000) & 0xFFFFFFFF,
             "target_system": self.identity.system_id,
             "target_component": self.identity.component_id,
             "type_mask": TYPE_MASK_ATTITUDE if torque is None else TYPE_MASK_ATTITUDE_YAW_TORQUE,
-            "q": [float(c) for c in q],
+            "q": list(q),
             "body_roll_rate": 0.0,
             "body_pitch_rate": 0.0,
             "body_yaw_rate": 0.0 if torque is None else float(torque),
