@@ -97,3 +97,19 @@ def test_geodetic_round_trip(lat0: float, lon0: float, north: float, east: float
 
 def test_one_degree_of_latitude_is_111_km() -> None:
     assert frames.geodetic_to_local_ned(48.0, 11.0, 47.0, 11.0)[0] == pytest.approx(111_195, rel=1e-3)
+
+
+accel = st.floats(-30.0, 30.0)
+
+
+@given(st.tuples(accel, accel, accel), angle, tilt, tilt, st.floats(-20.0, 20.0))
+def test_one_vector_versions_match_the_array_versions(
+    a: tuple[float, float, float], yaw: float, pitch: float, roll: float, any_angle: float
+) -> None:
+    assert frames.ned_to_enu_floats(a) == tuple(frames.ned_to_enu(a).tolist())
+    assert frames.enu_to_ned_floats(a) == tuple(frames.enu_to_ned(a).tolist())
+    assert frames.quat_from_euler_floats(roll, pitch, yaw) == pytest.approx(
+        frames.quat_from_euler([roll, pitch, yaw]).tolist(), abs=1e-15)
+    arrays = [float(x) for x in frames.attitude_from_acceleration_ned(a, yaw, 1.5, 9.81)]
+    assert frames.attitude_from_acceleration_ned_floats(a, yaw, 1.5, 9.81) == pytest.approx(arrays, abs=1e-12)
+    assert frames.wrap_angle_float(any_angle) == pytest.approx(float(frames.wrap_angle(any_angle)), abs=1e-15)
