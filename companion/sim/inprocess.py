@@ -18,7 +18,7 @@ from typing import Any, TypeVar
 from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import LinkError
 from companion.service.hub import TelemetryHub
-from companion.service.link import INT_PARAMS, AutopilotIdentity
+from companion.service.link import INT_PARAMS, AutopilotIdentity, esc_info_rate_hz
 from companion.service.telemetry import (
     ActuatorOutputs,
     AttitudeState,
@@ -215,9 +215,10 @@ class InProcessLink:
             raise LinkError(f"{what} failed: MAV_RESULT {result}")
 
     async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None:
+        """As :meth:`companion.service.link.Link.request_rates`: ESC_INFO at its own, lower rate."""
         for msg_id, hz in ((MSG_LOCAL_POSITION_NED, rate_hz), (MSG_ATTITUDE, rate_hz), (MSG_HIGHRES_IMU, rate_hz),
                            (MSG_ACTUATOR_OUTPUT_STATUS, rate_hz), (MSG_ESC_STATUS, esc_rate_hz),
-                           (MSG_ESC_INFO, esc_rate_hz)):
+                           (MSG_ESC_INFO, esc_info_rate_hz(esc_rate_hz))):
             await self.command_long(CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     async def _param_request(self, name: str, send: Callable[[], None]) -> float:

@@ -15,8 +15,13 @@ from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMes
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from companion.sim import FakeAutopilot
+from companion.profile import Vehicle
+from companion.service.hub import TelemetryHub
+from companion.service.link import esc_info_rate_hz
+from companion.sim import FakeAutopilot, FakeConfig
 from companion.sim.dialect import load_dialect
+from companion.sim.inprocess import InProcessLink
+from companion.sim.virtual_time import run_virtual
 
 
 def command(cmd: int, *params: float) -> MavlinkMessage:
@@ -202,3 +207,21 @@ async def test_malformed_packets_and_unknown_commands_do_not_crash_it(
     assert await ParamAsync(system).get_param_float("COM_OF_LOSS_T") == pytest.approx(1.0)
     assert await ack_result(direct, command(520, 1)) == 0  # REQUEST_AUTOPILOT_CAPABILITIES
     await helpers.wait_until(lambda: fa.endpoint.peer is not None, 1.0, "peer")
+
+
+def test_inprocess_link_asks_for_the_rates_of_the_link_seam(s500: Vehicle) -> None:
+    async def rates() -> dict[int, int]:
+        loop = asyncio.get_running_loop()
+        fake = FakeAutopilot(s500, FakeConfig(spawn_enu_m=(0.0, 0.0, 10.0)))
+        try:
+            async with InProcessLink(fake, TelemetryHub.create(loop.time), loop.time) as link:
+                await fake.start(udp=False)
+                await link.request_rates(50.0, 40.0)
+                return {msg_id: fake.telemetry.interval_us(msg_id) for msg_id in (32, 30, 105, 375, 291, 290)}
+        finally:
+            await fake.stop()
+
+    # position, attitude, IMU and outputs at the telemetry rate, ESC_STATUS at the ESC rate, ESC_INFO lower
+    assert run_virtual(rates()) == {32: 20_000, 30: 20_000, 105: 20_000, 375: 20_000, 291: 25_000,
+                                    290: round(1e6 / esc_info_rate_hz(40.0))}
+    assert esc_info_rate_hz(40.0) < 40.0
