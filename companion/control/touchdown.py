@@ -116,6 +116,8 @@ class ContactDetector:
         self._commands: deque[tuple[float, float]] = deque()  # t, command over hover (within MOTOR_LAG_S)
         self._in_window = False  # the latest estimate was low enough to look for contact
         self._jolts: deque[tuple[float, float, float]] = deque()  # t, (excess - mean) x dt, dt
+        self._jolt_sum = 0.0  # of the window's jolts, and of its dt^2: kept as samples come and go (250 Hz)
+        self._dt2_sum = 0.0
         self._excess_mean = 0.0
         self._excess_var = 0.0
         self._excess_n = 0
@@ -224,18 +226,23 @@ class ContactDetector:
             return None
         excess = -accel_frd_mps2[2] - max(share for _, share in self._commands) * self._c.gravity_mps2
         deviation = excess - self._excess_mean
-        self._jolts.append((t_s, deviation * dt if deviation > TOUCH_EXCESS_MPS2 else 0.0, dt))
-        while self._jolts and self._jolts[0][0] <= t_s - TOUCH_WINDOW_S:
-            self._jolts.popleft()
+        jolt = deviation * dt if deviation > TOUCH_EXCESS_MPS2 else 0.0
+        self._jolts.append((t_s, jolt, dt))
+        self._jolt_sum += jolt
+        self._dt2_sum += dt * dt
+        while self._jolts[0][0] <= t_s - TOUCH_WINDOW_S:
+            _, old_jolt, old_dt = self._jolts.popleft()
+            self._jolt_sum -= old_jolt
+            self._dt2_sum -= old_dt * old_dt
         # the threshold from the spread so far (the jolt itself must not raise it), then learn from this sample
-        spread = math.sqrt(self._excess_var * sum(d * d for _, _, d in self._jolts))
+        spread = math.sqrt(self._excess_var * max(self._dt2_sum, 0.0))
         threshold = max(TOUCH_IMPULSE_MPS, TOUCH_SIGMAS * spread)
         k = min(1.0, dt / TOUCH_NOISE_TIME_S)
         self._excess_mean += k * deviation
         self._excess_var += k * (deviation * deviation - self._excess_var)
         self._excess_n += 1
         armed = self._in_window and self._established and self._excess_n >= TOUCH_MIN_SAMPLES
-        if not armed or sum(j for _, j, _ in self._jolts) < threshold:
+        if not armed or self._jolt_sum < threshold:
             return None
         return self._found(t_s, "touch")
 
