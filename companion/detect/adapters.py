@@ -63,8 +63,10 @@ class MavlinkMessageLike(Protocol):
 
 def _number(value: object) -> float:
     """A finite float, or NaN for anything else (None, bool, strings, Inf)."""
-    if type(value) is float:  # the common case first: this runs for every field of every sample
+    if type(value) is float:  # the common cases first: this runs for every field of every sample
         return value if math.isfinite(value) else math.nan
+    if type(value) is int:  # JSON's integers (rpm)
+        return float(value)
     if isinstance(value, bool) or not isinstance(value, int | float):
         return math.nan
     f = float(value)
@@ -173,17 +175,20 @@ class TelemetryAdapter:
     def actuator_outputs(self, status: ActuatorOutputStatusLike, t_s: float) -> ActuatorSample | None:
         """A MAVSDK ``ActuatorOutputStatus`` received at ``t_s``."""
         actuator = status.actuator
-        return self.actuator_outputs_fields(
-            {"active": status.active, "actuator": actuator if isinstance(actuator, list | tuple) else list(actuator)},
-            t_s,
+        return self._actuator_sample(
+            None, status.active, actuator if isinstance(actuator, list | tuple) else list(actuator), t_s
         )
 
     def actuator_outputs_fields(self, fields: Mapping[str, object], t_s: float) -> ActuatorSample | None:
         """ACTUATOR_OUTPUT_STATUS fields (``active``, ``actuator``, optional ``time_usec``)."""
-        if not self._accept("actuator_outputs", 0, _integer(fields.get("time_usec")), t_s):
+        return self._actuator_sample(fields.get("time_usec"), fields.get("active"), fields.get("actuator"), t_s)
+
+    def _actuator_sample(self, time_usec: object, active_field: object, actuator: object,
+                         t_s: float) -> ActuatorSample | None:
+        if not self._accept("actuator_outputs", 0, _integer(time_usec), t_s):
             return None
-        raw = _floats(fields.get("actuator"), self.n_motors)
-        active = _integer(fields.get("active"))
+        raw = _floats(actuator, self.n_motors)
+        active = _integer(active_field)
         if active is not None:
             valid = [k < active if self.active_is_count else bool(active >> k & 1) for k in range(self.n_motors)]
             raw = tuple(v if ok else math.nan for v, ok in zip(raw, valid, strict=True))

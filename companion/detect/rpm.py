@@ -149,6 +149,7 @@ class RpmEvidence:
         self.e_all = np.concatenate([self.e_grid, self.e_grid])  # cap block, then scale block
         self.healthy = self.g - 1  # cap at 1.0
         self.caps = self.e_grid * vehicle.max_rpm
+        self._max_cap_rpm = float(self.caps[-1])
         self.L = np.zeros((n_motors, 2 * self.g))
         self.C = np.zeros((n_motors, 2 * self.g))
         self.C_start = np.full((n_motors, 2 * self.g), math.nan)
@@ -173,10 +174,11 @@ class RpmEvidence:
             return  # the lag model cannot be rewound; the adapter already orders each stream
         n = self.n
         running = tuple(r and not math.isnan(c) for c, r in zip(sample.commands[:n], sample.running[:n], strict=True))
-        target = np.minimum(np.array([s if r else 0.0 for s, r in zip(speeds[:n], running, strict=True)])[:, None],
-                            self.caps)
+        healthy = tuple(s if r else 0.0 for s, r in zip(speeds[:n], running, strict=True))
+        target = np.minimum(np.array(healthy)[:, None], self.caps)
         w = np.zeros((n, self.g)) if last is None else lag_step(last.w, last.target, t - last.t_s, self.vehicle)
-        self.snapshots.append(_Snapshot(t, w, target, tuple(target[:, -1].tolist()), running))
+        # the last column is the healthy model (cap 1.0: max_rpm, which no healthy target exceeds)
+        self.snapshots.append(_Snapshot(t, w, target, tuple(min(x, self._max_cap_rpm) for x in healthy), running))
         since = self.running_since
         for i in range(n):
             if not running[i]:

@@ -99,5 +99,5 @@ def degraded_rpm(
 
 def lag_step(rpm: FloatArray, rpm_target: FloatArray, dt_s: float, vehicle: Vehicle) -> FloatArray:
     """Exact first-order response over ``dt_s`` with the profile's motor time constant."""
-    alpha = 1.0 - float(np.exp(-dt_s / vehicle.motor_time_constant_s))
+    alpha = 1.0 - math.exp(-dt_s / vehicle.motor_time_constant_s)
     return np.asarray(rpm + alpha * (rpm_target - rpm), dtype=np.float64)
