@@ -413,9 +413,10 @@ class FakeAutopilot:
                 self.motor_change_source = "param"
 
     def _send_streams(self, due: list[str], t: float) -> None:
-        """Build and send the ``due`` streams from one snapshot; a stream an in-process peer does not read is
-        skipped, its noise still drawn (the other streams get the very draws they would)."""
-        reads = self.endpoint.local_reads if self.endpoint.local_sink is not None else None
+        """Build and send the ``due`` streams from one snapshot; a stream nobody reads (see
+        :meth:`UdpEndpoint.readers`) is skipped, its noise still drawn (the other streams get the very draws they
+        would)."""
+        reads = self.endpoint.readers()
         snap: Snapshot | None = None
         for name in due:
             if reads is not None and name not in reads:

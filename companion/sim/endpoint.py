@@ -104,6 +104,14 @@ class UdpEndpoint:
             out.append(self.remote)
         return out
 
+    def readers(self) -> frozenset[str] | None:
+        """The messages somebody reads: None for all (a socket with somewhere to send to: even with the link cut,
+        as the sequence numbers run on), the in-process peer's :attr:`local_reads` (none while the link is cut), or
+        none at all (no socket or no peer: e.g. PX4 alone in simulated time). Unread messages need not be built."""
+        if self.local_sink is not None:
+            return self.local_reads if self.link_up else frozenset()
+        return None if self._transport is not None and self.destinations else frozenset()
+
     def send_bytes(self, data: bytes) -> None:
         t = self._transport
         if t is None or not self.link_up:

@@ -70,6 +70,7 @@ LANDED_LANDING = 4
 HIGHRES_IMU_ACCEL_GYRO = 0b111111  # HIGHRES_IMU.fields_updated: x/y/z acc and gyro
 ESC_CONNECTION_DSHOT = 5
 ESC_FAILURE_GENERIC = 64
+ESC_COUNTER_MODULUS = 65536  # ESC_INFO.counter is a uint16
 
 
 class Snapshot(NamedTuple):
@@ -226,11 +227,13 @@ class Telemetry:
         return self._builders[name](snap)
 
     def skip(self, name: str) -> None:
-        """Draw the noise that building ``name`` would, and build nothing: for a message nobody reads, so that
-        every later message still gets the draws it would have."""
+        """Draw the noise that building ``name`` would (and count an ESC_INFO), and build nothing: for a message
+        nobody reads, so that every later message is still the one it would have been."""
         for sigma, k in self._noise_terms(name):
             if sigma > 0.0:
                 self._draws.take(k)
+        if name == "ESC_INFO" and self.esc_telemetry:
+            self._esc_counter = (self._esc_counter + 1) % ESC_COUNTER_MODULUS
 
     def build_id(self, msg_id: int, snap: Snapshot) -> Any | None:
         name = self._ids.get(msg_id)
@@ -474,7 +477,7 @@ class Telemetry:
         if not self.esc_telemetry:
             return None
         n = len(snap.motors.rpm)
-        self._esc_counter = (self._esc_counter + 1) % 65536
+        self._esc_counter = (self._esc_counter + 1) % ESC_COUNTER_MODULUS
         info = 0
         for i in range(n):
             if snap.esc_online[i]:

@@ -12,6 +12,7 @@ from companion.campaign.flight import Case, fake_config
 from companion.profile import Vehicle
 from companion.sim import FakeAutopilot
 from companion.sim.draws import NormalDraws
+from companion.sim.telemetry import Snapshot
 from companion.sim.virtual_time import VirtualTimeLoop, run_virtual
 
 
@@ -78,3 +79,33 @@ def test_unread_streams_are_skipped_without_changing_the_others(s500: Vehicle) -
     plain = _flight(s500, skip_unread=False)
     assert len(plain) > 500
     assert _flight(s500, skip_unread=True) == plain
+
+
+def test_a_fake_nobody_listens_to_builds_no_message_and_flies_the_same(s500: Vehicle) -> None:
+    case = Case("s500", 2, "cap", 0.6, 20.0, "esc", 4, onset_s=1.0, gust_mps2=0.5)
+
+    def fly(sink: bool) -> tuple[list[float], list[tuple[float, str]], list[str]]:
+        built: list[str] = []
+
+        async def main() -> tuple[list[float], list[tuple[float, str]]]:
+            fake = FakeAutopilot(s500, fake_config(case))
+            if sink:  # an in-process peer that reads everything
+                fake.endpoint.local_sink = lambda msg: None
+            build = fake.telemetry.build
+
+            def counted(name: str, snap: Snapshot) -> Any | None:
+                built.append(name)
+                return build(name, snap)
+
+            fake.telemetry.build = counted  # type: ignore[method-assign]
+            await fake.start(udp=False)
+            await asyncio.sleep(3.0)
+            await fake.stop()
+            return fake.state_enu.tolist(), [(e.t_s, e.kind) for e in fake.events]
+
+        state, events = run_virtual(main())
+        return state, events, built
+
+    alone, listened = fly(sink=False), fly(sink=True)
+    assert alone[2] == [] and len(listened[2]) > 500
+    assert alone[:2] == listened[:2]  # the same draws for gusts and estimator: the same flight
