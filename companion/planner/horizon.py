@@ -64,7 +64,6 @@ _OFFSET, _CENTRE, _SPAN = 15, 16, 17
 _N_BOOST = 2  # fixed-level pulses along the tilted thrust axis: speeding up, and braking into the flare
 _MAX_LIFT = 0.5  # upward acceleration per unit of braking at the lift gene's 1 (the flare frees braking thrust)
 _N_SOLVED = 6  # pulses whose levels the terminal conditions fix (then the boosts, then the detour)
-_HORIZONTAL_PULSES = [0, 1, 2, 3, 6, 7]  # along, across and the boosts: they ramp as the turn-rate bound allows
 _DETOUR = np.array([1.0, -1.0, -1.0, 1.0])  # the detour's four pulses: out, stop, back, stop (no net motion)
 _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle) ...
 _DROP_G = 0.95  # ... or of this much when the descent is critical (the speed-up then waits: see the lag gene)
@@ -463,8 +462,10 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
         for k in range(_DETOUR.shape[0]):
             starts.append(centre + (k - 2) * quarter)
             ends.append(centre + (k - 1) * quarter)
-    ramps = np.full((genes.shape[0], len(starts)), ramp)  # vertical pulses and the detour: the shortest ramp
-    ramps[:, _HORIZONTAL_PULSES] = np.stack([r1, r2, r_c, r_c, r1, r2], axis=-1)
+    # along, across and the boosts ramp as the turn-rate bound allows; vertical pulses and the detour: the shortest
+    shortest = np.full_like(t_f, ramp)
+    detour = [shortest] * (len(starts) - _N_SOLVED - _N_BOOST)
+    ramps = np.stack([r1, r2, r_c, r_c, shortest, shortest, r1, r2, *detour], axis=-1)
     start = np.minimum(np.maximum(np.stack(starts, axis=-1), 0.0), t_f[:, None])
     end = np.minimum(np.maximum(np.stack(ends, axis=-1), 0.0), t_f[:, None])
     width = np.maximum(end - start, 2e-6)
@@ -769,14 +770,17 @@ def search(problem: Problem, deadline: Deadline, rng: np.random.Generator, progr
     opt.ask()
     opt.tell(scout_cost[first])
     best, stall, stopped = opt.best_cost, 0, deadline.expired()
-    # a detour around zones is a real search (the seeds only guess its side and place): it gets more generations
+    # a detour around zones is a real search (the seeds only guess its side and place): it gets more generations;
+    # a search that has improved on its initial members may still be walking along a bound: it waits longer
     generations, stall_limit = cfg.max_generations, cfg.stall_generations
+    walking_limit = max(stall_limit, cfg.walking_stall_generations)
     if enc.detour:
         generations, stall_limit = cfg.detour_generations, cfg.detour_stall_generations
+        walking_limit = stall_limit
     for gen in range(0 if stopped else generations):
         opt.tell(evaluate(opt.ask()))
         if opt.best_cost < best - 1e-3 * min(abs(best), 1e9):
-            best, stall = opt.best_cost, 0
+            best, stall, stall_limit = opt.best_cost, 0, walking_limit
         else:
             stall += 1
         if progress is not None:

@@ -122,7 +122,8 @@ class HorizonConfig:
     population: int = 32
     scouts: int = 0  # random members scored with the seeds beyond those that fill the population; the best start
     max_generations: int = 40
-    stall_generations: int = 3  # stop after this many generations without improvement
+    stall_generations: int = 3  # stop after this many generations without improvement ...
+    walking_stall_generations: int = 4  # ... or this many (if more) once it has improved on its initial members
     detour_generations: int = 20  # the same two with keep-out zones in the way (a detour to find)
     detour_stall_generations: int = 5
     search_steps: int = 32  # grid intervals per individual on which the search checks states

@@ -112,3 +112,14 @@ def test_the_polish_stops_at_the_deadline(s500: Vehicle) -> None:
     assert not free.stats.stopped_by_deadline and plan.stats.stopped_by_deadline
     assert plan.stats.evaluations == scouted + per_round
     assert plan.feasible or any(v.startswith("deadline") for v in plan.report.violations)
+
+
+def test_a_search_that_improves_waits_longer_before_it_stalls(s500: Vehicle) -> None:
+    patient = PlannerTuning(horizon=dataclasses.replace(HorizonConfig(), walking_stall_generations=10))
+    hasty = PlannerTuning(horizon=dataclasses.replace(HorizonConfig(), walking_stall_generations=3))
+    # healthy, an analytic seed is the best and nothing improves on it: the search stops after stall_generations
+    assert plan_landing(s500, HEADLINE, patient).stats.generations == HorizonConfig().stall_generations
+    weak = dataclasses.replace(HEADLINE, motor_limits=(1.0, 0.6, 1.0, 1.0))
+    a, b = plan_landing(s500, weak, hasty), plan_landing(s500, weak, patient)
+    assert a.stats.generations > HorizonConfig().stall_generations  # it improved
+    assert b.stats.generations >= a.stats.generations + 7 and b.cost <= a.cost
