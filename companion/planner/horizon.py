@@ -60,6 +60,7 @@ _DETOUR_LO = np.array([-1.0, 0.05, 0.2])
 _DETOUR_HI = np.array([1.0, 0.95, 1.0])
 _DELAY, _STRETCH, _CLIMB, _LIFT, _BOOST_START, _BOOST_END, _LAG = 7, 9, 10, 11, 12, 13, 14
 _DROP = 4  # the pulse that drops into the descent
+_ACROSS = 3  # the across-track acceleration knot
 _OFFSET, _CENTRE, _SPAN = 15, 16, 17
 _N_BOOST = 2  # fixed-level pulses along the tilted thrust axis: speeding up, and braking into the flare
 _MAX_LIFT = 0.5  # upward acceleration per unit of braking at the lift gene's 1 (the flare frees braking thrust)
@@ -265,6 +266,9 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     else:
         hi[_LAG] = 0.0
         corners = corners + sharing  # the drop shares the speed-up when the slack is short
+    if float(v0[1]) == 0.0 and room == 0.0:
+        lo = lo.copy()  # without an across-track speed to take off the across pulses stay at zero: the knot is idle
+        lo[_ACROSS] = hi[_ACROSS]
     if room > 0.0:
         lo, hi = np.concatenate([_LO, _DETOUR_LO]), np.concatenate([hi, _DETOUR_HI])
         # going around: the lateral speed adds to the along-track speed, so slower cruises are seeded too

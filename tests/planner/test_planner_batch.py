@@ -80,3 +80,20 @@ def test_every_flight_ends_at_the_target_at_touchdown_velocity_and_matches_its_r
     fraction = np.linspace(0.0, 1.0, evaluate.n_grid + 1)
     resampled = np.stack([np.interp(fraction, traj.t_s / traj.t_s[-1], traj.position_m[:, j]) for j in range(3)], -1)
     assert np.max(np.abs(resampled - flight.position_m[0])) < 1.0
+
+
+def test_the_across_knot_is_searched_only_with_an_across_speed_to_take_off(s500: Vehicle) -> None:
+    # at rest (no zone) the across pulses' solved levels are zero whatever their widths: the knot is not searched
+    problem = _problem(s500, HEADLINE)
+    enc, evaluate = horizon.prepare(problem)
+    assert enc.lo[horizon._ACROSS] == enc.hi[horizon._ACROSS]
+    genes = np.repeat(enc.seeds[:1], 2, axis=0)
+    genes[1, horizon._ACROSS] = 0.3
+    a, b = (horizon.fly(problem, enc, genes[i : i + 1], evaluate.n_grid) for i in range(2))
+    np.testing.assert_allclose(a.position_m, b.position_m, atol=1e-9)
+    np.testing.assert_allclose(a.velocity_mps, b.velocity_mps, atol=1e-9)
+    # the force is sampled at other times (the pulses' corners), the cost and the penalty are the same
+    (cost_a, pen_a), (cost_b, pen_b) = (horizon.score(problem, f, evaluate.bounds) for f in (a, b))
+    np.testing.assert_allclose([cost_a, pen_a], [cost_b, pen_b], rtol=1e-9)
+    moving = horizon.prepare(_problem(s500, CASES["moving start, steep"]))[0]
+    assert moving.lo[horizon._ACROSS] < moving.hi[horizon._ACROSS]
