@@ -7,11 +7,11 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
 - One plugin object per system, kept for the link's lifetime; one subscription per stream, published to a
   latest-value :class:`~companion.service.hub.Topic` (stale samples are dropped, never queued).
 - Telemetry reaches the event loop in batches (:class:`_Batches`), not one loop wakeup per sample: MAVSDK's
-  callback thread turns each sample into its value and queues it; the first sample after a quiet spell wakes the
-  loop at once, later ones are delivered by a drain every ``DRAIN_PERIOD_S`` while samples keep coming (one
-  callback per drain while monitoring). The asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue +
-  async generator cost more than the sample. Accelerometer samples (250 Hz in flight) never wake the loop
-  themselves: they go with the next other sample.
+  callback thread turns each sample into its value and queues it, and only some streams wake the loop: while
+  monitoring the detector's evidence (ESC_STATUS; actuator outputs when no ESC telemetry comes) and the flight
+  status, so the loop wakes about once per ESC frame and takes the other streams' samples with it (one callback
+  per batch); while flying every stream but the accelerometer (250 Hz), which goes with the next other sample.
+  The asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue + async generator cost more than the sample.
 - Rates follow the state: until the first setpoint, position/velocity and attitude come at
   ``MONITOR_STATE_RATE_HZ`` (monitoring needs only ESC telemetry and actuator outputs at full rate); the first
   setpoint raises them to the rate the service asked for, and the IMU to ``FLIGHT_IMU_RATE_HZ`` (the contact
@@ -90,7 +90,6 @@ PX4_INTERVAL_UNLIMITED_US = -1
 PX4_INTERVAL_NOT_SENT_US = 0
 RESTORE_TIMEOUT_S = 2.0  # closing: how long the streams' restore may take before the link goes anyway
 INTERVAL_QUERY_TIMEOUT_S = 1.0  # MESSAGE_INTERVAL replies: a stream without one in time is left alone
-DRAIN_PERIOD_S = 0.01  # until setpoints stream, the loop takes samples every 10 ms (50 Hz streams: <= 1 each)
 MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first setpoint (sink cue: 0.3 s window)
 # Flying, the accelerometer comes at up to PX4's IMU rate (250 Hz on SIH and most flight controllers): a touchdown's
 # jolt is over within a sample or two (SIH stops a vehicle in one 4 ms step: 25-55 m/s^2 in one sample of its
@@ -99,6 +98,8 @@ FLIGHT_IMU_RATE_HZ = 250.0
 # Accelerometer samples do not wake the event loop: they ride with the next other sample (a few ms later in flight,
 # where four other streams come at 50 Hz), or wake it when this many have queued up (the other streams stopped)
 LAZY_BACKLOG = 8
+# While monitoring the loop wakes on ESC frames; actuator outputs wake it themselves when no ESC_STATUS came this long
+ESC_SILENT_S = 0.2
 
 
 _MAVSDK_LEVELS = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
@@ -122,33 +123,36 @@ class _MavsdkLogs:
 
 
 Deliver = Callable[[Any], object]
+Wakes = Callable[[], bool]  # whether a stream's sample wakes the event loop now (asked on MAVSDK's thread)
 Stamp = Callable[[Any, float], object]  # takes a sample's value and its arrival time (the link's clock)
 
 
 class _Batches:
     """Samples from MAVSDK's callback thread, handed to the event loop in batches.
 
-    :meth:`push` (any thread) queues ``(deliver, value)``; only when no drain is pending does it wake the loop
-    (``call_soon_threadsafe``). A drain that delivered something schedules the next one ``period_s`` later
-    instead of waiting for a wakeup, so a steady stream costs one loop wakeup per period, whatever its rate; a
-    drain that finds nothing disarms, and the next sample wakes the loop at once. A drain delivers its whole
-    batch in one callback (readers that need every sample subscribe to the hub and run inside each publish;
-    the others want the latest value). With ``period_s`` 0 (while setpoints stream) a batch is delivered one
-    sample per loop iteration, so a setpoint timer that falls due waits for one sample's handlers, never a
-    batch's, and a batch's end disarms at once: samples go to the loop as they come. The lock covers only the
-    queue-and-arm decision, so there is one drain chain.
+    :meth:`push` (any thread) queues ``(deliver, value)``. A *waking* sample wakes the loop
+    (``call_soon_threadsafe``) unless a drain is already pending; a *lazy* one only queues, and goes with the next
+    waking sample (or wakes the loop once ``LAZY_BACKLOG`` samples are queued). Which streams wake is the link's
+    choice (:meth:`MavsdkLink._wakes`): while monitoring only the detector's evidence does, so the loop wakes
+    about once per ESC frame with the other streams' samples of that interval in the same batch; nothing is
+    delayed behind a timer. A drain delivers its whole batch in one callback (readers that need every sample
+    subscribe to the hub and run inside each publish; the others want the latest value); samples that came
+    meanwhile go in another drain if one of them wakes, else they wait. With :attr:`one_at_a_time` (while
+    setpoints stream) a batch is delivered one sample per loop iteration, so a setpoint timer that falls due
+    waits for one sample's handlers, never a batch's. The lock covers only the queue-and-arm decision, so there
+    is one drain chain.
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, period_s: float) -> None:
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
-        self.period_s = period_s  # 0: a batch's end goes straight back to waking on the next sample
+        self.one_at_a_time = False  # flying: a sample per loop iteration
         self._lock = threading.Lock()
         self._pending: deque[tuple[Deliver, Any]] = deque()
         self._armed = False
+        self._due = False  # a waking sample (or a backlog) is queued for the next drain
         self._closed = False
-        self._timer: asyncio.TimerHandle | None = None
         self.delivered = 0
-        self.batches = 0  # loop wakeups (or drain timers) that delivered samples
+        self.batches = 0  # loop wakeups that delivered samples
 
     def push(self, deliver: Deliver, value: Any, wake: bool = True) -> None:
         """Queue a sample; ``wake`` False: deliver it with the next sample that wakes the loop (or once
@@ -157,7 +161,8 @@ class _Batches:
             if self._closed:
                 return
             self._pending.append((deliver, value))
-            if self._armed or (not wake and len(self._pending) < LAZY_BACKLOG):
+            self._due = self._due or wake or len(self._pending) >= LAZY_BACKLOG
+            if self._armed or not self._due:
                 return
             self._armed = True
         with contextlib.suppress(RuntimeError):  # a closed loop: the link is going away
@@ -167,44 +172,34 @@ class _Batches:
         with self._lock:
             self._closed = True
             self._pending.clear()
-        if self._timer is not None:
-            self._timer.cancel()
 
     def _drain(self) -> None:
-        """A wakeup or the period's timer: start a batch (or disarm when nothing came)."""
-        self._timer = None
+        """A wakeup: deliver what is queued."""
         if self._closed:
             return
-        with self._lock:
-            if not self._pending:
-                self._armed = False
-                return
         self.batches += 1
         self._next()
 
     def _next(self) -> None:
-        """Deliver the batch, then wait a period; with no period, one sample and the rest on the next loop
-        iterations."""
+        """Deliver the batch (one sample with :attr:`one_at_a_time`), then go on or disarm."""
         if self._closed:
             return
         pending = self._pending
-        for _ in range(len(pending) if self.period_s > 0.0 else min(len(pending), 1)):
+        with self._lock:
+            self._due = False  # what pushes now queue needs a waking sample of its own to be delivered
+            count = min(len(pending), 1) if self.one_at_a_time else len(pending)
+        for _ in range(count):
             deliver, value = pending.popleft()
             self.delivered += 1
             try:
                 deliver(value)
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not stop the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
-        if pending:
-            self._loop.call_soon(self._next)
-        elif self.period_s > 0.0:
-            self._timer = self._loop.call_later(self.period_s, self._drain)
-        else:
-            with self._lock:
-                if self._pending:  # pushed since the check above
-                    self._loop.call_soon(self._next)
-                else:
-                    self._armed = False
+        with self._lock:
+            if pending and (self._due or self.one_at_a_time):
+                self._loop.call_soon(self._next)
+            else:
+                self._armed = False
 
 
 class _KeepThreadState:
@@ -282,6 +277,7 @@ class MavsdkLink:
         self._failures_seen = 0
         self._keep_thread_state = _KeepThreadState()
         self.batches: _Batches | None = None
+        self._esc_arrival_s = -math.inf  # the last ESC_STATUS (MAVSDK's thread writes, the actuator callback reads)
         self._rates: tuple[float, float] | None = None  # (rate_hz, esc_rate_hz) the service asked for
         self._raise_rates: asyncio.Task[None] | None = None
         self.identity = AutopilotIdentity(0, 0)
@@ -335,30 +331,31 @@ class MavsdkLink:
         return [self._deliver()]
 
     async def _deliver(self) -> None:
-        batches = _Batches(asyncio.get_running_loop(), DRAIN_PERIOD_S)
+        batches = _Batches(asyncio.get_running_loop())
         self.batches = batches
         hub = self.hub
         tel, direct = _sync_plugin(self._telemetry), _sync_plugin(self._direct)
-        streams: list[tuple[Any, str, Callable[[Any], Any], Stamp, bool]] = [
+        always, flying, never = (lambda: True), (lambda: batches.one_at_a_time), (lambda: False)
+        streams: list[tuple[Any, str, Callable[[Any], Any], Stamp, Wakes]] = [
             # (plugin, stream, value from the MAVSDK sample [MAVSDK thread], what takes it and its arrival [loop],
-            # whether a sample wakes the loop)
-            (tel, "position_velocity_ned", _kinematics, hub.kinematics.publish, True),
-            (tel, "attitude_euler", _attitude, hub.attitude.publish, True),
-            (tel, "actuator_output_status", _actuators, hub.actuators.publish, True),
-            (tel, "home", _home, hub.home.publish, True),
-            (tel, "imu", _imu, hub.imu.publish, False),
-            (tel, "armed", bool, lambda v, t: self._publish_status(t, armed=v), True),
-            (tel, "in_air", bool, lambda v, t: self._publish_status(t, in_air=v), True),
-            (tel, "landed_state", _name, lambda v, t: self._publish_status(t, landed_state=v), True),
-            (tel, "flight_mode", _name, lambda v, t: self._publish_status(t, flight_mode=v), True),
+            # whether a sample wakes the loop [MAVSDK thread])
+            (tel, "position_velocity_ned", _kinematics, hub.kinematics.publish, flying),
+            (tel, "attitude_euler", _attitude, hub.attitude.publish, flying),
+            (tel, "actuator_output_status", _actuators, hub.actuators.publish, self._actuators_wake),
+            (tel, "home", _home, hub.home.publish, always),
+            (tel, "imu", _imu, hub.imu.publish, never),
+            (tel, "armed", bool, lambda v, t: self._publish_status(t, armed=v), always),
+            (tel, "in_air", bool, lambda v, t: self._publish_status(t, in_air=v), always),
+            (tel, "landed_state", _name, lambda v, t: self._publish_status(t, landed_state=v), always),
+            (tel, "flight_mode", _name, lambda v, t: self._publish_status(t, flight_mode=v), always),
         ]
         handles: list[tuple[Any, str, Any]] = []
         try:
-            for plugin, stream, convert, deliver, wake in streams:
-                handle = getattr(plugin, f"subscribe_{stream}")(self._callback(convert, deliver, wake))
+            for plugin, stream, convert, deliver, wakes in streams:
+                handle = getattr(plugin, f"subscribe_{stream}")(self._callback(convert, deliver, wakes))
                 handles.append((plugin, stream, handle))
-            for name, topic in (("ESC_STATUS", hub.esc_status), ("ESC_INFO", hub.esc_info)):
-                handles.append((direct, "message", direct.subscribe_message(name, self._raw_callback(topic))))
+            for name, topic, wakes in (("ESC_STATUS", hub.esc_status, always), ("ESC_INFO", hub.esc_info, flying)):
+                handles.append((direct, "message", direct.subscribe_message(name, self._raw_callback(topic, wakes))))
             await asyncio.Event().wait()  # until cancelled
         except MavsdkError as e:  # a broken stream shows up as stale telemetry, which the service acts on
             log.error("telemetry subscription failed: %s", e)
@@ -367,7 +364,13 @@ class MavsdkLink:
             for plugin, stream, handle in handles:
                 getattr(plugin, f"unsubscribe_{stream}")(handle)
 
-    def _callback(self, convert: Callable[[Any], Any], take: Stamp, wake: bool) -> Callable[[Any, Any], None]:
+    def _actuators_wake(self) -> bool:
+        """Actuator outputs wake the loop while flying, and while monitoring without ESC telemetry (then they are
+        the detector's only evidence); beside ESC frames they go with the next one."""
+        flying = self.batches is not None and self.batches.one_at_a_time
+        return flying or self._clock() - self._esc_arrival_s > ESC_SILENT_S
+
+    def _callback(self, convert: Callable[[Any], Any], take: Stamp, wakes: Wakes) -> Callable[[Any, Any], None]:
         """A MAVSDK-thread callback: the sample's value and its arrival time, queued for the loop (the detector's
         lag model and the touch cue need when a sample arrived, not when its batch was drained)."""
         keep, batches, clock = self._keep_thread_state, self.batches, self._clock
@@ -383,7 +386,7 @@ class MavsdkLink:
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
                 return
-            batches.push(deliver, (value, clock()), wake)
+            batches.push(deliver, (value, clock()), wakes())
 
         return callback
 
@@ -392,11 +395,12 @@ class MavsdkLink:
         ident = self.identity
         return bool(msg.system_id == ident.system_id and msg.component_id == ident.component_id)
 
-    def _raw_callback(self, topic: Topic[RawMessage]) -> Callable[[Any, Any], None]:
+    def _raw_callback(self, topic: Topic[RawMessage], wakes: Wakes) -> Callable[[Any, Any], None]:
         """ESC frames as MavlinkDirect JSON, from the autopilot only; parsed once, by the detector's adapters."""
         keep, batches, clock = self._keep_thread_state, self.batches, self._clock
         assert batches is not None
         publish = topic.publish
+        is_status = topic is self.hub.esc_status
 
         def deliver(stamped: tuple[RawMessage, float]) -> object:
             return publish(*stamped)
@@ -404,7 +408,10 @@ class MavsdkLink:
         def callback(msg: Any, _user_data: Any) -> None:
             keep()
             if self._from_autopilot(msg):
-                batches.push(deliver, (RawMessage(msg.fields_json), clock()))
+                now = clock()
+                if is_status:
+                    self._esc_arrival_s = now
+                batches.push(deliver, (RawMessage(msg.fields_json), now), wakes())
 
         return callback
 
@@ -553,10 +560,10 @@ class MavsdkLink:
         """One SET_ATTITUDE_TARGET; refuses anything non-finite or out of range."""
         if not sp.is_finite() or not 0.0 <= sp.thrust <= 1.0:
             raise LinkError(f"refusing to send invalid setpoint {sp}")
-        if self.batches is not None and self.batches.period_s:
-            # setpoints stream: samples go to the loop as they come, so no drain timer's batch lands on a setpoint
-            # tick (coalescing cost 1-2 ms of setpoint p99 here); monitoring is where the wakeups add up
-            self.batches.period_s = 0.0
+        if self.batches is not None:
+            # setpoints stream: samples go to the loop as they come, one per iteration, so no batch lands on a
+            # setpoint tick (coalescing cost 1-2 ms of setpoint p99 here); monitoring is where the wakeups add up
+            self.batches.one_at_a_time = True
         q = frames.quat_from_euler_floats(sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
         torque = sp.yaw_torque
         fields = {

@@ -17,6 +17,7 @@ from companion.service.config import parse_config
 from companion.service.hub import TelemetryHub, Topic
 from companion.service.link import ESC_INFO_MAX_RATE_HZ
 from companion.service.mavsdk_link import (
+    ESC_SILENT_S,
     FLIGHT_IMU_RATE_HZ,
     INTERVAL_DEFAULT_US,
     INTERVAL_OFF_US,
@@ -29,13 +30,13 @@ from companion.service.mavsdk_link import (
 )
 from companion.service.telemetry import RawMessage
 
-PERIOD_S = 0.02
+SETTLE_S = 0.05  # long enough for the loop to run what a push scheduled
 
 
-async def test_first_sample_wakes_the_loop_at_once_later_ones_come_per_period() -> None:
+async def test_every_waking_sample_is_delivered_at_once_and_in_order() -> None:
     loop = asyncio.get_running_loop()
     got: list[tuple[float, int]] = []
-    batches = _Batches(loop, PERIOD_S)
+    batches = _Batches(loop)
 
     def deliver(v: int) -> None:
         got.append((loop.time(), v))
@@ -49,52 +50,55 @@ async def test_first_sample_wakes_the_loop_at_once_later_ones_come_per_period() 
     thread = threading.Thread(target=producer)
     thread.start()
     await asyncio.to_thread(thread.join)
-    await asyncio.sleep(3 * PERIOD_S)
+    await asyncio.sleep(SETTLE_S)
     batches.close()
     assert [v for _, v in got] == list(range(100))  # every sample, in order
-    assert got[0][0] - t0 < PERIOD_S  # the first one without waiting for a period
+    assert got[0][0] - t0 < SETTLE_S  # no drain period to wait for
     assert batches.delivered == 100
 
 
-async def test_distinct_streams_share_one_drain() -> None:
+async def test_monitoring_wakes_once_per_evidence_frame_and_takes_the_other_streams_along() -> None:
     loop = asyncio.get_running_loop()
-    batches = _Batches(loop, PERIOD_S)
+    batches = _Batches(loop)
     got: list[str] = []
-    streams = [lambda v, name=name: got.append(f"{name}{v}") for name in "abcde"]
+    lazy = [lambda v, name=name: got.append(f"{name}{v}") for name in "abcd"]
 
-    def producer() -> None:
+    def producer() -> None:  # 20 intervals: four streams that do not wake the loop, then an ESC frame
         for k in range(20):
-            for s in streams:
-                batches.push(s, k)
-            time.sleep(PERIOD_S / 4)
+            for s in lazy:
+                batches.push(s, k, False)
+            batches.push(lambda v: got.append(f"esc{v}"), k)
+            time.sleep(0.005)
 
     thread = threading.Thread(target=producer)
     thread.start()
     await asyncio.to_thread(thread.join)
-    await asyncio.sleep(3 * PERIOD_S)
+    await asyncio.sleep(SETTLE_S)
     batches.close()
     assert len(got) == 100
-    assert got[:5] == ["a0", "b0", "c0", "d0", "e0"]
-    # 100 samples of 5 streams in 20 bursts, 4 bursts per period: one wakeup or timer per period, not per sample
-    assert batches.batches < 20
+    assert got[:5] == ["a0", "b0", "c0", "d0", "esc0"]
+    assert batches.batches <= 20  # at most one wakeup per ESC frame, none for the samples that went with them
 
 
-@pytest.mark.parametrize("period_s", [PERIOD_S, 0.0])  # monitoring, and one sample per iteration in flight
-async def test_lazy_samples_ride_with_the_next_waking_one_or_wake_the_loop_when_they_pile_up(period_s: float) -> None:
+@pytest.mark.parametrize("one_at_a_time", [False, True])  # monitoring, and one sample per iteration in flight
+async def test_lazy_samples_ride_with_the_next_waking_one_or_wake_the_loop_when_they_pile_up(
+    one_at_a_time: bool,
+) -> None:
     loop = asyncio.get_running_loop()
-    batches = _Batches(loop, period_s)
+    batches = _Batches(loop)
+    batches.one_at_a_time = one_at_a_time
     got: list[str] = []
     for k in range(3):  # accelerometer samples alone: nothing is delivered
         await asyncio.to_thread(batches.push, got.append, f"imu{k}", False)
-    await asyncio.sleep(3 * PERIOD_S)
+    await asyncio.sleep(SETTLE_S)
     assert got == [] and batches.batches == 0
     await asyncio.to_thread(batches.push, got.append, "esc", True)  # a waking sample takes them along, in order
-    await asyncio.sleep(3 * PERIOD_S)
+    await asyncio.sleep(SETTLE_S)
     assert got == ["imu0", "imu1", "imu2", "esc"]
     got.clear()
     for k in range(LAZY_BACKLOG):  # the other streams stopped: a backlog wakes the loop by itself
         await asyncio.to_thread(batches.push, got.append, f"imu{k}", False)
-    await asyncio.sleep(3 * PERIOD_S)
+    await asyncio.sleep(SETTLE_S)
     batches.close()
     assert got == [f"imu{k}" for k in range(LAZY_BACKLOG)]
 
@@ -113,10 +117,10 @@ async def test_a_subscriber_sees_every_sample_of_a_stream_even_two_in_one_batch(
     topic.subscribe(lambda value, _t_s: seen.append(value.fields_json))
     task = asyncio.create_task(reader())
     await asyncio.sleep(0)
-    batches = _Batches(loop, PERIOD_S)
+    batches = _Batches(loop)
     for k in range(5):  # all queued before the loop runs: one batch holding five samples of one stream
         batches.push(topic.publish, RawMessage(str(k)))
-    await asyncio.sleep(2 * PERIOD_S)
+    await asyncio.sleep(SETTLE_S)
     await task
     batches.close()
     assert seen == ["0", "1", "2", "3", "4"]
@@ -126,7 +130,7 @@ async def test_a_subscriber_sees_every_sample_of_a_stream_even_two_in_one_batch(
 
 async def test_malformed_sample_is_dropped_and_the_stream_goes_on() -> None:
     loop = asyncio.get_running_loop()
-    batches = _Batches(loop, PERIOD_S)
+    batches = _Batches(loop)
     got: list[float] = []
 
     def deliver(v: Any) -> None:
@@ -134,22 +138,22 @@ async def test_malformed_sample_is_dropped_and_the_stream_goes_on() -> None:
 
     for v in ("1", "x", "3"):
         batches.push(deliver, v)
-        await asyncio.sleep(PERIOD_S * 1.5)
+        await asyncio.sleep(SETTLE_S)
     batches.close()
     assert got == [1.0, 3.0]
 
 
 async def test_closed_batches_deliver_nothing_even_from_a_thread_after_the_loop_is_gone() -> None:
     loop = asyncio.get_running_loop()
-    batches = _Batches(loop, PERIOD_S)
+    batches = _Batches(loop)
     got: list[int] = []
     batches.push(got.append, 1)
     batches.close()
     batches.push(got.append, 2)
-    await asyncio.sleep(2 * PERIOD_S)
+    await asyncio.sleep(SETTLE_S)
     assert got == []
     other = asyncio.new_event_loop()
-    late = _Batches(other, PERIOD_S)
+    late = _Batches(other)
     other.close()
     late.push(got.append, 3)  # a MAVSDK thread racing the shutdown: no exception
     assert got == []
@@ -277,52 +281,46 @@ async def test_shared_link_leaves_the_other_streams_alone() -> None:
 
 
 async def test_samples_carry_their_arrival_time_not_their_drain_time() -> None:
-    # the detector's motor-lag model needs when an ESC frame arrived: a drain up to a period later must not move it
+    # the detector's motor-lag model needs when an ESC frame arrived, not when its batch was drained
     loop = asyncio.get_running_loop()
     hub = TelemetryHub.create(loop.time)
     link = MavsdkLink("udpin://127.0.0.1:14599", hub, clock=loop.time)
-    link.batches = _Batches(loop, PERIOD_S)
-    callback = link._raw_callback(hub.esc_status)
+    link.batches = _Batches(loop)
+    callback = link._raw_callback(hub.esc_info, lambda: False)  # ESC_INFO while monitoring: waits for a frame
     msg = SimpleNamespace(system_id=0, component_id=0, fields_json=json.dumps({"rpm": [1, 2, 3, 4]}))
     arrivals = []
-    for _ in range(3):  # three frames 5 ms apart: one batch
+    for _ in range(3):  # three frames 5 ms apart, delivered later in one batch
         arrivals.append(loop.time())
         callback(msg, None)
         await asyncio.sleep(0.005)
-    await asyncio.sleep(3 * PERIOD_S)
+    await asyncio.sleep(SETTLE_S)
+    assert hub.esc_info.latest is None
+    link._raw_callback(hub.esc_status, lambda: True)(msg, None)
+    await asyncio.sleep(SETTLE_S)
     link.batches.close()
-    latest = hub.esc_status.latest
+    latest = hub.esc_info.latest
     assert latest is not None and latest.seq == 3
     assert abs(latest.t_s - arrivals[-1]) < 1e-3
 
 
-async def test_while_setpoints_stream_samples_are_not_held_for_a_period() -> None:
+async def test_actuator_outputs_wake_the_loop_only_without_esc_telemetry_or_while_flying() -> None:
     loop = asyncio.get_running_loop()
-    slow = 0.2  # a drain period far longer than the gap between two samples
-    got: list[float] = []
-    link = MavsdkLink("udpin://127.0.0.1:14599", TelemetryHub.create(loop.time), clock=loop.time)
-    link.batches = _Batches(loop, slow)
+    hub = TelemetryHub.create(loop.time)
+    link = MavsdkLink("udpin://127.0.0.1:14599", hub, clock=loop.time)
+    link.batches = _Batches(loop)
+    assert link._actuators_wake()  # no ESC frame yet: the outputs are the evidence
+    esc = SimpleNamespace(system_id=0, component_id=0, fields_json="{}")
+    link._raw_callback(hub.esc_status, lambda: True)(esc, None)
+    assert not link._actuators_wake()  # ESC frames come: the outputs go with them
+    await asyncio.sleep(ESC_SILENT_S * 1.5)
+    assert link._actuators_wake()  # ESC telemetry stopped
+    link._raw_callback(hub.esc_status, lambda: True)(esc, None)
     sent: list[Any] = []
 
     async def send_message(msg: Any) -> None:
         sent.append(msg)
 
     link._direct = SimpleNamespace(send_message=send_message)
-    pushed = []
-    for k in range(2):  # monitoring: the second sample waits for the drain timer
-        pushed.append(loop.time())
-        link.batches.push(lambda _v: got.append(loop.time()), k)
-        await asyncio.sleep(0.03)
-    await asyncio.sleep(slow)
-    assert got[1] - pushed[1] > 0.1
     await link.send_setpoint(AttitudeSetpoint(0.0, 0.0, 0.0, 0.5))
-    assert sent and link.batches.period_s == 0.0
-    await asyncio.sleep(slow)  # let the monitoring chain's last timer run out
-    got.clear()
-    pushed.clear()
-    for k in range(3):  # flying: each sample as it comes
-        pushed.append(loop.time())
-        link.batches.push(lambda _v: got.append(loop.time()), k)
-        await asyncio.sleep(0.03)
+    assert sent and link.batches.one_at_a_time and link._actuators_wake()
     link.batches.close()
-    assert len(got) == 3 and max(g - p for g, p in zip(got, pushed, strict=True)) < 0.02
