@@ -50,6 +50,14 @@ def _initial(
     return x
 
 
+def roulette(rng: np.random.Generator, prob: FloatArray, size: int) -> npt.NDArray[np.intp]:
+    """``rng.choice(len(prob), size, p=prob)``, the same draws without its argument checks (4x faster at 32)."""
+    cdf = np.cumsum(prob)
+    cdf /= cdf[-1]
+    picks: npt.NDArray[np.intp] = np.searchsorted(cdf, rng.random(size), side="right")
+    return picks
+
+
 class MGA:
     """Real-coded GA: roulette selection ``p ~ exp(-eta_s e / mean e)``, blend crossover (31), gene mutation (32).
 
@@ -99,8 +107,8 @@ class MGA:
         weights = np.exp(-p.selection_pressure * (rel - float(np.min(rel))))
         prob = weights / np.sum(weights)
         half = (n + 1) // 2
-        a = self._pop[rng.choice(n, size=half, p=prob)]
-        b = self._pop[rng.choice(n, size=half, p=prob)]
+        a = self._pop[roulette(rng, prob, half)]
+        b = self._pop[roulette(rng, prob, half)]
         g = rng.uniform(-p.crossover_extension, 1.0 + p.crossover_extension, size=(half, dim))
         children = np.concatenate([g * a + (1.0 - g) * b, g * b + (1.0 - g) * a])[:n]
         mutate = rng.random(children.shape) < p.mutation_rate

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion.planner import GAParams, PSOParams
-from companion.planner.optimizers import make_optimizer
+from companion.planner.optimizers import make_optimizer, roulette
 
 
 def _run(algorithm: str, seed: int, generations: int = 60) -> tuple[np.ndarray, float]:
@@ -38,3 +38,12 @@ def test_paper_parameters_are_the_defaults() -> None:
     ga, pso = GAParams(), PSOParams()
     assert (ga.selection_pressure, ga.crossover_extension, ga.mutation_rate) == (0.1, 0.02, 0.1)
     assert (pso.inertia, pso.cognitive, pso.social) == (1.45, 2.99, 2.99)
+
+
+def test_the_roulette_draws_what_numpy_choice_draws() -> None:
+    prob = np.random.default_rng(3).random(32)
+    prob /= prob.sum()
+    ours, numpy_s = np.random.default_rng(11), np.random.default_rng(11)
+    for size in (1, 16, 17):
+        np.testing.assert_array_equal(roulette(ours, prob, size), numpy_s.choice(32, size=size, p=prob))
+    assert ours.random() == numpy_s.random()  # the same stream consumed
