@@ -10,7 +10,8 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
   callback thread turns each sample into its value and queues it, and only some streams wake the loop: while
   monitoring the detector's evidence (ESC_STATUS; actuator outputs when no ESC telemetry comes) and the flight
   status, so the loop wakes about once per ESC frame and takes the other streams' samples with it (one callback
-  per batch); while flying every stream but the accelerometer (250 Hz), which goes with the next other sample.
+  per batch); while flying the tracker's input (position and velocity, 50 Hz) and the flight status, the others
+  (attitude, ESC, actuator outputs, the 250 Hz accelerometer) going with the next of those.
   The asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue + async generator cost more than the sample.
 - Rates follow the state: until the first setpoint, position/velocity and attitude come at
   ``MONITOR_STATE_RATE_HZ`` (monitoring needs only ESC telemetry and actuator outputs at full rate); the first
@@ -95,8 +96,8 @@ MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first 
 # jolt is over within a sample or two (SIH stops a vehicle in one 4 ms step: 25-55 m/s^2 in one sample of its
 # logs), which 50 Hz sampling misses four times in five. PX4 sends at most what it has.
 FLIGHT_IMU_RATE_HZ = 250.0
-# Accelerometer samples do not wake the event loop: they ride with the next other sample (a few ms later in flight,
-# where four other streams come at 50 Hz), or wake it when this many have queued up (the other streams stopped)
+# Samples that do not wake the event loop ride with the next waking one (within 20 ms: ESC frames while monitoring,
+# position and velocity while flying, at 50 Hz), or wake it themselves when this many have queued up (those stopped)
 LAZY_BACKLOG = 8
 # While monitoring the loop wakes on ESC frames; actuator outputs wake it themselves when no ESC_STATUS came this long
 ESC_SILENT_S = 0.2
@@ -335,12 +336,15 @@ class MavsdkLink:
         self.batches = batches
         hub = self.hub
         tel, direct = _sync_plugin(self._telemetry), _sync_plugin(self._direct)
-        always, flying, never = (lambda: True), (lambda: batches.one_at_a_time), (lambda: False)
+        # what the stage acts on wakes the loop: the detector's evidence while monitoring, the tracker's input
+        # (position and velocity) while flying, and the flight status always; the rest goes with it
+        always, never = (lambda: True), (lambda: False)
+        flying, monitoring = (lambda: batches.one_at_a_time), (lambda: not batches.one_at_a_time)
         streams: list[tuple[Any, str, Callable[[Any], Any], Stamp, Wakes]] = [
             # (plugin, stream, value from the MAVSDK sample [MAVSDK thread], what takes it and its arrival [loop],
             # whether a sample wakes the loop [MAVSDK thread])
             (tel, "position_velocity_ned", _kinematics, hub.kinematics.publish, flying),
-            (tel, "attitude_euler", _attitude, hub.attitude.publish, flying),
+            (tel, "attitude_euler", _attitude, hub.attitude.publish, never),
             (tel, "actuator_output_status", _actuators, hub.actuators.publish, self._actuators_wake),
             (tel, "home", _home, hub.home.publish, always),
             (tel, "imu", _imu, hub.imu.publish, never),
@@ -354,7 +358,7 @@ class MavsdkLink:
             for plugin, stream, convert, deliver, wakes in streams:
                 handle = getattr(plugin, f"subscribe_{stream}")(self._callback(convert, deliver, wakes))
                 handles.append((plugin, stream, handle))
-            for name, topic, wakes in (("ESC_STATUS", hub.esc_status, always), ("ESC_INFO", hub.esc_info, flying)):
+            for name, topic, wakes in (("ESC_STATUS", hub.esc_status, monitoring), ("ESC_INFO", hub.esc_info, never)):
                 handles.append((direct, "message", direct.subscribe_message(name, self._raw_callback(topic, wakes))))
             await asyncio.Event().wait()  # until cancelled
         except MavsdkError as e:  # a broken stream shows up as stale telemetry, which the service acts on
@@ -365,10 +369,10 @@ class MavsdkLink:
                 getattr(plugin, f"unsubscribe_{stream}")(handle)
 
     def _actuators_wake(self) -> bool:
-        """Actuator outputs wake the loop while flying, and while monitoring without ESC telemetry (then they are
-        the detector's only evidence); beside ESC frames they go with the next one."""
+        """Actuator outputs wake the loop while monitoring without ESC telemetry (then they are the detector's
+        only evidence); beside ESC frames, and while flying, they go with the next waking sample."""
         flying = self.batches is not None and self.batches.one_at_a_time
-        return flying or self._clock() - self._esc_arrival_s > ESC_SILENT_S
+        return not flying and self._clock() - self._esc_arrival_s > ESC_SILENT_S
 
     def _callback(self, convert: Callable[[Any], Any], take: Stamp, wakes: Wakes) -> Callable[[Any, Any], None]:
         """A MAVSDK-thread callback: the sample's value and its arrival time, queued for the loop (the detector's

@@ -303,7 +303,7 @@ async def test_samples_carry_their_arrival_time_not_their_drain_time() -> None:
     assert abs(latest.t_s - arrivals[-1]) < 1e-3
 
 
-async def test_actuator_outputs_wake_the_loop_only_without_esc_telemetry_or_while_flying() -> None:
+async def test_actuator_outputs_wake_the_loop_only_while_monitoring_without_esc_telemetry() -> None:
     loop = asyncio.get_running_loop()
     hub = TelemetryHub.create(loop.time)
     link = MavsdkLink("udpin://127.0.0.1:14599", hub, clock=loop.time)
@@ -322,5 +322,6 @@ async def test_actuator_outputs_wake_the_loop_only_without_esc_telemetry_or_whil
 
     link._direct = SimpleNamespace(send_message=send_message)
     await link.send_setpoint(AttitudeSetpoint(0.0, 0.0, 0.0, 0.5))
-    assert sent and link.batches.one_at_a_time and link._actuators_wake()
+    await asyncio.sleep(ESC_SILENT_S * 1.5)
+    assert sent and link.batches.one_at_a_time and not link._actuators_wake()  # flying: position wakes the loop
     link.batches.close()
