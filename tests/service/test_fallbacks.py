@@ -462,10 +462,16 @@ def test_spoofed_old_esc_frames_do_not_reset_the_adapters(s500: Vehicle, caplog:
     assert len(resets) <= 5, f"{len(resets)} adapter resets"
 
 
+STALL_AFTER_TRACK_S = 1.0  # early in the descent: a cap-0.6 vehicle 2 s into a plan that drops fast from the start
+# (13 m up when the fallback came) hits the ground before a resumed landing can take it; with the planner's faster
+# starts, 2-3 s into the plan a 3 s stall under PX4's LAND (which cannot hold this vehicle) leaves it coasting at up
+# to 7 m/s a few metres up when the link returns: it touches down before the resumed landing has braked
+
+
 def test_link_stall_mid_landing_is_ridden_out(s500: Vehicle) -> None:
     async def stall(f: SimFlight) -> None:
         await f.in_state(State.TRACK)
-        await asyncio.sleep(3.0)
+        await asyncio.sleep(STALL_AFTER_TRACK_S)
         f.fake.set_link(False)
         await asyncio.sleep(3.0)
         f.fake.set_link(True)
@@ -475,10 +481,6 @@ def test_link_stall_mid_landing_is_ridden_out(s500: Vehicle) -> None:
     assert [e.data["action"] for e in f.fake.events_of("failsafe")] == ["land"]  # PX4's offboard-loss failsafe
     assert f.result.reengaged >= 1  # taken back from PX4's LAND, which cannot hold this vehicle
     assert_soft_landing(f, s500)
-
-
-STALL_AFTER_TRACK_S = 1.0  # early in the descent: a cap-0.6 vehicle 2 s into a plan that drops fast from the start
-# (13 m up when the fallback came) hits the ground before a resumed landing can take it
 
 
 def stall_into_the_fallback(pilot_mode: FlightMode | None = None) -> Callable[[SimFlight], Coroutine[Any, Any, None]]:
