@@ -134,7 +134,7 @@ class _Batches:
     :meth:`push` (any thread) queues ``(deliver, value)``. A *waking* sample wakes the loop
     (``call_soon_threadsafe``) unless a drain is already pending; a *lazy* one only queues, and goes with the next
     waking sample (or wakes the loop once ``LAZY_BACKLOG`` samples are queued). Which streams wake is the link's
-    choice (:meth:`MavsdkLink._wakes`): while monitoring only the detector's evidence does, so the loop wakes
+    choice (``MavsdkLink._deliver``): while monitoring only the detector's evidence does, so the loop wakes
     about once per ESC frame with the other streams' samples of that interval in the same batch; nothing is
     delayed behind a timer. A drain delivers its whole batch in one callback (readers that need every sample
     subscribe to the hub and run inside each publish; the others want the latest value); samples that came
