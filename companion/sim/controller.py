@@ -61,14 +61,7 @@ def qmul(a: Quat, b: Quat) -> Quat:
 
 def qmul_conj(a: Quat, b: Quat) -> Quat:
     """The conjugate of ``a`` times ``b``."""
-    aw, ax, ay, az = a[0], -a[1], -a[2], -a[3]
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
+    return qmul((a[0], -a[1], -a[2], -a[3]), b)
 
 
 def qnormalize(q: Quat) -> Quat:
