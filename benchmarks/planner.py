@@ -11,9 +11,10 @@ Run it on one core (``taskset -c 0 python benchmarks/planner.py``). Sections:
    libraries a user would otherwise pick); ``stepwise`` (the paper's algorithms, min-time and min-distance, with
    the paper's own planning times alongside; they land hard, so no ratio).
 2. The same scenario with a building (a cylinder, 10 m radius, 40 m tall) between the vehicle and the site.
-3. Held-out cases nobody tuned to: random starts, targets, weak motor and fraction (fixed generator seed), and a
+3. Held-out cases nobody tuned to: random starts, targets, weak motor and fraction (fixed generator seed), a
    second, independent set from another seed (``--check-cases``), to see that changes made while looking at the
-   first set did not overfit it.
+   first set did not overfit it, and a third, fresh set (``--fresh-cases``) that no change was looked at on.
+   Planner changes are developed on sets from other generator seeds (``held_out_cases(count, seed)``).
 
 Columns: planning time (median wall time of the optimisation alone), CPU time of the whole call (what one core
 spends, robust to a shared machine), wall time of the whole call (optimisation + resampling + rotor speeds),
@@ -56,6 +57,7 @@ PAPER_PLAN_S = {("min-time", "mga"): 4.57, ("min-time", "mpso"): 5.42, ("min-dis
                 ("min-distance", "mpso"): 5.71}  # fmt: skip
 HELD_OUT_SEED = 2026  # the held-out cases' generator: fixed, and never used to tune the planner
 CHECK_SEED = 777  # a second, independent set of the same generator: the check against overfitting the first
+FRESH_SEED = 5150  # a third set, first run after the changes it judges: no planner change was ever looked at on it
 
 
 @dataclass(frozen=True)
@@ -226,6 +228,7 @@ def main() -> None:
     parser.add_argument("--stepwise-seeds", type=int, default=3)
     parser.add_argument("--held-out", type=int, default=12, help="held-out random cases")
     parser.add_argument("--check-cases", type=int, default=16, help="cases of the second, independent held-out set")
+    parser.add_argument("--fresh-cases", type=int, default=16, help="cases of the third, fresh held-out set")
     parser.add_argument("--quick", action="store_true", help="S500 only, no stepwise, no held-out cases")
     args = parser.parse_args()
     logging.getLogger("companion").setLevel(logging.WARNING)  # pyswarms turns the root logger up to INFO
@@ -242,6 +245,7 @@ def main() -> None:
     if not args.quick:
         _held_out(args, have_casadi, HELD_OUT_SEED, args.held_out, "held-out cases")
         _held_out(args, have_casadi, CHECK_SEED, args.check_cases, "second held-out set")
+        _held_out(args, have_casadi, FRESH_SEED, args.fresh_cases, "third held-out set")
     for note in notes:
         print(note)
 
