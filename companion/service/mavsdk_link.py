@@ -79,10 +79,24 @@ ESC_STATUS_ID = 291
 # SET_ATTITUDE_TARGET type_mask: ignore body roll/pitch rates (bits 0, 1); bit 2 ignores the yaw rate.
 TYPE_MASK_ATTITUDE = 0b0000_0111
 TYPE_MASK_ATTITUDE_YAW_TORQUE = 0b0000_0011
-# streams PX4's onboard MAVLink mode sends that the service never reads; MAVSDK parses every message it receives
-# (~40 us each here), so a link that nobody else uses turns them off (``exclusive``) and, when it closes, back to
-# the interval the autopilot reported for them before (MESSAGE_INTERVAL)
-UNREAD_STREAMS = {"ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33, "GPS_RAW_INT": 24, "VFR_HUD": 74}
+# Streams of PX4 v1.16's onboard MAVLink mode (mavlink_main.cpp, MAVLINK_MODE_ONBOARD) that neither the service
+# nor the MAVSDK parts it uses read. MAVSDK's receive thread wakes and parses for every datagram (PX4 sends one per
+# message: ~440 a second on SIH hovering, half of them these), so a link that nobody else uses turns them off
+# (``exclusive``) and, when it closes, back to the interval the autopilot reported for them (MESSAGE_INTERVAL); a
+# stream the autopilot does not send (no data: a rangefinder, a gimbal, RC) is left alone. Kept on: HEARTBEAT,
+# SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION, TIMESYNC, SYSTEM_TIME, PING, the events and mode protocols
+# (CURRENT_EVENT_SEQUENCE, CURRENT_MODE, AVAILABLE_MODES), MISSION_CURRENT, BATTERY_STATUS and what is read.
+UNREAD_STREAMS = {
+    "ATTITUDE_QUATERNION": 31, "GLOBAL_POSITION_INT": 33, "GPS_RAW_INT": 24, "VFR_HUD": 74, "ODOMETRY": 331,
+    "ALTITUDE": 141, "DISTANCE_SENSOR": 132, "ATTITUDE_TARGET": 83, "POSITION_TARGET_LOCAL_NED": 85,
+    "POSITION_TARGET_GLOBAL_INT": 87, "SERVO_OUTPUT_RAW": 36, "RC_CHANNELS": 65, "NAV_CONTROLLER_OUTPUT": 62,
+    "WIND_COV": 231, "OPTICAL_FLOW_RAD": 106, "MOUNT_ORIENTATION": 265, "OBSTACLE_DISTANCE": 330,
+    "ESTIMATOR_STATUS": 230, "SCALED_PRESSURE": 29, "VIBRATION": 241, "GPS_STATUS": 25, "GPS2_RAW": 124,
+    "EFI_STATUS": 225, "RAW_RPM": 339, "GIMBAL_DEVICE_ATTITUDE_STATUS": 285, "GIMBAL_DEVICE_SET_ATTITUDE": 284,
+    "GIMBAL_MANAGER_STATUS": 281, "ORBIT_EXECUTION_STATUS": 360, "TIME_ESTIMATE_TO_TARGET": 380,
+    "OPEN_DRONE_ID_LOCATION": 12901, "OPEN_DRONE_ID_SYSTEM": 12904, "HYGROMETER_SENSOR": 12920,
+    "LINK_NODE_STATUS": 8, "DEBUG": 254, "DEBUG_VECT": 250, "DEBUG_FLOAT_ARRAY": 350, "NAMED_VALUE_FLOAT": 251,
+}
 INTERVAL_OFF_US = -1.0  # SET_MESSAGE_INTERVAL: stop the stream
 # SET_MESSAGE_INTERVAL 0 is "the default rate", which PX4 (v1.16 configure_stream) turns into *unlimited*; so it
 # is only used for a stream PX4 reported as unlimited (MESSAGE_INTERVAL -1 on PX4; 0 there means not sent)

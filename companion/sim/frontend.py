@@ -144,7 +144,8 @@ class Px4Frontend:
         return ACCEPTED if ok else UNSUPPORTED
 
     def _get_message_interval(self, p: Params7) -> int:
-        if not math.isfinite(p[0]) or self._ap.telemetry.name_of(int(p[0])) is None:
+        """Like PX4 v1.16 (MavlinkReceiver::get_message_interval): every id is answered, 0 for one not streamed."""
+        if not math.isfinite(p[0]):
             return UNSUPPORTED
         interval = self._ap.telemetry.interval_us(int(p[0]))
         self.send(self._ap.endpoint.tx.message_interval_encode(int(p[0]), interval))

@@ -12,6 +12,7 @@ from companion.sim import FakeAutopilot, FakeConfig
 
 RATE_HZ = 50.0
 OFF_US = -1  # the fake's interval for a stream it does not send
+NOT_STREAMED_US = 0  # PX4's and the fake's answer for a stream it has not got at all
 CHANGED_INTERVAL_US = 200_000
 
 
@@ -21,8 +22,13 @@ async def test_exclusive_link_quiets_the_unread_streams_and_restores_their_inter
         # a rate someone set before (not the autopilot's default): closing must restore this one
         fa.telemetry.set_interval(UNREAD_STREAMS["VFR_HUD"], CHANGED_INTERVAL_US, fa.sim_time_s)
         before = {i: fa.telemetry.interval_us(i) for i in UNREAD_STREAMS.values()}
-        assert all(us > 0 for us in before.values())
+        sent = {i for i, us in before.items() if us != NOT_STREAMED_US}
+        assert {UNREAD_STREAMS[n] for n in ("VFR_HUD", "GLOBAL_POSITION_INT", "ATTITUDE_QUATERNION")} <= sent
+        assert all(us > 0 for i, us in before.items() if i in sent)
         async with MavsdkLink(fa.url, TelemetryHub.create(time.monotonic), exclusive=True) as link:
+            # every stream is answered, as PX4 does (interval 0 for one not streamed): none waits for the timeout
+            assert await link._intervals_us(UNREAD_STREAMS.values()) == before
             await link.request_rates(RATE_HZ, RATE_HZ)
-            assert {i: fa.telemetry.interval_us(i) for i in UNREAD_STREAMS.values()} == dict.fromkeys(before, OFF_US)
+            during = {i: fa.telemetry.interval_us(i) for i in UNREAD_STREAMS.values()}
+            assert during == {i: OFF_US if i in sent else NOT_STREAMED_US for i in before}
         assert {i: fa.telemetry.interval_us(i) for i in UNREAD_STREAMS.values()} == before
