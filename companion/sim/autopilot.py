@@ -424,7 +424,7 @@ class FakeAutopilot:
                 continue
             if snap is None:
                 snap = self.snapshot(t, truth=TRUTH_STREAM in due)
-            msg = self.telemetry.build(name, snap)
+            msg = self.telemetry.build_due(name, snap)
             if msg is not None:
                 self.endpoint.send(msg)
 
@@ -445,6 +445,7 @@ class FakeAutopilot:
         est = self._est if self._est is not None else self.airframe.ned_state()
         ms = self.airframe.motor_state()
         currents = self.battery.esc_currents(ms.rpm, self.vehicle.max_rpm)
+        commander = self.commander
         return Snapshot(
             time_s=t,
             pos_ned=est.pos,
@@ -466,6 +467,9 @@ class FakeAutopilot:
             battery_consumed_mah=self.battery.consumed_mah,
             battery_remaining=self.battery.remaining,
             truth=self.airframe.ned_state() if truth else None,
+            att_sp_q=commander.attitude_setpoint.q,
+            rate_sp_frd=self.cascade.last_rate_sp,
+            pos_sp=commander.position_target,
         )
 
     def _record_state(self, t: float) -> None:

@@ -89,6 +89,7 @@ class Commander:
         self._step = 0
         self._pos_countdown = 0
         self._att_target = AttitudeTarget((1.0, 0.0, 0.0, 0.0), 0.0)
+        self.position_target: PositionTarget | None = None  # the position controller's; None while it does not run
         self._hold: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._hold_yaw = 0.0
         self._takeoff_alt_m = 0.0
@@ -121,6 +122,14 @@ class Commander:
     @property
     def prearm_ok(self) -> bool:
         return not (self.crashed or self.terminated)
+
+    @property
+    def attitude_setpoint(self) -> AttitudeTarget:
+        """The attitude controller's input: offboard's attitude setpoint, else the position controller's output."""
+        sp = self.offboard
+        if self.mode is FlightMode.OFFBOARD and sp is not None and sp.kind == "attitude" and sp.attitude is not None:
+            return sp.attitude
+        return self._att_target
 
     def offboard_fresh(self, now: float) -> bool:
         return self.offboard is not None and now - self.offboard.t_s < OFFBOARD_FRESH_S
@@ -323,17 +332,21 @@ class Commander:
         if not self.armed:
             c.reset()
             c.last_thrust = 0.0
+            self.position_target = None
             return self._idle
         if self.landed and self.mode not in (FlightMode.TAKEOFF, FlightMode.OFFBOARD):
             c.reset()  # armed on the ground: spin at idle, no integrator wind-up
             c.last_thrust = 0.0
+            self.position_target = None
             return self._idle
 
         if self.mode is FlightMode.OFFBOARD and self.offboard is not None:
             sp = self.offboard
             if sp.kind == "rates" and sp.rates is not None:
+                self.position_target = None
                 return c.step_rates(sp.rates, est, dt, self.landed).commands
             if sp.kind == "attitude" and sp.attitude is not None:
+                self.position_target = None
                 return c.step_attitude(sp.attitude, est, dt, self.landed).commands
             target = sp.position
         else:
@@ -343,6 +356,7 @@ class Commander:
         if self._pos_countdown <= 0:
             self._pos_countdown = self._position_every
             tgt = target if target is not None else self._position_target(est)
+            self.position_target = tgt
             self._att_target = c.position.update(tgt, est, c.gains.position, dt * self._position_every)
         return c.step_attitude(self._att_target, est, dt, self.landed).commands
 

@@ -60,27 +60,57 @@ def faults_from_limits(at_s: float, motor_limits: tuple[float, ...], law: Degrad
     return tuple(ScheduledFault(at_s, i + 1, e, law) for i, e in enumerate(motor_limits) if e < 1.0)
 
 
-# Default stream rates [Hz] on the onboard link (0 = off until requested, like PX4's ACTUATOR_OUTPUT_STATUS)
 MIN_SYSTEM_ID, MAX_SYSTEM_ID = 1, 254  # MAVLink system ids (0 broadcast, 255 ground stations)
+# Default stream rates [Hz]: PX4 v1.16's onboard MAVLink instance (mavlink_main.cpp, MAVLINK_MODE_ONBOARD, as
+# measured on SITL with an S500 SIH hovering), plus HEARTBEAT (always 1 Hz), MISSION_CURRENT (the mission
+# manager's 1 Hz) and CURRENT_EVENT_SEQUENCE (the events protocol's 3 s). 0 = off until requested, like PX4's
+# ACTUATOR_OUTPUT_STATUS. The fake's older streams come first, in their old order: the streams with noise draw it
+# in this order.
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = MappingProxyType(
     {
         "HEARTBEAT": 1.0,
-        "SYS_STATUS": 2.0,
-        "EXTENDED_SYS_STATE": 2.0,
-        "ATTITUDE": 50.0,
+        "SYS_STATUS": 5.0,
+        "EXTENDED_SYS_STATE": 5.0,
+        "ATTITUDE": 100.0,
         "ATTITUDE_QUATERNION": 50.0,
         "LOCAL_POSITION_NED": 30.0,
-        "GLOBAL_POSITION_INT": 30.0,
-        "GPS_RAW_INT": 5.0,
-        "VFR_HUD": 4.0,
+        "GLOBAL_POSITION_INT": 50.0,
+        "GPS_RAW_INT": 8.0,  # PX4: every GPS fix (SIH's GPS)
+        "VFR_HUD": 10.0,
         "HOME_POSITION": 0.5,
-        "BATTERY_STATUS": 1.0,
+        "BATTERY_STATUS": 0.5,
         "ACTUATOR_OUTPUT_STATUS": 0.0,
         "ESC_STATUS": 10.0,
         "ESC_INFO": 10.0,
         "HIL_STATE_QUATERNION": 0.0,  # ground truth, on request (like PX4's SIH)
-        "HIGHRES_IMU": 50.0,  # PX4's onboard MAVLink mode
+        "HIGHRES_IMU": 50.0,
+        "TIMESYNC": 10.0,
+        "ALTITUDE": 10.0,
+        "DISTANCE_SENSOR": 10.0,
+        "ODOMETRY": 30.0,
+        "ATTITUDE_TARGET": 10.0,
+        "POSITION_TARGET_LOCAL_NED": 10.0,
+        "POSITION_TARGET_GLOBAL_INT": 10.0,
+        "SERVO_OUTPUT_RAW": 10.0,
+        "MISSION_CURRENT": 1.0,
+        "ESTIMATOR_STATUS": 1.0,
+        "OPEN_DRONE_ID_LOCATION": 1.0,
+        "OPEN_DRONE_ID_SYSTEM": 1.0,
+        "PING": 1.0,
+        "SCALED_PRESSURE": 1.0,
+        "SYSTEM_TIME": 1.0,
+        "LINK_NODE_STATUS": 1.0,
+        "CURRENT_MODE": 0.5,
+        "VIBRATION": 0.5,
+        "TIME_ESTIMATE_TO_TARGET": 0.5,
+        "CURRENT_EVENT_SEQUENCE": 1.0 / 3.0,
     }
+)
+# At their default rate these streams draw fresh noise at the fake's rates from before it took PX4's onboard
+# table, and repeat the last draw in between: the generator is shared with the gusts and the estimator, so a
+# seed flies the flight it flew before (a rate a client sets draws at that rate, as always).
+NOISE_RATES_HZ: Mapping[str, float] = MappingProxyType(
+    {"ATTITUDE": 50.0, "GLOBAL_POSITION_INT": 30.0, "GPS_RAW_INT": 5.0}
 )
 
 

@@ -1,10 +1,12 @@
-"""The fake autopilot's MAVLink dialect: pymavlink's ``common`` plus ESC_INFO (290) and ESC_STATUS (291).
+"""The fake autopilot's MAVLink dialect: pymavlink's ``common`` plus the messages PX4 v1.16 streams that it lacks.
 
-pymavlink 2.4.50's bundled dialects lack the two ESC messages (``common`` already has ACTUATOR_OUTPUT_STATUS,
-EXTENDED_SYS_STATE, AUTOPILOT_VERSION ...). We ship ``_dialect/companion_px4.xml`` and generate the Python module
-with pymavlink's mavgen on first use, into a cache directory keyed by a hash of the inputs, so a fresh checkout
-works and an upgraded pymavlink regenerates. Generation writes to a temporary file in the cache directory and
-renames it into place, so two processes generating at once both end up importing a complete file.
+pymavlink 2.4.50's bundled ``common`` lacks ESC_INFO (290), ESC_STATUS (291), LINK_NODE_STATUS (8),
+TIME_ESTIMATE_TO_TARGET (380), CURRENT_EVENT_SEQUENCE (411) and CURRENT_MODE (436) (their layouts, and so their
+CRC_EXTRA, are PX4's); it already has ACTUATOR_OUTPUT_STATUS, EXTENDED_SYS_STATE, AUTOPILOT_VERSION ... We ship
+``_dialect/companion_px4.xml`` and generate the Python module with pymavlink's mavgen on first use, into a cache
+directory keyed by a hash of the inputs, so a fresh checkout works and an upgraded pymavlink regenerates. Generation
+writes to a temporary file in the cache directory and renames it into place, so two processes generating at once
+both end up importing a complete file.
 """
 
 from __future__ import annotations

@@ -91,13 +91,13 @@ def test_a_fake_nobody_listens_to_builds_no_message_and_flies_the_same(s500: Veh
             fake = FakeAutopilot(s500, fake_config(case))
             if sink:  # an in-process peer that reads everything
                 fake.endpoint.local_sink = lambda msg: None
-            build = fake.telemetry.build
+            build = fake.telemetry.build_due
 
             def counted(name: str, snap: Snapshot) -> Any | None:
                 built.append(name)
                 return build(name, snap)
 
-            fake.telemetry.build = counted  # type: ignore[method-assign]
+            fake.telemetry.build_due = counted  # type: ignore[method-assign]
             await fake.start(udp=False)
             await asyncio.sleep(3.0)
             await fake.stop()
