@@ -85,8 +85,8 @@ class CalibratedVehicle:
             self._record.write("calibration", now, calibration=est.to_dict())
 
     def freeze(self, limits: tuple[float, ...]) -> Calibration | None:
-        """A fault: keep the healthy estimate for the landing, learn again with the fault's motor limits."""
-        self.refresh()
+        """A fault: keep the healthy estimate for the landing (the last one made before the detector suspected a
+        fault: none is made from samples it doubts), learn again with the fault's motor limits."""
         self._frozen = True
         if self.calibration is not None:
             self._record.write("calibration", self._now(), calibration=self.calibration.to_dict(), frozen=True)

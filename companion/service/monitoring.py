@@ -46,6 +46,8 @@ class SampleFeeds:
         self._clock = clock
         self._t0_s = t0_s
         self.contact_imu: ImuSink | None = None  # the active landing's contact detector, while one is flown
+        # called after a sample of evidence once the detector suspects a fault (the decision loop sleeps until then)
+        self.on_suspicion: Callable[[], None] | None = None
         self.home_lat_lon: tuple[float, float] | None = None
         self.errors = 0
         self._last_error_log = -math.inf
@@ -87,6 +89,7 @@ class SampleFeeds:
         sample = self._adapter.actuator_outputs(value, t_s)
         if sample is not None:
             self._detector.update_actuators(sample)
+            self._suspicion()
             self._calibrated.calibrator.on_commands(t_s, sample.commands)
             self._record.write("actuator_outputs", t_s, active=value.active, actuator=list(value.actuator))
 
@@ -95,6 +98,7 @@ class SampleFeeds:
         sample = None if fields is None else self._adapter.esc_status_fields(fields, t_s)
         if sample is not None:
             self._detector.update_esc(sample)
+            self._suspicion()
             self._calibrated.calibrator.on_rpm(t_s, sample.index, sample.rpm)
             self._record.write("esc_status", t_s, fields=dict(fields or {}))
 
@@ -103,7 +107,12 @@ class SampleFeeds:
         sample = None if fields is None else self._adapter.esc_info_fields(fields, t_s)
         if sample is not None:
             self._detector.update_esc_info(sample)
+            self._suspicion()
             self._record.write("esc_info", t_s, fields=dict(fields or {}))
+
+    def _suspicion(self) -> None:
+        if self.on_suspicion is not None and self._detector.suspects_fault():
+            self.on_suspicion()
 
     def _on_imu(self, imu: Imu, t_s: float) -> None:
         if self.contact_imu is not None:

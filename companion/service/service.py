@@ -39,7 +39,7 @@ from companion.errors import InputError, LinkError
 from companion.planner import Plan, plan_to_dict
 from companion.planner.zones import zones_from_config
 from companion.profile import Vehicle
-from companion.service.calibrated import CalibratedVehicle
+from companion.service.calibrated import REFRESH_S, CalibratedVehicle
 from companion.service.config import ServiceConfig
 from companion.service.flight import CONTINUE as CONTINUE_VERDICT
 from companion.service.flight import STALE_FOR_DECISIONS_S, ActiveFlight, FlightSpec, WatchInputs, verdict
@@ -70,6 +70,9 @@ T = TypeVar("T")
 
 
 TICK_S = 0.05  # the decision loop's period
+# monitoring a vehicle the detector finds healthy, the loop sleeps until the evidence turns (the feeds wake it) or
+# this long (the calibration's refresh period): 20 wakeups a second fewer, and a fault acted on without a tick's wait
+IDLE_CHECK_S = REFRESH_S
 SETTLE_POLL_S = 0.025
 # Offboard-loss actions that leave a companion without RC in trouble (0 Position, 1 Altitude, 2 Manual ...).
 # the fallback's own command: a vehicle found in it (or in PX4's offboard-loss failsafe mode) when the link returns
@@ -92,6 +95,17 @@ PX4_HOLD_MARGIN = 1.05  # PX4's own LAND needs this x weight with yaw held to ho
 STOP_POLL_S = 0.5  # how often a wait for disarm looks for a stop request
 MIN_STOP_DISARM_WAIT_S = 1.0  # a wait for disarm after a stop request, however late, gives PX4 this long
 STOP_MARGIN_S = 15.0  # of the stop budget kept for LAND, disarm and restoring parameters
+
+
+async def _first_set(events: tuple[asyncio.Event, ...], timeout_s: float) -> None:
+    """Until one of ``events`` is set, or ``timeout_s``."""
+    waiters = [asyncio.ensure_future(e.wait()) for e in events]
+    try:
+        await asyncio.wait(waiters, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for w in waiters:
+            w.cancel()
+        await asyncio.gather(*waiters, return_exceptions=True)
 
 
 def motor_summary(report: DetectionReport | None) -> str:
@@ -264,6 +278,8 @@ class CompanionService:
         self._hub = hub
         self._feeds = SampleFeeds(hub, self._detector, TelemetryAdapter(self.vehicle), self._calibrated, self._record,
                                   self.cfg.detection, self._clock, self._t0)
+        self._suspected = asyncio.Event()
+        self._feeds.on_suspicion = self._suspected.set
         own_pool = self._pool is None
         pool = self._pool or process_pool()
         self._planner = LandingPlanner(self.cfg, self.vehicle, self.now, self._clock, pool)
@@ -410,7 +426,9 @@ class CompanionService:
         refresh: asyncio.Task[None] | None = None
         try:
             while not stop.is_set():
-                self._calibrated.refresh()
+                suspected = self._detector.suspects_fault()
+                if not suspected:  # the vehicle's healthy flight only: the landing is planned with this estimate
+                    self._calibrated.refresh()
                 report = self._acting_report() if self._airborne() else None
                 if report is not None and worse(planning_limits(report), handled):
                     self.result.calibration = self._calibrated.freeze(estimated_limits(report))
@@ -423,11 +441,11 @@ class CompanionService:
                 if self._clock() >= refresh_at and (refresh is None or refresh.done()):
                     refresh_at = self._clock() + PARAM_REFRESH_S
                     refresh = asyncio.create_task(self._read_px4_params())
-                try:
-                    async with asyncio.timeout(TICK_S):
-                        await stop.wait()
-                except TimeoutError:
-                    pass
+                if suspected:  # a fault in the making: decide every tick
+                    await _first_set((stop,), TICK_S)
+                else:  # a healthy vehicle: sleep until the evidence turns (the feeds say so) or a refresh is due
+                    self._suspected.clear()
+                    await _first_set((stop, self._suspected), IDLE_CHECK_S)
             return None
         finally:
             if refresh is not None and not refresh.done():
