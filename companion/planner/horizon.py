@@ -7,10 +7,12 @@ time-optimal shape) and, with keep-out zones near the straight line, a four-puls
 back, stop: no net motion). The chromosome holds control knots as fractions of what the envelope allows:
 along-track acceleration and braking, cruise speed; across-track acceleration; descent speed, downward and
 upward acceleration; when the descent starts within the slack the horizontal leg leaves; how early the
-horizontal leg ends inside the flare; a stretch of the final time; the climb while speeding up and the lift
-while braking (vertical thrust that the tilt bound turns into horizontal acceleration); the two boosts; the
-*lag* of the speed-up behind the drop into the descent (when the descent is critical); and the detour's offset,
-centre and span. The knots fix every pulse width and the final time (the shortest the knots
+horizontal leg ends inside the flare (or, negative, how early the flare ends inside the braking); a stretch of
+the final time; the climb while speeding up and the lift while braking (vertical thrust that the tilt bound
+turns into horizontal acceleration; negative, a sink: a vehicle whose thrust cannot hold level flight at the
+tilt bound reaches it at full thrust by letting the speed-up and the braking sink, the braking after the flare);
+the two boosts; the *lag* of the speed-up behind the drop into the descent (when the descent is critical); and
+the detour's offset, centre and span. The knots fix every pulse width and the final time (the shortest the knots
 allow, times ``1 + stretch``). Horizontal pulses ramp as fast as the turn-rate bound allows at their level.
 
 The six free pulse *levels* are then solved, not searched: with eq. (4)'s drag fed forward the vehicle flies
@@ -58,7 +60,7 @@ _LO = np.array([0.2, 0.2, 0.2, 0.2, 0.2, 0.05, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 _HI = np.array([1.5, 1.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 1.0, 1.0, 1.0, 1.0, 1.0])
 _DETOUR_LO = np.array([-1.0, 0.05, 0.2])
 _DETOUR_HI = np.array([1.0, 0.95, 1.0])
-_DELAY, _STRETCH, _CLIMB, _LIFT, _BOOST_START, _BOOST_END, _LAG = 7, 9, 10, 11, 12, 13, 14
+_DELAY, _EARLY, _STRETCH, _CLIMB, _LIFT, _BOOST_START, _BOOST_END, _LAG = 7, 8, 9, 10, 11, 12, 13, 14
 _DROP = 4  # the pulse that drops into the descent
 _ACROSS = 3  # the across-track acceleration knot
 _OFFSET, _CENTRE, _SPAN = 15, 16, 17
@@ -69,6 +71,7 @@ _DETOUR = np.array([1.0, -1.0, -1.0, 1.0])  # the detour's four pulses: out, sto
 _MAX_DOWN_G = 0.6  # downward acceleration knots are fractions of this much of g (thrust well above idle) ...
 _DROP_G = 0.95  # ... or of this much when the descent is critical (the speed-up then waits: see the lag gene)
 _MIN_SHARE = 0.5  # a speed-up that shares the drop keeps at least this much of its acceleration knot
+_SINK_BRAKE_TOUCHDOWNS = 2.0  # a braking sink after the flare: at most this many touchdown speeds (stays above ground)
 _BLOCKING_M = 10.0  # a zone this close to the straight line (beyond its margin) gets the detour genes
 _DETOUR_ROOM = 1.5  # the detour's offset gene spans this many times the widest zone's lateral extent
 _ZONE_GRID_S = 0.4  # with zones, positions are checked at least this often (plus half a step's travel of room)
@@ -243,6 +246,7 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     corners = _seeds(bounds, tilt, weight, g, accel_h, climb_ratio, touchdown, not critical)
     lo, hi = _LO, _HI.copy()
     analytic = len(_VERTICAL_VARIANTS) * len(_SEED_SCALES)
+    sinking: list[list[float]] = []
     # A speed-up during the drop into the descent shares the tilt with it: at the tilt bound the horizontal
     # acceleration scales with the vertical thrust, by 1 - a_down / g (the seeds at hover thrust over-tilt there).
     sharing = [[c[0] * (1.0 - c[5] * accel_down / g), *c[1:]] for c in corners[:analytic]]
@@ -266,6 +270,11 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     else:
         hi[_LAG] = 0.0
         corners = corners + sharing  # the drop shares the speed-up when the slack is short
+        if tilt < bounds.tilt_max_rad:  # thrust-limited: full thrust meets the tilt bound only while sinking
+            sinking = _sink_seeds(bounds, weight, g, accel_h, climb_ratio, touchdown, corners[0])
+            lo = lo.copy()
+            lo[_EARLY], lo[_CLIMB], lo[_LIFT] = -1.0, sinking[0][_CLIMB], sinking[0][_CLIMB] * climb_ratio / _MAX_LIFT
+            corners = corners + sinking
     if float(v0[1]) == 0.0 and room == 0.0:
         lo = lo.copy()  # without an across-track speed to take off the across pulses stay at zero: the knot is idle
         lo[_ACROSS] = hi[_ACROSS]
@@ -310,8 +319,38 @@ def encoding(problem: Problem, bounds: PlanBounds) -> Encoding:
     )
     if critical or enc.detour:
         return enc
-    timed = _drop_after_speed_up(enc, enc.seeds[: analytic + _N_BOOSTED * len(_VERTICAL_VARIANTS)])
-    return replace(enc, seeds=np.concatenate([enc.seeds, timed]))
+    timed = [_drop_after_speed_up(enc, enc.seeds[: analytic + _N_BOOSTED * len(_VERTICAL_VARIANTS)])]
+    if sinking:
+        timed.append(_drop_after_speed_up(enc, enc.seeds[len(enc.seeds) - len(sinking) :]))
+    return replace(enc, seeds=np.concatenate([enc.seeds, *timed]))
+
+
+def _sink_seeds(
+    bounds: PlanBounds,
+    weight_n: float,
+    g: float,
+    accel_h: float,
+    climb_ratio: float,
+    touchdown_mps: float,
+    analytic: list[float],
+) -> list[list[float]]:
+    """Seeds of a thrust-limited vehicle (it cannot hold level flight at the tilt bound) that reach the bound at
+    full thrust by sinking: vertical acceleration ``k a`` per horizontal ``a`` with
+    ``k = (T cos(tilt) - W) / (T sin(tilt)) < 0`` (the direct optimum does this). The speed-up sinks; the braking
+    either flies level as ``analytic`` does (sharing the thrust with the flare) or, after the flare, sinks too
+    (the flare ends early by the braking's width), by no more than a few touchdown speeds."""
+    tilt = bounds.tilt_max_rad
+    k = (bounds.thrust_max_n * math.cos(tilt) - weight_n) / (bounds.thrust_max_n * math.sin(tilt))
+    accel = min(_HI[0], g * math.tan(tilt) / (1.0 - k * math.tan(tilt)) / accel_h)
+    sink_lift = max(k, -_SINK_BRAKE_TOUCHDOWNS * touchdown_mps / bounds.horizontal_speed_max_mps) / _MAX_LIFT
+    climb = k / max(climb_ratio, 1e-9)
+    level = [(analytic[1], 0.0, analytic[_LIFT]), (accel, -1.0, sink_lift)]
+    return [
+        [accel * f, brake * f, 1.0, 1.0, 1.0, down, up, 0.5, early, 0.0, climb, lift, 0.0, 0.0, 0.0]
+        for brake, early, lift in level
+        for f in _SEED_SCALES
+        for down, up in _VERTICAL_VARIANTS
+    ]
 
 
 def _drop_after_speed_up(enc: Encoding, seeds: FloatArray) -> FloatArray:
@@ -440,8 +479,10 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
     climb = g[_CLIMB] * enc.climb_ratio * np.maximum(cruise - enc.along_v0_mps, 0.0) + enc.boost_slope * dv_b1
     # and braking with an upward push: the flare has that much less to do
     lift = g[_LIFT] * _MAX_LIFT * cruise + enc.boost_slope * dv_b2
+    # the flare may end before the braking does (negative early gene), which then sinks the rest of the way
+    late = np.maximum(-g[_EARLY], 0.0) * w2
     w1z, w2z, t_v = _leg(
-        enc.descent_m + 0.5 * climb * w1,
+        enc.descent_m + 0.5 * climb * w1 - late * (enc.touchdown_mps + 0.5 * np.minimum(lift, 0.0)),
         enc.descent_v0_mps - climb,
         g[4] * enc.speed_down_mps,
         enc.touchdown_mps + lift,
@@ -451,15 +492,16 @@ def pulses(enc: Encoding, genes: FloatArray, t_final: float | None = None) -> Pu
         ramp,
     )
     # the horizontal leg may end early, inside the flare, so that braking and flaring do not share the thrust
-    early = g[8] * w2z
+    early = np.maximum(g[_EARLY], 0.0) * w2z
     lag = g[_LAG] * w1z  # the speed-up waits this long for the descent's acceleration
-    t_f = np.maximum(lag + t_h + early, t_v) * (1.0 + g[_STRETCH])
+    t_f = np.maximum(lag + t_h + early, t_v + late) * (1.0 + g[_STRETCH])
     t_f = t_f if t_final is None else np.full(genes.shape[0], t_final)
     w_c = np.abs(enc.across_v0_mps) / a_c + 2.0 * r_c
-    delay = g[7] * np.maximum(t_f - t_v, 0.0)
+    flared = t_f - late  # where the vertical leg ends
+    delay = g[_DELAY] * np.maximum(flared - t_v, 0.0)
     zero = np.zeros_like(t_f)
-    starts = [lag, t_f - early - w2, zero, t_f - w_c, delay, t_f - w2z, lag, t_f - early - np.minimum(wb2, w2)]
-    ends = [lag + w1, t_f - early, w_c, t_f, delay + w1z, t_f, lag + np.minimum(wb1, w1), t_f - early]
+    starts = [lag, t_f - early - w2, zero, t_f - w_c, delay, flared - w2z, lag, t_f - early - np.minimum(wb2, w2)]
+    ends = [lag + w1, t_f - early, w_c, t_f, delay + w1z, flared, lag + np.minimum(wb1, w1), t_f - early]
     if enc.detour:
         centre = g[_CENTRE] * t_f
         quarter = 0.5 * g[_SPAN] * np.minimum(centre, t_f - centre)

@@ -129,7 +129,8 @@ class HorizonConfig:
     search_steps: int = 32  # grid intervals per individual on which the search checks states
     search_margin: float = 0.997  # bounds are tightened by this factor while searching, so the fine plan holds
     speed_margin: float = 0.998  # speed bounds are tightened by this factor (resampling barely changes speeds)
-    rate_margin: float = 0.95  # the thrust axis' turn rate is held below this * body-rate limit (yaw spin adds)
+    rate_margin: float = 0.98  # the thrust axis' turn rate is held below this * body-rate limit (the fine check
+    # measures max(|p|, |q|) from the held attitudes: at 0.95-1.0 it peaked at 0.92-0.96 of the limit, spin included)
     ramp_s: float = 0.2  # rise time of a thrust pulse; keeps the tilt rate well inside the body-rate limit
     polish_rounds: int = 2  # batched compass-search rounds (two step sizes each) on the best after the GA/PSO
     ga: GAParams = field(

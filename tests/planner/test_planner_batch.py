@@ -25,6 +25,8 @@ CASES = {
     ),
     "building": dataclasses.replace(HEADLINE, keep_out=(CylinderZone("b", (50.0, 50.0), 10.0, 0.0, 40.0),)),
     "min-distance": dataclasses.replace(HEADLINE, cost="min-distance"),
+    # the thrust cannot hold level flight at the tilt bound: the sink genes (and the flare ending early) searched
+    "thrust-limited": dataclasses.replace(HEADLINE, motor_limits=(1.0, 0.55, 1.0, 1.0)),
 }
 
 
@@ -97,3 +99,11 @@ def test_the_across_knot_is_searched_only_with_an_across_speed_to_take_off(s500:
     np.testing.assert_allclose([cost_a, pen_a], [cost_b, pen_b], rtol=1e-9)
     moving = horizon.prepare(_problem(s500, CASES["moving start, steep"]))[0]
     assert moving.lo[horizon._ACROSS] < moving.hi[horizon._ACROSS]
+
+
+def test_sinking_is_searched_only_for_a_thrust_limited_vehicle(s500: Vehicle) -> None:
+    sink = [horizon._EARLY, horizon._CLIMB, horizon._LIFT]
+    for case, limited in (("m2 0.6", False), ("thrust-limited", True)):
+        enc = horizon.prepare(_problem(s500, CASES[case]))[0]
+        assert bool(np.all(enc.lo[sink] < 0.0)) is limited, case
+        assert bool(np.any(enc.seeds[:, sink] < 0.0)) is limited, case

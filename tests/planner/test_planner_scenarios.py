@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import statistics
 from collections.abc import Callable
 
+import numpy as np
 import pytest
 
-from companion.planner import PlanRequest, plan_landing
+from companion.envelope import compute_envelope
+from companion.planner import PlannerTuning, PlanRequest, plan_landing
+from companion.planner.constraints import PlanBounds
 from companion.profile import Vehicle
 
 SCENARIOS = [
@@ -43,9 +47,13 @@ def test_headline_lands_in_about_fourteen_seconds(s500: Vehicle) -> None:
     assert plan.landing_time_s is not None and plan.landing_time_s <= 1.10 * 13.03
 
 
-# Two cases of the development sets (benchmarks/planner.py's generator, seeds 33 and 31; never the held-out ones):
+THRUST_LIMITED = PlanRequest(
+    start_m=(-59.1, 125.1, 24.1), target_m=(11.2, -14.8, 0.0), motor_limits=(1.0, 1.0, 0.67, 1.0)
+)
+
+# Cases of the development sets (benchmarks/planner.py's generator, seeds 33, 31 and 32; never the held-out ones):
 # the direct optimum of the same model and constraints (CasADi/IPOPT), and a bound on the median landing time of
-# seeds 0-2 that the seeds before it missed (12.20 and 9.20 s).
+# seeds 0-2 that the planner before each case's change missed (12.20, 9.20 and 15.30 s).
 SEEDED = {
     # x500, horizontal leg clearly the longer: the seeds' drop used to fall inside the full-tilt speed-up
     "drop after the speed-up": (
@@ -58,6 +66,12 @@ SEEDED = {
         "s500",
         PlanRequest(start_m=(-49.2, -49.7, 20.7), target_m=(5.9, 13.4, 0.0), motor_limits=(1.0, 1.0, 0.79, 1.0)),
         8.65, 9.10,
+    ),
+    # x500, motor 3 at 0.67: its thrust cannot hold level flight at the tilt bound; it sinks to reach it
+    "thrust-limited sink": (
+        "x500",
+        THRUST_LIMITED,
+        14.80, 15.20,
     ),
 }  # fmt: skip
 
@@ -73,3 +87,21 @@ def test_seeded_searches_land_nearer_the_optimum(request: pytest.FixtureRequest,
         assert plan.landing_time_s is not None and plan.landing_time_s >= optimum_s
         times.append(plan.landing_time_s)
     assert statistics.median(times) <= bound_s
+
+
+def test_thrust_limited_vehicle_speeds_up_at_the_tilt_bound_by_sinking(x500: Vehicle) -> None:
+    # At the plan's thrust limit this vehicle holds level flight only up to acos(W / T) (33.5 deg, the bound is 35):
+    # the plans before flew level at that tilt. Sinking while it speeds up, full thrust meets the bound.
+    envelope = compute_envelope(x500, THRUST_LIMITED.motor_limits, THRUST_LIMITED.yaw_mode)
+    bounds = PlanBounds.for_problem(x500, envelope, THRUST_LIMITED, PlannerTuning())
+    level_tilt = math.acos(x500.mass_kg * x500.gravity_mps2 / bounds.thrust_max_n)
+    assert level_tilt < bounds.tilt_max_rad - 0.02
+    plan = plan_landing(x500, dataclasses.replace(THRUST_LIMITED, seed=0))
+    assert plan.feasible, plan.report.violations
+    tr = plan.trajectory
+    speed_up = tr.t_s < 2.0  # the first seconds: speeding up towards the cruise speed
+    tilted = speed_up & (tr.tilt_rad > level_tilt + 0.01)
+    assert np.count_nonzero(tilted) >= 10
+    assert np.all(tr.velocity_mps[tilted][:, 2] < 0.0)  # sinking meanwhile (z is up)
+    assert np.max(tr.tilt_rad) <= bounds.tilt_max_rad + 1e-6
+
