@@ -28,6 +28,10 @@ from companion.service.record import FlightRecord
 from companion.service.telemetry import FlightStatus, Imu
 
 IDLE_THRUST = 0.0  # after contact: PX4 keeps armed motors at idle
+# the touchdown is near (the accelerometer at the contact cue's rate from then on) within this height above the
+# ground taken for the landing, plus the estimate's altitude error, or this long before it at the present sink
+CONTACT_WATCH_HEIGHT_M = 10.0
+CONTACT_WATCH_S = 3.0
 # Without a plan (none was feasible) nothing is kept in reserve: the tracker may ask for the envelope's whole
 # thrust, and the yaw torque loads the healthy pair to the top and the weak pair to its estimated limit. The
 # descent is straight down where the vehicle is: the reference follows a vehicle that sinks faster than it
@@ -156,6 +160,15 @@ class ActiveFlight:
         if decision.level is YawLevel.TORQUE:
             self._sizer = self._torque_sizer(limits)
             self._tracker.set_thrust_norm_ceiling(self._sizer.max_collective)
+
+    def near_ground(self, altitude_error_m: float) -> bool:
+        """Whether the touchdown could come soon: low above the ground taken for the landing, or sinking towards
+        it fast (the latest position and velocity; none yet: near, the safe answer)."""
+        kin = self._hub.kinematics.value
+        if kin is None:
+            return True
+        height_m = self.ground_z_m - kin.position_ned_m[2] - altitude_error_m
+        return height_m <= CONTACT_WATCH_HEIGHT_M or height_m <= CONTACT_WATCH_S * kin.velocity_ned_mps[2]
 
     def on_imu(self, t_s: float, imu: Imu) -> None:
         """An accelerometer sample (hub clock): the contact detector's touch cue sees every one."""

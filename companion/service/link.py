@@ -24,6 +24,10 @@ INT_PARAMS = frozenset({"COM_OBL_RC_ACT", "SYS_FAILURE_EN", "COM_ACT_FAIL_ACT", 
 # ESC_INFO (online and failure flags, error counts, temperatures) changes far more slowly than the rotor speed in
 # ESC_STATUS: PX4's own onboard rate (10 Hz) is enough, and every message costs the link its parse and hand-over
 ESC_INFO_MAX_RATE_HZ = 10.0
+# Near the ground the accelerometer comes at up to PX4's IMU rate (250 Hz on SIH and most flight controllers): a
+# touchdown's jolt is over within a sample or two (SIH stops a vehicle in one 4 ms step: 25-55 m/s^2 in one sample
+# of its logs), which 50 Hz sampling misses four times in five. PX4 sends at most what it has.
+CONTACT_IMU_RATE_HZ = 250.0
 
 
 def esc_info_rate_hz(esc_rate_hz: float) -> float:
@@ -51,6 +55,11 @@ class Link(Protocol):
 
     async def request_rates(self, rate_hz: float, esc_rate_hz: float) -> None:
         """Telemetry at ``rate_hz``, ESC_STATUS at ``esc_rate_hz`` and ESC_INFO at :func:`esc_info_rate_hz`."""
+        ...
+
+    async def watch_contact(self) -> None:
+        """The touchdown is near: the accelerometer at up to ``CONTACT_IMU_RATE_HZ`` from now on (a jolt lasts a
+        sample or two). Never raises for a refused rate (logged: contact then comes from the estimate's cues)."""
         ...
 
     async def get_param(self, name: str) -> float: ...

@@ -15,8 +15,8 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
   The asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue + async generator cost more than the sample.
 - Rates follow the state: until the first setpoint, position/velocity and attitude come at
   ``MONITOR_STATE_RATE_HZ`` (monitoring needs only ESC telemetry and actuator outputs at full rate); the first
-  setpoint raises them to the rate the service asked for, and the IMU to ``FLIGHT_IMU_RATE_HZ`` (the contact
-  detector's touch cue).
+  setpoint raises them (and the IMU) to the rate the service asked for, and :meth:`MavsdkLink.watch_contact`
+  (the touchdown near) the IMU to ``CONTACT_IMU_RATE_HZ`` for the contact detector's touch cue.
 - Setpoints go out as raw SET_ATTITUDE_TARGET through MavlinkDirect, and OFFBOARD is entered with a raw
   DO_SET_MODE, instead of ``Offboard.set_attitude``/``start``: the plugin ignores body rates (the yaw-torque
   lever needs ``body_yaw_rate``) and re-sends its last setpoint at 20 Hz forever, even when this process is
@@ -53,7 +53,7 @@ from companion import frames
 from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import LinkError
 from companion.service.hub import TelemetryHub, Topic
-from companion.service.link import INT_PARAMS, AutopilotIdentity, esc_info_rate_hz
+from companion.service.link import CONTACT_IMU_RATE_HZ, INT_PARAMS, AutopilotIdentity, esc_info_rate_hz
 from companion.service.telemetry import (
     ActuatorOutputs,
     AttitudeState,
@@ -106,10 +106,6 @@ PX4_INTERVAL_NOT_SENT_US = 0
 RESTORE_TIMEOUT_S = 2.0  # closing: how long the streams' restore may take before the link goes anyway
 INTERVAL_QUERY_TIMEOUT_S = 1.0  # MESSAGE_INTERVAL replies: a stream without one in time is left alone
 MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first setpoint (sink cue: 0.3 s window)
-# Flying, the accelerometer comes at up to PX4's IMU rate (250 Hz on SIH and most flight controllers): a touchdown's
-# jolt is over within a sample or two (SIH stops a vehicle in one 4 ms step: 25-55 m/s^2 in one sample of its
-# logs), which 50 Hz sampling misses four times in five. PX4 sends at most what it has.
-FLIGHT_IMU_RATE_HZ = 250.0
 # Samples that do not wake the event loop ride with the next waking one (within 20 ms: ESC frames while monitoring,
 # position and velocity while flying, at 50 Hz), or wake it themselves when this many have queued up (those stopped)
 LAZY_BACKLOG = 8
@@ -295,6 +291,7 @@ class MavsdkLink:
         self._esc_arrival_s = -math.inf  # the last ESC_STATUS (MAVSDK's thread writes, the actuator callback reads)
         self._rates: tuple[float, float] | None = None  # (rate_hz, esc_rate_hz) the service asked for
         self._raise_rates: asyncio.Task[None] | None = None
+        self._contact_rate = False  # watch_contact asked: the IMU at the contact cue's rate
         self.identity = AutopilotIdentity(0, 0)
 
     async def __aenter__(self) -> MavsdkLink:
@@ -513,18 +510,29 @@ class MavsdkLink:
             await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
     async def _set_state_rates(self, rate_hz: float, flying: bool) -> None:
-        """Flying: state at ``rate_hz``, the IMU at up to ``FLIGHT_IMU_RATE_HZ``; else both at the monitoring rate."""
-        if flying:
-            imu_rate_hz = max(rate_hz, FLIGHT_IMU_RATE_HZ)
-        else:
-            rate_hz = imu_rate_hz = min(rate_hz, MONITOR_STATE_RATE_HZ)
+        """Flying: state and IMU at ``rate_hz`` (the IMU faster once :meth:`watch_contact` asked); else both at
+        the monitoring rate."""
+        if not flying:
+            rate_hz = min(rate_hz, MONITOR_STATE_RATE_HZ)
         await self._guard("set_rate_position_velocity_ned", self._telemetry.set_rate_position_velocity_ned(rate_hz))
         await self._guard("set_rate_attitude_euler", self._telemetry.set_rate_attitude_euler(rate_hz))
+        await self._imu_rate(max(rate_hz, CONTACT_IMU_RATE_HZ) if self._contact_rate else rate_hz)
+        log.debug("position/velocity and attitude at %.0f Hz", rate_hz)
+
+    async def _imu_rate(self, rate_hz: float) -> None:
         try:  # the accelerometer is a contact cue, not a necessity: its stream may be missing
-            await self._guard("set_rate_imu", self._telemetry.set_rate_imu(imu_rate_hz))
+            await self._guard("set_rate_imu", self._telemetry.set_rate_imu(rate_hz))
         except LinkError as e:
-            log.warning("no IMU stream at %.0f Hz (%s): ground contact from the estimate alone", imu_rate_hz, e)
-        log.debug("position/velocity and attitude at %.0f Hz, IMU at %.0f Hz", rate_hz, imu_rate_hz)
+            log.warning("no IMU stream at %.0f Hz (%s): ground contact from the estimate alone", rate_hz, e)
+        log.debug("IMU at %.0f Hz", rate_hz)
+
+    async def watch_contact(self) -> None:
+        """The IMU at up to ``CONTACT_IMU_RATE_HZ`` from now on (a missing IMU stream is warned about, not raised:
+        contact then comes from the estimate's cues)."""
+        if self._contact_rate:
+            return
+        self._contact_rate = True
+        await self._imu_rate(max(self._rates[0] if self._rates else 0.0, CONTACT_IMU_RATE_HZ))
 
     async def _full_state_rates(self, rate_hz: float) -> None:
         try:

@@ -205,6 +205,11 @@ class ScriptedLink:
         else:
             self._rate_hz = rate_hz
 
+    async def watch_contact(self) -> None:
+        self._enter("watch_contact")
+        if self._inner is not None:
+            await self._inner.watch_contact()
+
     async def get_param(self, name: str) -> float:
         self._enter("get_param", name)
         if self._inner is not None:

@@ -170,6 +170,7 @@ class _Watch:
     after_divergence: bool = False  # the pending replan follows a tracking divergence
     diverged_replans: int = 0
     planless: bool = False  # flying straight down without a plan: tracking errors replan nothing
+    contact_watch: asyncio.Task[None] | None = None  # the link raising the IMU rate (the touchdown near)
 
 
 def mavsdk_connector(cfg: ServiceConfig, clock: Callable[[], float]) -> Connector:
@@ -749,12 +750,19 @@ class CompanionService:
                 w.replan.cancel()
                 await asyncio.gather(w.replan, return_exceptions=True)
             raise
+        finally:
+            if w.contact_watch is not None:  # a rate request still pending is of no use any more
+                w.contact_watch.cancel()
+                await asyncio.gather(w.contact_watch, return_exceptions=True)
         return w.replan
 
     async def _watch(self, flight: ActiveFlight, stream: asyncio.Task[None], stop: asyncio.Event, w: _Watch) -> None:
         cfg = self.cfg
         confirm_by = (self.result.engaged_s or self.now()) + OFFBOARD_CONFIRM_S
         while True:
+            if w.contact_watch is None and flight.near_ground(cfg.tracking.altitude_error_m):
+                # a task: a slow command must not hold up the watch (the setpoints stream on their own)
+                w.contact_watch = asyncio.create_task(self.link.watch_contact())
             status = self.hub.status.value
             if not w.offboard_seen:
                 w.offboard_seen = status is not None and status.flight_mode == "OFFBOARD"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 from collections.abc import Callable, Coroutine
 from types import TracebackType
@@ -18,7 +19,7 @@ from typing import Any, TypeVar
 from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import LinkError
 from companion.service.hub import TelemetryHub
-from companion.service.link import INT_PARAMS, AutopilotIdentity, esc_info_rate_hz
+from companion.service.link import CONTACT_IMU_RATE_HZ, INT_PARAMS, AutopilotIdentity, esc_info_rate_hz
 from companion.service.telemetry import (
     ActuatorOutputs,
     AttitudeState,
@@ -35,6 +36,8 @@ from companion.sim.endpoint import COMPONENT_ID, stamp
 from companion.sim.modes import FlightMode
 from companion.sim.params import ParamType, decode_value, encode_value
 from companion.sim.telemetry import LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF
+
+log = logging.getLogger(__name__)
 
 COMPANION_SYSTEM_ID = 1
 COMPANION_COMPONENT_ID = 195
@@ -220,6 +223,13 @@ class InProcessLink:
                            (MSG_ACTUATOR_OUTPUT_STATUS, rate_hz), (MSG_ESC_STATUS, esc_rate_hz),
                            (MSG_ESC_INFO, esc_info_rate_hz(esc_rate_hz))):
             await self.command_long(CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    async def watch_contact(self) -> None:
+        """As :meth:`companion.service.link.Link.watch_contact`: HIGHRES_IMU at up to ``CONTACT_IMU_RATE_HZ``."""
+        try:
+            await self.command_long(CMD_SET_MESSAGE_INTERVAL, MSG_HIGHRES_IMU, 1e6 / CONTACT_IMU_RATE_HZ)
+        except LinkError as e:
+            log.warning("no IMU stream at %.0f Hz (%s): ground contact from the estimate alone", CONTACT_IMU_RATE_HZ, e)
 
     async def _param_request(self, name: str, send: Callable[[], None]) -> float:
         return await _reply(self._params, name, send, PARAM_TIMEOUT_S, f"parameter {name}: TIMEOUT")

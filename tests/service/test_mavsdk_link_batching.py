@@ -15,10 +15,9 @@ from companion.control.setpoint import AttitudeSetpoint
 from companion.errors import ConfigError
 from companion.service.config import parse_config
 from companion.service.hub import TelemetryHub, Topic
-from companion.service.link import ESC_INFO_MAX_RATE_HZ
+from companion.service.link import CONTACT_IMU_RATE_HZ, ESC_INFO_MAX_RATE_HZ
 from companion.service.mavsdk_link import (
     ESC_SILENT_S,
-    FLIGHT_IMU_RATE_HZ,
     INTERVAL_DEFAULT_US,
     INTERVAL_OFF_US,
     LAZY_BACKLOG,
@@ -228,11 +227,16 @@ async def test_monitoring_rates_until_offboard_then_full_rate() -> None:
     assert link._raise_rates is not None
     await link._raise_rates
     assert calls[0] == ("command 176 1", 6.0)  # DO_SET_MODE OFFBOARD (disarmed here), then the full rates
-    # the accelerometer at up to PX4's IMU rate: a touchdown's jolt lasts a sample or two
-    assert dict(calls[1:]) == {"position_velocity_ned": 50.0, "attitude_euler": 50.0, "imu": FLIGHT_IMU_RATE_HZ}
+    assert dict(calls[1:]) == {"position_velocity_ned": 50.0, "attitude_euler": 50.0, "imu": 50.0}
     calls.clear()
-    await link.request_rates(50.0, 50.0)  # asked again while flying: full rate stays
-    assert dict(calls)["position_velocity_ned"] == 50.0 and dict(calls)["imu"] == FLIGHT_IMU_RATE_HZ
+    # near the ground the accelerometer at up to PX4's IMU rate: a touchdown's jolt lasts a sample or two
+    await link.watch_contact()
+    assert calls == [("imu", CONTACT_IMU_RATE_HZ)]
+    await link.watch_contact()  # once is enough
+    assert calls == [("imu", CONTACT_IMU_RATE_HZ)]
+    calls.clear()
+    await link.request_rates(50.0, 50.0)  # asked again while flying: full rate stays, the IMU's too
+    assert dict(calls)["position_velocity_ned"] == 50.0 and dict(calls)["imu"] == CONTACT_IMU_RATE_HZ
 
 
 async def test_exclusive_link_turns_the_unread_streams_off_and_back_on_when_it_closes() -> None:
