@@ -531,8 +531,8 @@ class MavsdkLink:
         contact then comes from the estimate's cues)."""
         if self._contact_rate:
             return
-        self._contact_rate = True
         await self._imu_rate(max(self._rates[0] if self._rates else 0.0, CONTACT_IMU_RATE_HZ))
+        self._contact_rate = True  # after the request: one cancelled half-way is asked again next time
 
     async def _full_state_rates(self, rate_hz: float) -> None:
         try:
