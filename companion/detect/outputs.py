@@ -137,6 +137,7 @@ class _Pair:
     onset_s: float | None = None
     detected_s: float | None = None
     balanced_since: float | None = None
+    margin: float = 0.0  # at its last step: how far its mean difference is below the lowest threshold it can have
     # discounted sums since the onset: time, squared speeds w(c)^2 of (weak, partner), time weak saturated
     acc_s: float = 0.0
     acc_rpm2: tuple[float, float] = (0.0, 0.0)
@@ -161,6 +162,7 @@ class OutputsEvidence:
         self.flying_s = 0.0
         self.last: tuple[float, tuple[float, ...], list[float]] | None = None  # t, commands, their healthy rpm
         self._reached: list[float] | None = None  # per motor: its mean command's speed / max_rpm (for the views)
+        self._margin = math.inf  # the pairs' smallest margin (inf: motors stopped; 0: the window is filling)
 
     def _restart(self) -> None:
         self.segments.clear()
@@ -178,6 +180,7 @@ class OutputsEvidence:
         c = sample.commands[:n]
         if not all(sample.running[:n]) or any(math.isnan(x) for x in c):
             self._restart()
+            self._margin = math.inf  # stopped motors: nothing to compensate, and the window restarts
             return
         if self.last is not None and t <= self.last[0]:
             return  # not newer: the adapter orders the stream, a replay may not
@@ -207,6 +210,7 @@ class OutputsEvidence:
         self._reached = None
         mean = [s / self.total_s for s in acc]
         if self.total_s < 0.8 * cfg.outputs_window_s or sum(mean) / n < cfg.outputs_min_command:
+            self._margin = 0.0  # the next sample may be the first step, and trip at once
             return
         self.flying_s += dt
         omega_max = peaks[0][1]
@@ -218,6 +222,7 @@ class OutputsEvidence:
                 cfg.outputs_margin * (p.bound_s + p.gyro_s_per_radps * omega_max) / cfg.outputs_window_s,
             )
             self._step(p, t, dt, c_prev, rpm2, mean, threshold, may_trip=not saturated)
+        self._margin = min(p.margin for p in self.pairs) if self.pairs else math.inf
 
     def _step(
         self,
@@ -236,6 +241,8 @@ class OutputsEvidence:
             p.history.popleft()
         dev = float(mean[p.a] - mean[p.b]) - p.trim
         balanced = abs(dev) < 0.5 * threshold
+        # the threshold moves with the window's |Omega|: samples_to_trip() holds against its floor (|Omega| = 0)
+        p.margin = max(cfg.outputs_min_diff, cfg.outputs_margin * p.bound_s / cfg.outputs_window_s) - abs(dev)
         if p.weak is None:
             if balanced:  # running mean at first, then forgetting: learns the trim during the first hover
                 p.trim += dt / min(cfg.outputs_trim_tau_s, self.flying_s) * dev
@@ -298,6 +305,16 @@ class OutputsEvidence:
 
     def any_degraded(self) -> bool:
         return any(p.weak is not None for p in self.pairs)
+
+    def samples_to_trip(self, interval_s: float) -> float:
+        """The fewest actuator samples, ``interval_s`` apart, before a pair can trip (inf: motors stopped; 1 once
+        one has). A sample replaces ``interval_s`` of the window: a pair's mean difference (commands in [0, 1],
+        so a difference in [-1, 1]) moves by at most ``2 interval_s`` over the window's length (at least
+        ``0.8 outputs_window_s`` while stepping), and the trim only learns towards it."""
+        if self.any_degraded() or self._margin <= 0.0:
+            return 1.0
+        per_sample = 2.0 * interval_s / (0.8 * self.config.outputs_window_s)
+        return math.inf if math.isinf(self._margin) else math.floor(self._margin / per_sample) + 1.0
 
     def view(self, i: int) -> OutputsView:
         for p in self.pairs:

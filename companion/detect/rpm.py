@@ -162,6 +162,7 @@ class RpmEvidence:
         self.tracks = [_Track(flags=deque(maxlen=config.debounce_n)) for _ in range(n_motors)]
         self._lag_gain = config.lag_uncertainty_frac + config.timing_jitter_s / vehicle.motor_time_constant_s
         self._estimates: list[Estimate] | None = None  # of every motor's L, until L changes
+        self._peaks = [0.0] * n_motors  # each motor's largest CUSUM after its last sample
 
     # ---- inputs ---------------------------------------------------------------------------------------------
 
@@ -246,6 +247,7 @@ class RpmEvidence:
             history.popleft()
         # the largest CUSUM of any hypothesis bounds that of the degraded ones: most samples stop there
         for i, peak in zip(motors, cusum.max(axis=1).tolist(), strict=True):
+            self._peaks[i] = peak
             self.n_eff[i] = lam[i] * self.n_eff[i] + 1.0
             t_last[i] = t
             self._step(i, t, ell, peak)
@@ -371,6 +373,17 @@ class RpmEvidence:
 
     def any_degraded(self) -> bool:
         return any(tr.state == "degraded" for tr in self.tracks)
+
+    def samples_to_trip(self) -> float:
+        """The fewest ESC samples before any motor can trip (inf: never; 1 once one has): the winning CUSUM must
+        pass ``glr_on``, and one sample adds at most ``residual_clip^2 / 2 - cusum_drift`` to it."""
+        cfg = self.config
+        per_sample = cfg.residual_clip**2 / 2.0 - cfg.cusum_drift
+        if self.any_degraded():
+            return 1.0
+        if per_sample <= 0.0:
+            return math.inf
+        return max(1.0, math.floor((cfg.glr_on - max(self._peaks)) / per_sample) + 1.0)
 
     def view(self, i: int) -> RpmView:
         tr = self.tracks[i]

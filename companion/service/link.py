@@ -62,6 +62,13 @@ class Link(Protocol):
         sample or two). Never raises for a refused rate (logged: contact then comes from the estimate's cues)."""
         ...
 
+    def pace_evidence(self, frames: Callable[[], int]) -> None:
+        """While monitoring, the link may hand ESC frames over ``frames()`` at a time instead of one by one (it
+        asks after every hand-over, on the event loop; 1: each as it comes). The service answers more than one
+        only while its detector cannot trip within that many samples, so a detection is never delayed. A link
+        that delivers each sample as it comes may ignore it."""
+        ...
+
     async def get_param(self, name: str) -> float: ...
 
     async def set_param(self, name: str, value: float) -> None: ...

@@ -8,10 +8,11 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
   latest-value :class:`~companion.service.hub.Topic` (stale samples are dropped, never queued).
 - Telemetry reaches the event loop in batches (:class:`_Batches`), not one loop wakeup per sample: MAVSDK's
   callback thread turns each sample into its value and queues it, and only some streams wake the loop: while
-  monitoring the detector's evidence (ESC_STATUS; actuator outputs when no ESC telemetry comes) and the flight
-  status, so the loop wakes about once per ESC frame and takes the other streams' samples with it (one callback
-  per batch); while flying the tracker's input (position and velocity, 50 Hz) and the flight status, the others
-  (attitude, ESC, actuator outputs, the 250 Hz accelerometer) going with the next of those.
+  monitoring the detector's evidence (ESC_STATUS; actuator outputs when no ESC telemetry comes) and a change of
+  the flight status, so the loop wakes once per ESC frame -- or per two or three while the detector cannot trip
+  within that many (:meth:`MavsdkLink.pace_evidence`) -- and takes the other streams' samples with it (one
+  callback per batch); while flying the tracker's input (position and velocity, 50 Hz) and a change of the flight
+  status, the others (attitude, ESC, actuator outputs, the 250 Hz accelerometer) going with the next of those.
   The asyncio wrappers' per-sample ``call_soon_threadsafe`` + queue + async generator cost more than the sample.
 - Rates follow the state: until the first setpoint, position/velocity and attitude come at
   ``MONITOR_STATE_RATE_HZ`` (monitoring needs only ESC telemetry and actuator outputs at full rate); the first
@@ -106,9 +107,10 @@ PX4_INTERVAL_NOT_SENT_US = 0
 RESTORE_TIMEOUT_S = 2.0  # closing: how long the streams' restore may take before the link goes anyway
 INTERVAL_QUERY_TIMEOUT_S = 1.0  # MESSAGE_INTERVAL replies: a stream without one in time is left alone
 MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first setpoint (sink cue: 0.3 s window)
-# Samples that do not wake the event loop ride with the next waking one (within 20 ms: ESC frames while monitoring,
-# position and velocity while flying, at 50 Hz), or wake it themselves when this many have queued up (those stopped)
-LAZY_BACKLOG = 8
+# Samples that do not wake the event loop ride with the next waking one (within 20-60 ms: ESC frames while
+# monitoring, one to three at a time; position and velocity while flying, at 50 Hz), or wake it themselves when
+# this many have queued up (those stopped): more than three ESC intervals bring while monitoring (about 10)
+LAZY_BACKLOG = 16
 # While monitoring the loop wakes on ESC frames; actuator outputs wake it themselves when no ESC_STATUS came this long
 ESC_SILENT_S = 0.2
 
@@ -134,7 +136,7 @@ class _MavsdkLogs:
 
 
 Deliver = Callable[[Any], object]
-Wakes = Callable[[], bool]  # whether a stream's sample wakes the event loop now (asked on MAVSDK's thread)
+Wakes = Callable[[Any], bool]  # whether a stream's sample (its value) wakes the event loop now (MAVSDK's thread)
 Stamp = Callable[[Any, float], object]  # takes a sample's value and its arrival time (the link's clock)
 
 
@@ -146,12 +148,14 @@ class _Batches:
     waking sample (or wakes the loop once ``LAZY_BACKLOG`` samples are queued). Which streams wake is the link's
     choice (``MavsdkLink._deliver``): while monitoring only the detector's evidence does, so the loop wakes
     about once per ESC frame with the other streams' samples of that interval in the same batch; nothing is
-    delayed behind a timer. A drain delivers its whole batch in one callback (readers that need every sample
-    subscribe to the hub and run inside each publish; the others want the latest value); samples that came
-    meanwhile go in another drain if one of them wakes, else they wait. With :attr:`one_at_a_time` (while
-    setpoints stream) a batch is delivered one sample per loop iteration, so a setpoint timer that falls due
-    waits for one sample's handlers, never a batch's. The lock covers only the queue-and-arm decision, so there
-    is one drain chain.
+    delayed behind a timer. An *evidence* sample (an ESC frame) wakes only once :attr:`evidence_batch` of them are
+    queued: the service asks for more than one only while its detector cannot trip within that many samples
+    (:meth:`MavsdkLink.pace_evidence`, asked after every batch), so a detection is never delayed by it. A drain
+    delivers its whole batch in one callback (readers that need every sample subscribe to the hub and run inside
+    each publish; the others want the latest value); samples that came meanwhile go in another drain if one of
+    them wakes, else they wait. With :attr:`one_at_a_time` (while setpoints stream) a batch is delivered one
+    sample per loop iteration, so a setpoint timer that falls due waits for one sample's handlers, never a
+    batch's. The lock covers only the queue-and-arm decision, so there is one drain chain.
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -162,16 +166,22 @@ class _Batches:
         self._armed = False
         self._due = False  # a waking sample (or a backlog) is queued for the next drain
         self._closed = False
+        self.evidence_batch = 1  # evidence samples per wakeup (set on the loop, after each batch)
+        self.after_batch: Callable[[], int] | None = None  # the next evidence_batch, asked on the loop
+        self._evidence_held = 0  # evidence samples queued since the last drain
         self.delivered = 0
         self.batches = 0  # loop wakeups that delivered samples
 
-    def push(self, deliver: Deliver, value: Any, wake: bool = True) -> None:
+    def push(self, deliver: Deliver, value: Any, wake: bool = True, evidence: bool = False) -> None:
         """Queue a sample; ``wake`` False: deliver it with the next sample that wakes the loop (or once
-        ``LAZY_BACKLOG`` samples are queued)."""
+        ``LAZY_BACKLOG`` samples are queued); ``evidence``: it wakes only with ``evidence_batch`` queued."""
         with self._lock:
             if self._closed:
                 return
             self._pending.append((deliver, value))
+            if evidence and wake:
+                self._evidence_held += 1
+                wake = self._evidence_held >= self.evidence_batch
             self._due = self._due or wake or len(self._pending) >= LAZY_BACKLOG
             if self._armed or not self._due:
                 return
@@ -199,6 +209,8 @@ class _Batches:
         with self._lock:
             self._due = False  # what pushes now queue needs a waking sample of its own to be delivered
             count = min(len(pending), 1) if self.one_at_a_time else len(pending)
+            if count == len(pending):
+                self._evidence_held = 0
         for _ in range(count):
             deliver, value = pending.popleft()
             self.delivered += 1
@@ -206,7 +218,13 @@ class _Batches:
                 deliver(value)
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not stop the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
+        after = None if self.one_at_a_time else self.after_batch
+        pace = self.evidence_batch if after is None else after()
         with self._lock:
+            if after is not None:
+                self.evidence_batch = pace
+                if 0 < pace <= self._evidence_held:  # fewer now than came meanwhile: they go at once
+                    self._due = True
             if pending and (self._due or self.one_at_a_time):
                 self._loop.call_soon(self._next)
             else:
@@ -265,6 +283,20 @@ def _name(enum_value: Any) -> str:
     return str(getattr(enum_value, "name", enum_value))
 
 
+def _on_change() -> Wakes:
+    """A flight-status stream wakes the loop when its value changes: MAVSDK repeats the unchanged value with
+    every HEARTBEAT or EXTENDED_SYS_STATE, and those repeats ride with the next waking sample."""
+    last: list[object] = [object()]
+
+    def wakes(value: Any) -> bool:
+        if value == last[0]:
+            return False
+        last[0] = value
+        return True
+
+    return wakes
+
+
 class MavsdkLink:
     """Connection, telemetry subscriptions, parameters, commands and setpoints for one autopilot."""
 
@@ -292,6 +324,7 @@ class MavsdkLink:
         self._rates: tuple[float, float] | None = None  # (rate_hz, esc_rate_hz) the service asked for
         self._raise_rates: asyncio.Task[None] | None = None
         self._contact_rate = False  # watch_contact asked: the IMU at the contact cue's rate
+        self._pace: Callable[[], int] | None = None  # pace_evidence
         self.identity = AutopilotIdentity(0, 0)
 
     async def __aenter__(self) -> MavsdkLink:
@@ -344,13 +377,14 @@ class MavsdkLink:
 
     async def _deliver(self) -> None:
         batches = _Batches(asyncio.get_running_loop())
+        batches.after_batch = self._pace
         self.batches = batches
         hub = self.hub
         tel, direct = _sync_plugin(self._telemetry), _sync_plugin(self._direct)
         # what the stage acts on wakes the loop: the detector's evidence while monitoring, the tracker's input
         # (position and velocity) while flying, and the flight status always; the rest goes with it
-        always, never = (lambda: True), (lambda: False)
-        flying, monitoring = (lambda: batches.one_at_a_time), (lambda: not batches.one_at_a_time)
+        always, never = (lambda _: True), (lambda _: False)
+        flying, monitoring = (lambda _: batches.one_at_a_time), (lambda _: not batches.one_at_a_time)
         streams: list[tuple[Any, str, Callable[[Any], Any], Stamp, Wakes]] = [
             # (plugin, stream, value from the MAVSDK sample [MAVSDK thread], what takes it and its arrival [loop],
             # whether a sample wakes the loop [MAVSDK thread])
@@ -359,10 +393,10 @@ class MavsdkLink:
             (tel, "actuator_output_status", _actuators, hub.actuators.publish, self._actuators_wake),
             (tel, "home", _home, hub.home.publish, always),
             (tel, "imu", _imu, hub.imu.publish, never),
-            (tel, "armed", bool, lambda v, t: self._publish_status(t, armed=v), always),
-            (tel, "in_air", bool, lambda v, t: self._publish_status(t, in_air=v), always),
-            (tel, "landed_state", _name, lambda v, t: self._publish_status(t, landed_state=v), always),
-            (tel, "flight_mode", _name, lambda v, t: self._publish_status(t, flight_mode=v), always),
+            (tel, "armed", bool, lambda v, t: self._publish_status(t, armed=v), _on_change()),
+            (tel, "in_air", bool, lambda v, t: self._publish_status(t, in_air=v), _on_change()),
+            (tel, "landed_state", _name, lambda v, t: self._publish_status(t, landed_state=v), _on_change()),
+            (tel, "flight_mode", _name, lambda v, t: self._publish_status(t, flight_mode=v), _on_change()),
         ]
         handles: list[tuple[Any, str, Any]] = []
         try:
@@ -379,7 +413,13 @@ class MavsdkLink:
             for plugin, stream, handle in handles:
                 getattr(plugin, f"unsubscribe_{stream}")(handle)
 
-    def _actuators_wake(self) -> bool:
+    def pace_evidence(self, frames: Callable[[], int]) -> None:
+        """While monitoring, wake the loop once ``frames()`` ESC frames are queued (asked after every batch)."""
+        self._pace = frames
+        if self.batches is not None:
+            self.batches.after_batch = frames
+
+    def _actuators_wake(self, _value: Any) -> bool:
         """Actuator outputs wake the loop while monitoring without ESC telemetry (then they are the detector's
         only evidence); beside ESC frames, and while flying, they go with the next waking sample."""
         flying = self.batches is not None and self.batches.one_at_a_time
@@ -401,7 +441,7 @@ class MavsdkLink:
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not end the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
                 return
-            batches.push(deliver, (value, clock()), wakes())
+            batches.push(deliver, (value, clock()), wakes(value))
 
         return callback
 
@@ -426,7 +466,7 @@ class MavsdkLink:
                 now = clock()
                 if is_status:
                     self._esc_arrival_s = now
-                batches.push(deliver, (RawMessage(msg.fields_json), now), wakes())
+                batches.push(deliver, (RawMessage(msg.fields_json), now), wakes(msg), evidence=is_status)
 
         return callback
 

@@ -27,6 +27,10 @@ T = TypeVar("T")
 
 SINK_WINDOW_S = 0.3  # the vertical motion that corroborates outputs-only evidence
 FEED_ERROR_LOG_S = 5.0
+# While the detector cannot trip within that many samples, the link may hand ESC frames over up to this many at a
+# time (fewer wakeups of a process that mostly sleeps): 60 ms at 50 Hz, below ESC_INFO's 100 ms, whose failure
+# flags ride along and need two reports
+MAX_EVIDENCE_BATCH = 3
 
 ImuSink = Callable[[float, Imu], None]  # (receive time on the hub's clock, sample)
 
@@ -36,7 +40,8 @@ class SampleFeeds:
 
     def __init__(self, hub: TelemetryHub, detector: MotorDetector, adapter: TelemetryAdapter,
                  calibrated: CalibratedVehicle, record: FlightRecord, detection: DetectionConfig,
-                 clock: Callable[[], float], t0_s: float) -> None:
+                 clock: Callable[[], float], t0_s: float, evidence_interval_s: float) -> None:
+        """``evidence_interval_s``: the interval the ESC frames and actuator outputs were asked for."""
         self._hub = hub
         self._detector = detector
         self._adapter = adapter
@@ -45,6 +50,7 @@ class SampleFeeds:
         self._detection = detection
         self._clock = clock
         self._t0_s = t0_s
+        self._evidence_interval_s = evidence_interval_s
         self.contact_imu: ImuSink | None = None  # the active landing's contact detector, while one is flown
         # called after a sample of evidence once the detector suspects a fault (the decision loop sleeps until then)
         self.on_suspicion: Callable[[], None] | None = None
@@ -61,6 +67,12 @@ class SampleFeeds:
         hub.kinematics.subscribe(self._feed(hub.kinematics.name, self._on_kinematics))
         hub.home.subscribe(self._feed(hub.home.name, self._on_home))
         hub.imu.subscribe(self._feed(hub.imu.name, self._on_imu))
+
+    def evidence_pace(self) -> int:
+        """How many ESC frames the link may hand over at a time now (``Link.pace_evidence``): no more than the
+        detector needs to trip, so a trip can only come with a batch's last frame and never waits for the rest."""
+        to_trip = self._detector.samples_to_trip(self._evidence_interval_s)
+        return MAX_EVIDENCE_BATCH if to_trip >= MAX_EVIDENCE_BATCH else max(1, int(to_trip))
 
     def sinking(self) -> bool:
         """The vehicle sinks faster and faster: the corroboration outputs-only evidence needs (see config)."""

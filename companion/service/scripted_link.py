@@ -210,6 +210,10 @@ class ScriptedLink:
         if self._inner is not None:
             await self._inner.watch_contact()
 
+    def pace_evidence(self, frames: Callable[[], int]) -> None:
+        if self._inner is not None:
+            self._inner.pace_evidence(frames)
+
     async def get_param(self, name: str) -> float:
         self._enter("get_param", name)
         if self._inner is not None:

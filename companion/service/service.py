@@ -278,7 +278,7 @@ class CompanionService:
         hub = TelemetryHub.create(self._clock)
         self._hub = hub
         self._feeds = SampleFeeds(hub, self._detector, TelemetryAdapter(self.vehicle), self._calibrated, self._record,
-                                  self.cfg.detection, self._clock, self._t0)
+                                  self.cfg.detection, self._clock, self._t0, 1.0 / self.cfg.setpoints.rate_hz)
         self._suspected = asyncio.Event()
         self._feeds.on_suspicion = self._suspected.set
         own_pool = self._pool is None
@@ -288,6 +288,7 @@ class CompanionService:
         try:
             async with self._connect(hub) as link:
                 self._link = link
+                link.pace_evidence(self._feeds.evidence_pace)
                 self._params = ParamGuard(link, self._record, self.now)
                 try:
                     await self._supervised(link, hub, stop)

@@ -224,6 +224,9 @@ class InProcessLink:
                            (MSG_ESC_INFO, esc_info_rate_hz(esc_rate_hz))):
             await self.command_long(CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
+    def pace_evidence(self, frames: Callable[[], int]) -> None:
+        """As :meth:`companion.service.link.Link.pace_evidence`: every sample is handed over as it comes."""
+
     async def watch_contact(self) -> None:
         """As :meth:`companion.service.link.Link.watch_contact`: HIGHRES_IMU at up to ``CONTACT_IMU_RATE_HZ``."""
         try:

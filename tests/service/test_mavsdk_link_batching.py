@@ -26,6 +26,7 @@ from companion.service.mavsdk_link import (
     UNREAD_STREAMS,
     MavsdkLink,
     _Batches,
+    _on_change,
 )
 from companion.service.telemetry import RawMessage
 
@@ -77,6 +78,42 @@ async def test_monitoring_wakes_once_per_evidence_frame_and_takes_the_other_stre
     assert len(got) == 100
     assert got[:5] == ["a0", "b0", "c0", "d0", "esc0"]
     assert batches.batches <= 20  # at most one wakeup per ESC frame, none for the samples that went with them
+
+
+async def test_evidence_wakes_the_loop_once_per_paced_batch_and_at_once_when_the_pace_drops() -> None:
+    loop = asyncio.get_running_loop()
+    batches = _Batches(loop)
+    got: list[str] = []
+    pace = [3]
+    batches.after_batch = lambda: pace[0]
+
+    async def frame(k: int) -> None:  # an ESC frame with an actuator sample before it, from a MAVSDK-like thread
+        await asyncio.to_thread(batches.push, got.append, f"act{k}", False)
+        await asyncio.to_thread(batches.push, got.append, f"esc{k}", True, True)
+        await asyncio.sleep(SETTLE_S)
+
+    await frame(0)  # the first batch: one frame (the pace is asked after it)
+    assert got == ["act0", "esc0"] and batches.batches == 1
+    await frame(1)
+    await frame(2)
+    assert got[2:] == [] and batches.batches == 1  # two of three: held
+    await frame(3)
+    assert got[2:] == ["act1", "esc1", "act2", "esc2", "act3", "esc3"] and batches.batches == 2
+    await frame(4)
+    assert got[8:] == []
+    pace[0] = 1  # the detector may trip on the next sample: a status change drains, and the held frame goes
+    await asyncio.to_thread(batches.push, got.append, "status", True)
+    await asyncio.sleep(SETTLE_S)
+    assert got[8:] == ["act4", "esc4", "status"]
+    await frame(5)
+    batches.close()
+    assert got[11:] == ["act5", "esc5"]  # one at a time from now on
+
+
+def test_status_streams_wake_the_loop_only_when_their_value_changes() -> None:
+    wakes = _on_change()
+    assert [wakes(v) for v in ("HOLD", "HOLD", "HOLD", "OFFBOARD", "OFFBOARD", "HOLD")] == [
+        True, False, False, True, False, True]
 
 
 @pytest.mark.parametrize("one_at_a_time", [False, True])  # monitoring, and one sample per iteration in flight
@@ -290,7 +327,7 @@ async def test_samples_carry_their_arrival_time_not_their_drain_time() -> None:
     hub = TelemetryHub.create(loop.time)
     link = MavsdkLink("udpin://127.0.0.1:14599", hub, clock=loop.time)
     link.batches = _Batches(loop)
-    callback = link._raw_callback(hub.esc_info, lambda: False)  # ESC_INFO while monitoring: waits for a frame
+    callback = link._raw_callback(hub.esc_info, lambda _: False)  # ESC_INFO while monitoring: waits for a frame
     msg = SimpleNamespace(system_id=0, component_id=0, fields_json=json.dumps({"rpm": [1, 2, 3, 4]}))
     arrivals = []
     for _ in range(3):  # three frames 5 ms apart, delivered later in one batch
@@ -299,7 +336,7 @@ async def test_samples_carry_their_arrival_time_not_their_drain_time() -> None:
         await asyncio.sleep(0.005)
     await asyncio.sleep(SETTLE_S)
     assert hub.esc_info.latest is None
-    link._raw_callback(hub.esc_status, lambda: True)(msg, None)
+    link._raw_callback(hub.esc_status, lambda _: True)(msg, None)
     await asyncio.sleep(SETTLE_S)
     link.batches.close()
     latest = hub.esc_info.latest
@@ -312,13 +349,13 @@ async def test_actuator_outputs_wake_the_loop_only_while_monitoring_without_esc_
     hub = TelemetryHub.create(loop.time)
     link = MavsdkLink("udpin://127.0.0.1:14599", hub, clock=loop.time)
     link.batches = _Batches(loop)
-    assert link._actuators_wake()  # no ESC frame yet: the outputs are the evidence
+    assert link._actuators_wake(None)  # no ESC frame yet: the outputs are the evidence
     esc = SimpleNamespace(system_id=0, component_id=0, fields_json="{}")
-    link._raw_callback(hub.esc_status, lambda: True)(esc, None)
-    assert not link._actuators_wake()  # ESC frames come: the outputs go with them
+    link._raw_callback(hub.esc_status, lambda _: True)(esc, None)
+    assert not link._actuators_wake(None)  # ESC frames come: the outputs go with them
     await asyncio.sleep(ESC_SILENT_S * 1.5)
-    assert link._actuators_wake()  # ESC telemetry stopped
-    link._raw_callback(hub.esc_status, lambda: True)(esc, None)
+    assert link._actuators_wake(None)  # ESC telemetry stopped
+    link._raw_callback(hub.esc_status, lambda _: True)(esc, None)
     sent: list[Any] = []
 
     async def send_message(msg: Any) -> None:
@@ -327,5 +364,5 @@ async def test_actuator_outputs_wake_the_loop_only_while_monitoring_without_esc_
     link._direct = SimpleNamespace(send_message=send_message)
     await link.send_setpoint(AttitudeSetpoint(0.0, 0.0, 0.0, 0.5))
     await asyncio.sleep(ESC_SILENT_S * 1.5)
-    assert sent and link.batches.one_at_a_time and not link._actuators_wake()  # flying: position wakes the loop
+    assert sent and link.batches.one_at_a_time and not link._actuators_wake(None)  # flying: position wakes the loop
     link.batches.close()
