@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -204,14 +205,16 @@ class Calibrator:
             b.rpm_n += 1
         self._rpm = [math.nan] * self.n
 
-    def on_commands(self, t_s: float, commands: tuple[float, ...]) -> None:
-        """PX4's normalized motor commands (0..1)."""
+    def on_commands(self, t_s: float, commands: tuple[float, ...], speeds: Sequence[float] | None = None) -> None:
+        """PX4's normalized motor commands (0..1); ``speeds``: their healthy steady-state rpm, if already known
+        (:meth:`~companion.detect.MotorDetector.update_actuators` returns them)."""
         c = commands[: self.n]
         if len(c) < self.n or not all(math.isfinite(x) for x in c):
             return
         b = self._current(t_s)
         v, cos_tilt = self.vehicle, self._cos_tilt
-        w = [min(rpm_from_command_float(x, v), limit) for x, limit in zip(c, self._limit_rpm, strict=True)]
+        healthy = [rpm_from_command_float(x, v) for x in c] if speeds is None else speeds[: self.n]
+        w = [min(x, limit) for x, limit in zip(healthy, self._limit_rpm, strict=True)]
         b.curve2 = [cos_tilt * x * x for x in w] if b.cmd_n == 0 else [
             s + cos_tilt * x * x for s, x in zip(b.curve2, w, strict=True)]
         b.cmd_sum += cos_tilt * (sum(c) / self.n)

@@ -9,7 +9,7 @@ import pytest
 
 from companion.calibration import CalibrationConfig, Calibrator
 from companion.envelope import compute_envelope
-from companion.model.motor import command_from_rpm
+from companion.model.motor import command_from_rpm, rpm_from_command
 from companion.profile import Vehicle, scaled_vehicle
 
 RATE_HZ = 50.0
@@ -197,3 +197,20 @@ def test_a_vehicle_that_flies_weaker_than_planned_is_reestimated(s500: Vehicle) 
     assert cv.flown.thrust_coeff < 0.9 * planned
     assert [kind for kind, f in lines if kind == "event" and f.get("what") == "recalibrated"] == ["event"]
     assert not cv.reestimate()  # the same evidence again changes nothing
+
+
+def test_speeds_handed_in_give_the_same_estimate_as_computed_ones(s500: Vehicle) -> None:
+    """The service hands the detector's healthy speeds of each command in (computed once for both)."""
+    rng = np.random.default_rng(3)
+    cals = [Calibrator(s500) for _ in range(2)]
+    for k in range(int(6 * RATE_HZ)):
+        t = k / RATE_HZ
+        commands = tuple(float(x) for x in 0.5 + 0.05 * rng.standard_normal(4))
+        speeds = tuple(float(w) for w in rpm_from_command(np.array(commands), s500))
+        for cal in cals:
+            cal.on_kinematics(t, 0.0, ALTITUDE_M, 0.0, 0.0, True)
+        cals[0].on_commands(t, commands)
+        cals[1].on_commands(t, commands, speeds)
+    est = [cal.estimate(6.0) for cal in cals]
+    assert est[0] is not None and est[1] is not None
+    assert est[1].thrust_scale == pytest.approx(est[0].thrust_scale, rel=1e-12)

@@ -164,7 +164,8 @@ class MotorDetector:
         else:
             self.update_esc_info(sample)
 
-    def update_actuators(self, sample: ActuatorSample) -> None:
+    def update_actuators(self, sample: ActuatorSample) -> tuple[float, ...]:
+        """Returns each command's healthy steady-state speed [rpm] (NaN read as 0), for callers that need it too."""
         if len(sample.commands) < self.n or len(sample.running) < self.n:
             raise InputError(f"actuator sample has {len(sample.commands)} outputs, the vehicle {self.n} motors")
         self._last_actuators_s = sample.t_s
@@ -175,6 +176,7 @@ class MotorDetector:
             self._rpm.on_actuators(sample, speeds)
         if self.config.use_outputs:
             self._outputs.on_actuators(sample, speeds)
+        return speeds
 
     def update_esc(self, sample: EscSample) -> None:
         if not self.config.use_rpm:

@@ -100,9 +100,9 @@ class SampleFeeds:
     def _on_actuators(self, value: ActuatorOutputs, t_s: float) -> None:
         sample = self._adapter.actuator_outputs(value, t_s)
         if sample is not None:
-            self._detector.update_actuators(sample)
+            speeds = self._detector.update_actuators(sample)
             self._suspicion()
-            self._calibrated.calibrator.on_commands(t_s, sample.commands)
+            self._calibrated.calibrator.on_commands(t_s, sample.commands, speeds)
             self._record.write("actuator_outputs", t_s, active=value.active, actuator=list(value.actuator))
 
     def _on_esc_status(self, value: RawMessage, t_s: float) -> None:
