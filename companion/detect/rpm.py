@@ -379,11 +379,12 @@ class RpmEvidence:
         pass ``glr_on``, and one sample adds at most ``residual_clip^2 / 2 - cusum_drift`` to it."""
         cfg = self.config
         per_sample = cfg.residual_clip**2 / 2.0 - cfg.cusum_drift
-        if self.any_degraded():
+        peak = max(self._peaks)
+        if self.any_degraded() or not peak < cfg.glr_on:  # (a NaN peak: as if it could trip now)
             return 1.0
         if per_sample <= 0.0:
             return math.inf
-        return max(1.0, math.floor((cfg.glr_on - max(self._peaks)) / per_sample) + 1.0)
+        return math.floor((cfg.glr_on - peak) / per_sample) + 1.0
 
     def view(self, i: int) -> RpmView:
         tr = self.tracks[i]

@@ -219,7 +219,11 @@ class _Batches:
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not stop the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
         after = None if self.one_at_a_time else self.after_batch
-        pace = self.evidence_batch if after is None else after()
+        try:
+            pace = self.evidence_batch if after is None else after()
+        except Exception:  # a bug behind the pace must not leave the drain chain armed forever
+            log.exception("evidence pace failed: every ESC frame wakes the loop from now on")
+            self.after_batch, pace = None, 1
         with self._lock:
             if after is not None:
                 self.evidence_batch = pace

@@ -72,7 +72,9 @@ class SampleFeeds:
         """How many ESC frames the link may hand over at a time now (``Link.pace_evidence``): no more than the
         detector needs to trip, so a trip can only come with a batch's last frame and never waits for the rest."""
         to_trip = self._detector.samples_to_trip(self._evidence_interval_s)
-        return MAX_EVIDENCE_BATCH if to_trip >= MAX_EVIDENCE_BATCH else max(1, int(to_trip))
+        if to_trip >= MAX_EVIDENCE_BATCH:
+            return MAX_EVIDENCE_BATCH
+        return int(to_trip) if to_trip >= 1.0 else 1
 
     def sinking(self) -> bool:
         """The vehicle sinks faster and faster: the corroboration outputs-only evidence needs (see config)."""

@@ -110,6 +110,22 @@ async def test_evidence_wakes_the_loop_once_per_paced_batch_and_at_once_when_the
     assert got[11:] == ["act5", "esc5"]  # one at a time from now on
 
 
+async def test_a_failing_pace_falls_back_to_every_frame_and_the_stream_goes_on() -> None:
+    loop = asyncio.get_running_loop()
+    batches = _Batches(loop)
+    got: list[int] = []
+
+    def broken() -> int:
+        raise ZeroDivisionError
+
+    batches.after_batch = broken
+    for k in range(3):
+        await asyncio.to_thread(batches.push, got.append, k, True, True)
+        await asyncio.sleep(SETTLE_S)
+    batches.close()
+    assert got == [0, 1, 2] and batches.after_batch is None and batches.evidence_batch == 1
+
+
 def test_status_streams_wake_the_loop_only_when_their_value_changes() -> None:
     wakes = _on_change()
     assert [wakes(v) for v in ("HOLD", "HOLD", "HOLD", "OFFBOARD", "OFFBOARD", "HOLD")] == [
