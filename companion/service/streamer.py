@@ -78,8 +78,7 @@ class SetpointStreamer:
         self.stats.sent += 1
 
     async def run(self, setpoint: SetpointFn, stop: asyncio.Event) -> None:
-        """Stream until ``stop`` is set (seen within one period, and no setpoint goes out after it) or ``setpoint``
-        returns None; raises :class:`SetpointStallError`/LinkError."""
+        """Stream until ``stop`` is set or ``setpoint`` returns None; raises :class:`SetpointStallError`/LinkError."""
         t0 = self._clock()
         k = 0
         while not stop.is_set():
@@ -91,6 +90,8 @@ class SetpointStreamer:
             k = max(k + 1, math.ceil((self._clock() - t0) / self._period))
             delay = t0 + k * self._period - self._clock()
             if delay > 0:
-                # a plain sleep (one timer), not a timed wait on ``stop`` (a timeout context, a task cancellation
-                # and two exceptions every tick): a stop is seen before the next setpoint, within one period
-                await asyncio.sleep(delay)
+                try:
+                    async with asyncio.timeout(delay):
+                        await stop.wait()
+                except TimeoutError:
+                    pass
