@@ -230,8 +230,8 @@ class MotorDetector:
 
     def samples_to_trip(self, interval_s: float) -> float:
         """The fewest evidence samples (ESC and actuator samples, ``interval_s`` apart) before any motor's report
-        could turn degraded or failed (inf: never; 1 while :meth:`suspects_fault`). A caller may handle fewer
-        than that many at a time without delaying a detection: none can trip before the last of them. ESC_INFO
+        could turn degraded or failed (inf: never; 1 while :meth:`suspects_fault`). A caller may hand over up to
+        that many at a time without delaying a detection: none can trip before the last of them. ESC_INFO
         comes far less often than that: it only bounds this once a single more bad report would fail an ESC."""
         cfg = self.config
         if self.suspects_fault() or any(cfg.esc_info_debounce - h.bad_run <= 1 for h in self._esc):
