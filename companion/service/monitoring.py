@@ -35,6 +35,15 @@ MAX_EVIDENCE_BATCH = 3
 ImuSink = Callable[[float, Imu], None]  # (receive time on the hub's clock, sample)
 
 
+def evidence_batch(samples_to_trip: float) -> int:
+    """The ESC frames that may go in one hand-over when the detector needs ``samples_to_trip`` to trip: no more
+    than that (so a trip only comes with a batch's last frame), at most ``MAX_EVIDENCE_BATCH``, at least one (also
+    for NaN)."""
+    if samples_to_trip >= MAX_EVIDENCE_BATCH:
+        return MAX_EVIDENCE_BATCH
+    return int(samples_to_trip) if samples_to_trip >= 1.0 else 1
+
+
 class SampleFeeds:
     """The service's subscribers on the hub; times handed on are on the service's clock (``clock() - t0_s``)."""
 
@@ -71,10 +80,7 @@ class SampleFeeds:
     def evidence_pace(self) -> int:
         """How many ESC frames the link may hand over at a time now (``Link.pace_evidence``): no more than the
         detector needs to trip, so a trip can only come with a batch's last frame and never waits for the rest."""
-        to_trip = self._detector.samples_to_trip(self._evidence_interval_s)
-        if to_trip >= MAX_EVIDENCE_BATCH:
-            return MAX_EVIDENCE_BATCH
-        return int(to_trip) if to_trip >= 1.0 else 1
+        return evidence_batch(self._detector.samples_to_trip(self._evidence_interval_s))
 
     def sinking(self) -> bool:
         """The vehicle sinks faster and faster: the corroboration outputs-only evidence needs (see config)."""

@@ -15,7 +15,7 @@ from companion.detect.detector import MotorDetector
 from companion.detect.samples import EscSample, Sample
 from companion.detect.synth import SimulatedFlight, TelemetrySpec, observe
 from companion.profile import Vehicle
-from companion.service.monitoring import MAX_EVIDENCE_BATCH
+from companion.service.monitoring import MAX_EVIDENCE_BATCH, evidence_batch
 
 ESC = TelemetrySpec(esc_hz=50.0, rpm_glitch_prob=0.002)
 INTERVAL_S = 1.0 / 50.0
@@ -35,8 +35,7 @@ def paced_replay(vehicle: Vehicle, samples: tuple[Sample, ...]) -> tuple[list[tu
             frames += 1
             if frames == pace:  # the batch is handed over: the pace is asked again
                 paces.append((sample.t_s, pace))
-                to_trip = det.samples_to_trip(INTERVAL_S)
-                pace = MAX_EVIDENCE_BATCH if to_trip >= MAX_EVIDENCE_BATCH else max(1, int(to_trip))
+                pace = evidence_batch(det.samples_to_trip(INTERVAL_S))
                 frames = 0
     return paces, None, True
 

@@ -80,7 +80,7 @@ async def test_monitoring_wakes_once_per_evidence_frame_and_takes_the_other_stre
     assert batches.batches <= 20  # at most one wakeup per ESC frame, none for the samples that went with them
 
 
-async def test_evidence_wakes_the_loop_once_per_paced_batch_and_at_once_when_the_pace_drops() -> None:
+async def test_evidence_wakes_the_loop_once_per_paced_batch_and_every_frame_once_the_pace_drops() -> None:
     loop = asyncio.get_running_loop()
     batches = _Batches(loop)
     got: list[str] = []
