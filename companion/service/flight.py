@@ -28,10 +28,12 @@ from companion.service.record import FlightRecord
 from companion.service.telemetry import FlightStatus, Imu
 
 IDLE_THRUST = 0.0  # after contact: PX4 keeps armed motors at idle
-# the touchdown is near (the accelerometer at the contact cue's rate from then on) within this height above the
-# ground taken for the landing, plus the estimate's altitude error, or this long before it at the present sink
-CONTACT_WATCH_HEIGHT_M = 10.0
+# The touchdown is near (the accelerometer at the contact cue's rate from then on) this long before the earliest
+# contact the estimate allows (the ground taken for the landing plus the estimate's altitude error) at the present
+# sink, and never later than this high above it: the touch cue's noise estimate (TOUCH_NOISE_TIME_S) settles
+# before the jolt, and the final descent (0.2 m/s) flies its last ~10 s, not the whole approach, at that rate
 CONTACT_WATCH_S = 3.0
+CONTACT_WATCH_HEIGHT_M = 1.0
 # Without a plan (none was feasible) nothing is kept in reserve: the tracker may ask for the envelope's whole
 # thrust, and the yaw torque loads the healthy pair to the top and the weak pair to its estimated limit. The
 # descent is straight down where the vehicle is: the reference follows a vehicle that sinks faster than it

@@ -23,7 +23,11 @@ Decisions (MAVSDK 4.1 facts in ``docs/px4.md``):
   lever needs ``body_yaw_rate``) and re-sends its last setpoint at 20 Hz forever, even when this process is
   stuck -- with raw setpoints a stall stops the stream and PX4's own offboard-loss failsafe takes over.
 - Blocking MAVSDK calls run in the loop's default executor; commands are limited to two in flight so a
-  silent vehicle can never take every worker thread away from the setpoint stream.
+  silent vehicle can never take every worker thread away from the setpoint stream. The setpoint itself is sent
+  on the loop: MavlinkDirect's ``send_message`` waits for nothing (it builds the message and hands one datagram
+  to the connection), and the executor's thread hop and the wakeup back cost more than the send, 50 times a
+  second. (On a serial link whose output buffer is full the write would hold the loop: PX4's offboard-loss
+  failsafe then takes over, as for any stall of this process.)
 - Every MAVSDK error is turned into :class:`~companion.errors.LinkError` here.
 """
 
@@ -111,6 +115,9 @@ MONITOR_STATE_RATE_HZ = 10.0  # position/velocity and attitude before the first 
 # monitoring, one to three at a time; position and velocity while flying, at 50 Hz), or wake it themselves when
 # this many have queued up (those stopped): more than three ESC intervals bring while monitoring (about 10)
 LAZY_BACKLOG = 16
+# While setpoints stream a batch is delivered in slices of about this much handler time, one per loop iteration: a
+# setpoint tick that falls due waits for one slice at most (one iteration per sample cost ~450 iterations a second)
+FLYING_SLICE_S = 0.0005
 # While monitoring the loop wakes on ESC frames; actuator outputs wake it themselves when no ESC_STATUS came this long
 ESC_SILENT_S = 0.2
 
@@ -153,14 +160,14 @@ class _Batches:
     (:meth:`MavsdkLink.pace_evidence`, asked after every batch), so a detection is never delayed by it. A drain
     delivers its whole batch in one callback (readers that need every sample subscribe to the hub and run inside
     each publish; the others want the latest value); samples that came meanwhile go in another drain if one of
-    them wakes, else they wait. With :attr:`one_at_a_time` (while setpoints stream) a batch is delivered one
-    sample per loop iteration, so a setpoint timer that falls due waits for one sample's handlers, never a
-    batch's. The lock covers only the queue-and-arm decision, so there is one drain chain.
+    them wakes, else they wait. With :attr:`one_at_a_time` (while setpoints stream) a batch is delivered in
+    slices of ``FLYING_SLICE_S`` of handler time, one per loop iteration, so a setpoint timer that falls due waits
+    for one slice, never a whole batch. The lock covers only the queue-and-arm decision, so there is one drain chain.
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
-        self.one_at_a_time = False  # flying: a sample per loop iteration
+        self.one_at_a_time = False  # flying: a slice of the batch per loop iteration
         self._lock = threading.Lock()
         self._pending: deque[tuple[Deliver, Any]] = deque()
         self._armed = False
@@ -202,15 +209,17 @@ class _Batches:
         self._next()
 
     def _next(self) -> None:
-        """Deliver the batch (one sample with :attr:`one_at_a_time`), then go on or disarm."""
+        """Deliver the batch (a slice of it with :attr:`one_at_a_time`), then go on or disarm."""
         if self._closed:
             return
         pending = self._pending
+        sliced = self.one_at_a_time
         with self._lock:
             self._due = False  # what pushes now queue needs a waking sample of its own to be delivered
-            count = min(len(pending), 1) if self.one_at_a_time else len(pending)
-            if count == len(pending):
+            count = len(pending)
+            if not sliced:
                 self._evidence_held = 0
+        slice_end = time.perf_counter() + FLYING_SLICE_S
         for _ in range(count):
             deliver, value = pending.popleft()
             self.delivered += 1
@@ -218,6 +227,8 @@ class _Batches:
                 deliver(value)
             except (AttributeError, TypeError, ValueError) as e:  # a malformed sample must not stop the stream
                 log.debug("dropped malformed telemetry sample: %s", e)
+            if sliced and time.perf_counter() >= slice_end:
+                break
         after = None if self.one_at_a_time else self.after_batch
         try:
             pace = self.evidence_batch if after is None else after()
@@ -349,6 +360,7 @@ class MavsdkLink:
         self._action = ActionAsync(system)
         self._param = ParamAsync(system)
         self._direct = MavlinkDirectAsync(system)
+        self._send_sync = _sync_plugin(self._direct).send_message  # on the loop: see the module doc
         components = await system.component_ids()
         component = AUTOPILOT_COMPONENT_ID if AUTOPILOT_COMPONENT_ID in components or not components else components[0]
         self.identity = AutopilotIdentity(int(await system.get_system_id()), int(component))
@@ -631,8 +643,8 @@ class MavsdkLink:
         if not sp.is_finite() or not 0.0 <= sp.thrust <= 1.0:
             raise LinkError(f"refusing to send invalid setpoint {sp}")
         if self.batches is not None:
-            # setpoints stream: samples go to the loop as they come, one per iteration, so no batch lands on a
-            # setpoint tick (coalescing cost 1-2 ms of setpoint p99 here); monitoring is where the wakeups add up
+            # setpoints stream: samples go to the loop as they come, a slice per iteration, so no whole batch lands
+            # on a setpoint tick (coalescing cost 1-2 ms of setpoint p99 here); monitoring is where wakeups add up
             self.batches.one_at_a_time = True
         q = frames.quat_from_euler_floats(sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
         torque = sp.yaw_torque
@@ -649,7 +661,7 @@ class MavsdkLink:
             "thrust_body": [0.0, 0.0, 0.0],
         }
         try:
-            await self._direct.send_message(self._message("SET_ATTITUDE_TARGET", fields))
+            self._send_sync(self._message("SET_ATTITUDE_TARGET", fields))
         except MavsdkError as e:
             raise LinkError(f"setpoint not sent: {getattr(e, 'result', e)!s}") from None
         failures = self._logs.send_failures

@@ -7,8 +7,10 @@ import asyncio
 
 from test_e2e_simtime import CAP_0_6, CONTACT_LATENCY_S, SimFlight, fly_virtual
 
+from companion.control.touchdown import TOUCH_NOISE_TIME_S
 from companion.model import S
 from companion.profile import Vehicle
+from companion.service.config import TrackingConfig
 from companion.service.flight import CONTACT_WATCH_HEIGHT_M
 from companion.service.link import CONTACT_IMU_RATE_HZ, Connector
 from companion.service.machine import State
@@ -38,12 +40,15 @@ def test_the_imu_speeds_up_near_the_ground_only(s500: Vehicle) -> None:
     assert len(links[0].calls_of("watch_contact")) == 1
     fast_us = round(US_PER_S / CONTACT_IMU_RATE_HZ)
     tracking_from = f.transition_s(State.TRACK)
-    # in the transit at 20 m the IMU came at the telemetry rate; from some height under the watch height (plus the
-    # estimate's error) down to the ground at the contact rate
-    high = [us for t, z, us in seen if t > tracking_from and z > CONTACT_WATCH_HEIGHT_M + 3.0]
+    # the approach down to the final descent at the telemetry rate, the final descent's last metre or so down to
+    # the ground at the contact rate, and that long enough before the touchdown for the touch cue's noise estimate
+    # to settle
+    high = [us for t, z, us in seen if t > tracking_from and z > TrackingConfig().final_descent_height_m]
     assert high and all(us > fast_us for us in high)
-    low = [us for t, z, us in seen if t > tracking_from and z < CONTACT_WATCH_HEIGHT_M - 2.0]
+    low = [us for t, z, us in seen if t > tracking_from and z < CONTACT_WATCH_HEIGHT_M]
     assert low and all(us == fast_us for us in low)
-    assert f.result.contact_cue == "touch"  # the jolt itself, in the fast stream
     assert f.touchdown_seen_s is not None
+    fast_from = min(t for t, _, us in seen if t > tracking_from and us == fast_us)
+    assert f.touchdown_seen_s - fast_from >= TOUCH_NOISE_TIME_S
+    assert f.result.contact_cue == "touch"  # the jolt itself, in the fast stream
     assert f.transition_s(State.TOUCHDOWN) - f.touchdown_seen_s <= CONTACT_LATENCY_S

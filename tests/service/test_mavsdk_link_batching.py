@@ -374,10 +374,7 @@ async def test_actuator_outputs_wake_the_loop_only_while_monitoring_without_esc_
     link._raw_callback(hub.esc_status, lambda _: True)(esc, None)
     sent: list[Any] = []
 
-    async def send_message(msg: Any) -> None:
-        sent.append(msg)
-
-    link._direct = SimpleNamespace(send_message=send_message)
+    link._send_sync = sent.append  # MavlinkDirect's own (blocking: it only queues the datagram) send
     await link.send_setpoint(AttitudeSetpoint(0.0, 0.0, 0.0, 0.5))
     await asyncio.sleep(ESC_SILENT_S * 1.5)
     assert sent and link.batches.one_at_a_time and not link._actuators_wake(None)  # flying: position wakes the loop
