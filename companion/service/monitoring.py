@@ -120,7 +120,7 @@ class SampleFeeds:
             self._detector.update_esc(sample)
             self._suspicion()
             self._calibrated.calibrator.on_rpm(t_s, sample.index, sample.rpm)
-            self._record.write("esc_status", t_s, fields=dict(fields or {}))
+            self._record.write_encoded("esc_status", t_s, "fields", value.fields_json)
 
     def _on_esc_info(self, value: RawMessage, t_s: float) -> None:
         fields = self._adapter.parse_fields("esc_info", value.fields_json, "ESC_INFO")
@@ -128,7 +128,7 @@ class SampleFeeds:
         if sample is not None:
             self._detector.update_esc_info(sample)
             self._suspicion()
-            self._record.write("esc_info", t_s, fields=dict(fields or {}))
+            self._record.write_encoded("esc_info", t_s, "fields", value.fields_json)
 
     def _suspicion(self) -> None:
         if self.on_suspicion is not None and self._detector.suspects_fault():

@@ -8,7 +8,8 @@ format ``companion detect`` replays), ``report`` (detector reports), ``plan`` (t
 
 A write only appends to a queue (no lock, no thread wakeup: the service writes ~160 lines a second while
 monitoring); the writer thread wakes every ``FLUSH_PERIOD_S``, encodes what came and writes it with one flush,
-so a process that dies without closing the record loses at most the last ``FLUSH_PERIOD_S`` of it.
+so a process that dies without closing the record loses at most the last ``FLUSH_PERIOD_S`` of it. A field that
+arrives as JSON text (MAVSDK's message fields) is written as it came, not decoded and encoded again.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ log = logging.getLogger(__name__)
 
 FLUSH_PERIOD_S = 0.1  # the writer's wakeup period: the most of the record a crash can lose
 _SEPARATORS = (",", ":")
+# what JSON text that json.loads accepts may hold and a JSONL line may not: NaN / Infinity tokens, a line break
+_NOT_AS_IS = ("NaN", "Infinity", "\n")
 
 
 def _line(item: dict[str, Any]) -> str:
@@ -35,6 +38,13 @@ def _line(item: dict[str, Any]) -> str:
         return json.dumps(item, separators=_SEPARATORS, allow_nan=False) + "\n"
     except ValueError:  # a NaN or Inf somewhere (rare): the recursive replacement only then
         return json.dumps(json_safe(item), separators=_SEPARATORS, allow_nan=False) + "\n"
+
+
+def _encoded_line(type_: str, t_s: float, key: str, json_text: str) -> str:
+    """One JSONL line whose field ``key`` is already JSON text (an object or array ``json.loads`` accepts)."""
+    if any(token in json_text for token in _NOT_AS_IS):  # rare: decoded, made safe and encoded again
+        return _line({"type": type_, "t_s": t_s, key: json.loads(json_text)})
+    return f'{{"type":{json.dumps(type_)},"t_s":{t_s!r},{json.dumps(key)}:{json_text}}}\n'
 
 
 class FlightRecord:
@@ -48,8 +58,9 @@ class FlightRecord:
         self._path = Path(path) if path is not None else None
         self._field = field
         self._max_queue = max_queue
-        # deque.append and popleft are atomic: writers and the writer thread share it without a lock
-        self._pending: deque[tuple[str, float, dict[str, Any]]] = deque()
+        # deque.append and popleft are atomic: writers and the writer thread share it without a lock; an item is
+        # (type, t, fields) or (type, t, key, JSON text)
+        self._pending: deque[tuple[str, float, dict[str, Any]] | tuple[str, float, str, str]] = deque()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._refused = 0  # queue full (counted by writers)
@@ -83,6 +94,16 @@ class FlightRecord:
             self._refused += 1
             return
         self._pending.append((type_, t_s, fields))
+
+    def write_encoded(self, type_: str, t_s: float, key: str, json_text: str) -> None:
+        """A line with one field, ``key``, whose value is JSON text already (a message's fields as MAVSDK delivers
+        them, which ``json.loads`` accepted): written as it is; NaN and Infinity in it become null."""
+        if self._thread is None:
+            return
+        if len(self._pending) >= self._max_queue:
+            self._refused += 1
+            return
+        self._pending.append((type_, t_s, key, json_text))
 
     def close(self) -> None:
         if self._thread is not None:
@@ -118,9 +139,12 @@ class FlightRecord:
             return False
         lines = []
         for _ in range(n):
-            type_, t_s, fields = pending.popleft()
+            item = pending.popleft()
             try:
-                lines.append(_line({"type": type_, "t_s": round(t_s, 6), **fields}))
+                if len(item) == 4:
+                    lines.append(_encoded_line(item[0], round(item[1], 6), item[2], item[3]))
+                else:
+                    lines.append(_line({"type": item[0], "t_s": round(item[1], 6), **item[2]}))
             except (TypeError, ValueError, RecursionError) as e:  # a value JSON cannot hold: lose the line
                 log.warning("flight record: line dropped (%s)", e)
                 self._lost += 1

@@ -36,6 +36,25 @@ def test_lines_reach_the_file_within_the_flush_period_while_open(tmp_path: Path)
             {"type": "esc_status", "t_s": 1.0, "fields": {"rpm": [1.0, None, 3.0, 4.0]}}]
 
 
+def test_fields_that_came_as_json_are_written_as_they_came(tmp_path: Path) -> None:
+    """MAVSDK's message fields go into the record as its text (no decode and encode again); text a JSONL line
+    cannot hold as it is (NaN or Infinity tokens, a line break) is made safe."""
+    path = tmp_path / "flight.jsonl"
+    compact = '{"message_name":"ESC_STATUS","rpm":[3190,3237],"voltage":[15.300000190734863,15.3]}'
+    with FlightRecord(path) as record:
+        record.write_encoded("esc_status", 1.0000004, "fields", compact)
+        record.write_encoded("esc_status", 2.0, "fields", '{"rpm": [NaN, 1.0],\n "current": [Infinity]}')
+        record.write("event", 4.0, what="after")
+    text = path.read_text()
+    assert text.splitlines()[0] == '{"type":"esc_status","t_s":1.0,"fields":' + compact + "}"
+    assert [json.loads(ln) for ln in text.splitlines()] == [
+        {"type": "esc_status", "t_s": 1.0, "fields": json.loads(compact)},
+        {"type": "esc_status", "t_s": 2.0, "fields": {"rpm": [None, 1.0], "current": [None]}},
+        {"type": "event", "t_s": 4.0, "what": "after"},
+    ]
+    assert record.dropped == 0
+
+
 def test_unwritable_paths_fail_at_entry_naming_the_field(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"^--record .*: is a directory"), FlightRecord(tmp_path, field="--record"):
         pass
