@@ -12,9 +12,10 @@ For each scenario (the paper's start point, landing site at home) it prints
 
 ``--soak-s S`` instead runs the service on a healthy vehicle for S seconds (monitoring only) and prints RSS
 every minute, its growth after the first minute, CPU, wakeups and the CPU of each of the process's busy threads.
-``--exclusive`` runs the service with ``connection.exclusive = true`` (the streams it never reads turned off).
+``--exclusive`` runs the service with ``connection.exclusive = true`` (the streams it never reads turned off);
+``--record`` gives the soak a flight record too, as a board would run it (the scenario runs always record).
 
-Usage: ``python benchmarks/service.py [--runs N] [--scenario NAME] [--soak-s 600] [--exclusive]``. Real time:
+Usage: ``python benchmarks/service.py [--runs N] [--scenario NAME] [--soak-s 600 [--record]] [--exclusive]``. Real time:
 about 30 s per run.
 """
 
@@ -196,14 +197,16 @@ def _fmt(v: Any, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
 
-async def soak(seconds: float, exclusive: bool = False) -> None:
+async def soak(seconds: float, exclusive: bool = False, record: bool = False) -> None:
     """A healthy vehicle for ``seconds``: the service only monitors; RSS, CPU and wakeups over the whole run."""
     vehicle = load_profile(bundled_profile_path("s500"))
     cfg = FakeConfig(spawn_enu_m=(100.0, 100.0, 20.0), params={"COM_OBL_RC_ACT": 4.0})
     with tempfile.TemporaryDirectory() as tmp:
         conf = Path(tmp) / "companion.toml"
         async with FakeAutopilot(vehicle, cfg) as fa:
-            conf.write_text(_connection(fa.url, exclusive) + '[[landing_sites]]\nnorth_m = 0.0\neast_m = 0.0\n')
+            recording = f'[record]\npath = "{Path(tmp) / "flight.jsonl"}"\n' if record else ""
+            conf.write_text(_connection(fa.url, exclusive) + recording
+                            + '[[landing_sites]]\nnorth_m = 0.0\neast_m = 0.0\n')
             proc = await asyncio.create_subprocess_exec(
                 sys.executable, "-m", "companion", "run", "--config", str(conf),
                 stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
@@ -250,9 +253,10 @@ async def main() -> None:
     parser.add_argument("--scenario", choices=sorted(SCENARIOS), action="append", help="only these (repeatable)")
     parser.add_argument("--soak-s", type=float, default=None, help="monitoring soak of this many seconds instead")
     parser.add_argument("--exclusive", action="store_true", help="connection.exclusive = true for the service")
+    parser.add_argument("--record", action="store_true", help="the soak with a flight record")
     args = parser.parse_args()
     if args.soak_s is not None:
-        await soak(args.soak_s, args.exclusive)
+        await soak(args.soak_s, args.exclusive, args.record)
         return
     head = (f"{'scenario':<10} {'detect s':>8} {'plan s':>7} {'engaged s':>9} {'landed':>6} {'td m/s':>6} "
             f"{'sp p50 ms':>9} {'sp p99 ms':>9} {'replan max':>10} {'cpu mon':>7} {'cpu land':>8} "
