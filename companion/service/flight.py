@@ -25,7 +25,7 @@ from companion.profile import Vehicle
 from companion.service.hub import TelemetryHub
 from companion.service.landing import Landing
 from companion.service.record import FlightRecord
-from companion.service.telemetry import FlightStatus, Imu
+from companion.service.telemetry import FlightStatus, Imu, Kinematics
 
 IDLE_THRUST = 0.0  # after contact: PX4 keeps armed motors at idle
 # The touchdown is near (the accelerometer at the contact cue's rate from then on) this long before the earliest
@@ -53,6 +53,14 @@ class FlightSpec:
     vehicle: Vehicle
     gains: TrackerGains
     contact: ContactConfig
+
+
+def touchdown_near(kin: Kinematics, ground_z_m: float, altitude_error_m: float) -> bool:
+    """Whether the touchdown could come soon: within ``CONTACT_WATCH_HEIGHT_M`` of, or ``CONTACT_WATCH_S`` of
+    sink from, the earliest contact the estimate allows (``altitude_error_m`` above the ground at ENU altitude
+    ``ground_z_m``)."""
+    height_m = -kin.position_ned_m[2] - ground_z_m - altitude_error_m
+    return height_m <= CONTACT_WATCH_HEIGHT_M or height_m <= CONTACT_WATCH_S * kin.velocity_ned_mps[2]
 
 
 class ActiveFlight:
@@ -164,13 +172,9 @@ class ActiveFlight:
             self._tracker.set_thrust_norm_ceiling(self._sizer.max_collective)
 
     def near_ground(self, altitude_error_m: float) -> bool:
-        """Whether the touchdown could come soon: low above the ground taken for the landing, or sinking towards
-        it fast (the latest position and velocity; none yet: near, the safe answer)."""
+        """:func:`touchdown_near` at the latest position and velocity (none yet: near, the safe answer)."""
         kin = self._hub.kinematics.value
-        if kin is None:
-            return True
-        height_m = self.ground_z_m - kin.position_ned_m[2] - altitude_error_m
-        return height_m <= CONTACT_WATCH_HEIGHT_M or height_m <= CONTACT_WATCH_S * kin.velocity_ned_mps[2]
+        return kin is None or touchdown_near(kin, self.ground_z_m, altitude_error_m)
 
     def on_imu(self, t_s: float, imu: Imu) -> None:
         """An accelerometer sample (hub clock): the contact detector's touch cue sees every one."""

@@ -5,20 +5,23 @@ from __future__ import annotations
 
 import asyncio
 
+import pytest
 from test_e2e_simtime import CAP_0_6, CONTACT_LATENCY_S, SimFlight, fly_virtual
 
 from companion.control.touchdown import TOUCH_NOISE_TIME_S
 from companion.model import S
 from companion.profile import Vehicle
 from companion.service.config import TrackingConfig
-from companion.service.flight import CONTACT_WATCH_HEIGHT_M
+from companion.service.flight import CONTACT_WATCH_HEIGHT_M, CONTACT_WATCH_S, touchdown_near
 from companion.service.link import CONTACT_IMU_RATE_HZ, Connector
 from companion.service.machine import State
 from companion.service.scripted_link import ScriptedLink, scripted_connector
+from companion.service.telemetry import Kinematics
 from companion.sim.inprocess import MSG_HIGHRES_IMU
 
 POLL_S = 0.05
 US_PER_S = 1e6
+ROOF_CONTACT_LATENCY_S = 1.5  # by the stall or carried cue (the touch cue, at the fast stream, within 0.1 s)
 
 
 def test_the_imu_speeds_up_near_the_ground_only(s500: Vehicle) -> None:
@@ -52,3 +55,29 @@ def test_the_imu_speeds_up_near_the_ground_only(s500: Vehicle) -> None:
     assert f.touchdown_seen_s - fast_from >= TOUCH_NOISE_TIME_S
     assert f.result.contact_cue == "touch"  # the jolt itself, in the fast stream
     assert f.transition_s(State.TOUCHDOWN) - f.touchdown_seen_s <= CONTACT_LATENCY_S
+
+
+@pytest.mark.parametrize(
+    ("height_m", "down_mps", "near"),
+    [(12.1, 0.0, False), (11.9, 0.0, True), (14.0, 0.9, False), (14.0, 1.1, True), (14.0, -2.0, False)],
+)
+def test_the_watch_is_measured_from_the_sites_ground(height_m: float, down_mps: float, near: bool) -> None:
+    """A site 10 m above home: the watch starts 1 m (or 3 s of sink) above its ground plus the estimate's error."""
+    site_z_m, error_m = 10.0, 1.0
+    kin = Kinematics((0.0, 0.0, -height_m), (0.0, 0.0, down_mps))
+    assert CONTACT_WATCH_HEIGHT_M == 1.0 and CONTACT_WATCH_S == 3.0  # the cases above are drawn for these
+    assert touchdown_near(kin, site_z_m, error_m) is near
+
+
+@pytest.mark.parametrize("ground_above_site_m", [1.5, 2.5])
+def test_ground_higher_than_the_sites_is_noticed_and_landed_softly(s500: Vehicle, ground_above_site_m: float) -> None:
+    """The site is taken lower than the real ground (a roof, a wrong site altitude), by less than the contact
+    window (the final descent's height plus the estimate's error): the vehicle meets the ground above the watch
+    height, so the jolt may come before the fast stream, and the estimate's cues notice the contact instead."""
+    site = {"name": "home", "north_m": 0.0, "east_m": 0.0, "down_m": ground_above_site_m}
+    f = fly_virtual(s500, CAP_0_6, overrides={"landing_sites": [site]})
+    assert f.result.outcome == "landed", f.result.reason
+    assert f.fake.events_of("crash") == []
+    assert f.touchdown_speed() <= s500.limits.touchdown_speed_mps
+    assert f.touchdown_seen_s is not None
+    assert f.transition_s(State.TOUCHDOWN) - f.touchdown_seen_s <= ROOF_CONTACT_LATENCY_S
