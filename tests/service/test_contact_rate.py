@@ -57,15 +57,22 @@ def test_the_imu_speeds_up_near_the_ground_only(s500: Vehicle) -> None:
     assert f.transition_s(State.TOUCHDOWN) - f.touchdown_seen_s <= CONTACT_LATENCY_S
 
 
-@pytest.mark.parametrize(
-    ("height_m", "down_mps", "near"),
-    [(12.1, 0.0, False), (11.9, 0.0, True), (14.0, 0.9, False), (14.0, 1.1, True), (14.0, -2.0, False)],
-)
-def test_the_watch_is_measured_from_the_sites_ground(height_m: float, down_mps: float, near: bool) -> None:
-    """A site 10 m above home: the watch starts 1 m (or 3 s of sink) above its ground plus the estimate's error."""
+WATCH_CASES = {  # (height above the earliest contact the estimate allows, descent speed, near)
+    "hovering above the watch height": (CONTACT_WATCH_HEIGHT_M + 0.1, 0.0, False),
+    "hovering below it": (CONTACT_WATCH_HEIGHT_M - 0.1, 0.0, True),
+    "sinking just short of the watch time": (3.0 * CONTACT_WATCH_HEIGHT_M, 0.97 * 3.0 * CONTACT_WATCH_HEIGHT_M
+                                             / CONTACT_WATCH_S, False),
+    "sinking just past it": (3.0 * CONTACT_WATCH_HEIGHT_M, 1.03 * 3.0 * CONTACT_WATCH_HEIGHT_M / CONTACT_WATCH_S,
+                             True),
+    "climbing": (3.0 * CONTACT_WATCH_HEIGHT_M, -2.0, False),
+}
+
+
+@pytest.mark.parametrize(("above_m", "down_mps", "near"), WATCH_CASES.values(), ids=WATCH_CASES.keys())
+def test_the_watch_is_measured_from_the_sites_ground(above_m: float, down_mps: float, near: bool) -> None:
+    """A site 10 m above home: the watch is measured from its ground plus the estimate's error, not home's."""
     site_z_m, error_m = 10.0, 1.0
-    kin = Kinematics((0.0, 0.0, -height_m), (0.0, 0.0, down_mps))
-    assert CONTACT_WATCH_HEIGHT_M == 1.0 and CONTACT_WATCH_S == 3.0  # the cases above are drawn for these
+    kin = Kinematics((0.0, 0.0, -(site_z_m + error_m + above_m)), (0.0, 0.0, down_mps))
     assert touchdown_near(kin, site_z_m, error_m) is near
 
 
