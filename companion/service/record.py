@@ -29,7 +29,8 @@ log = logging.getLogger(__name__)
 FLUSH_PERIOD_S = 0.1  # the writer's wakeup period: the most of the record a crash can lose
 _SEPARATORS = (",", ":")
 # what JSON text that json.loads accepts may hold and a JSONL line may not: NaN / Infinity tokens, a line break
-_NOT_AS_IS = ("NaN", "Infinity", "\n")
+# (of ASCII only these two; any other character str.splitlines breaks at is not ASCII)
+_NOT_AS_IS = ("NaN", "Infinity", "\n", "\r")
 
 
 def _line(item: dict[str, Any]) -> str:
@@ -42,7 +43,7 @@ def _line(item: dict[str, Any]) -> str:
 
 def _encoded_line(type_: str, t_s: float, key: str, json_text: str) -> str:
     """One JSONL line whose field ``key`` is already JSON text (an object or array ``json.loads`` accepts)."""
-    if any(token in json_text for token in _NOT_AS_IS):  # rare: decoded, made safe and encoded again
+    if not json_text.isascii() or any(token in json_text for token in _NOT_AS_IS):  # rare: made safe
         return _line({"type": type_, "t_s": t_s, key: json.loads(json_text)})
     return f'{{"type":{json.dumps(type_)},"t_s":{t_s!r},{json.dumps(key)}:{json_text}}}\n'
 
@@ -88,22 +89,20 @@ class FlightRecord:
         self.close()
 
     def write(self, type_: str, t_s: float, **fields: Any) -> None:
-        if self._thread is None:
-            return
-        if len(self._pending) >= self._max_queue:
-            self._refused += 1
-            return
-        self._pending.append((type_, t_s, fields))
+        self._queue((type_, t_s, fields))
 
     def write_encoded(self, type_: str, t_s: float, key: str, json_text: str) -> None:
         """A line with one field, ``key``, whose value is JSON text already (a message's fields as MAVSDK delivers
         them, which ``json.loads`` accepted): written as it is; NaN and Infinity in it become null."""
+        self._queue((type_, t_s, key, json_text))
+
+    def _queue(self, item: tuple[str, float, dict[str, Any]] | tuple[str, float, str, str]) -> None:
         if self._thread is None:
             return
         if len(self._pending) >= self._max_queue:
             self._refused += 1
             return
-        self._pending.append((type_, t_s, key, json_text))
+        self._pending.append(item)
 
     def close(self) -> None:
         if self._thread is not None:

@@ -38,18 +38,20 @@ def test_lines_reach_the_file_within_the_flush_period_while_open(tmp_path: Path)
 
 def test_fields_that_came_as_json_are_written_as_they_came(tmp_path: Path) -> None:
     """MAVSDK's message fields go into the record as its text (no decode and encode again); text a JSONL line
-    cannot hold as it is (NaN or Infinity tokens, a line break) is made safe."""
+    cannot hold as it is (NaN or Infinity tokens, a line break, a character that breaks a line) is made safe."""
     path = tmp_path / "flight.jsonl"
     compact = '{"message_name":"ESC_STATUS","rpm":[3190,3237],"voltage":[15.300000190734863,15.3]}'
     with FlightRecord(path) as record:
         record.write_encoded("esc_status", 1.0000004, "fields", compact)
-        record.write_encoded("esc_status", 2.0, "fields", '{"rpm": [NaN, 1.0],\n "current": [Infinity]}')
+        record.write_encoded("esc_status", 2.0, "fields", '{"rpm": [NaN, 1.0],\r\n "current": [Infinity]}')
+        record.write_encoded("esc_info", 3.0, "fields", '{"name": "a\u2028b"}')
         record.write("event", 4.0, what="after")
     text = path.read_text()
     assert text.splitlines()[0] == '{"type":"esc_status","t_s":1.0,"fields":' + compact + "}"
     assert [json.loads(ln) for ln in text.splitlines()] == [
         {"type": "esc_status", "t_s": 1.0, "fields": json.loads(compact)},
         {"type": "esc_status", "t_s": 2.0, "fields": {"rpm": [None, 1.0], "current": [None]}},
+        {"type": "esc_info", "t_s": 3.0, "fields": {"name": "a\u2028b"}},
         {"type": "event", "t_s": 4.0, "what": "after"},
     ]
     assert record.dropped == 0
