@@ -219,7 +219,7 @@ class _Batches:
             count = len(pending)
             if not sliced:
                 self._evidence_held = 0
-        slice_end = time.perf_counter() + FLYING_SLICE_S
+        slice_end = time.perf_counter() + FLYING_SLICE_S if sliced else math.inf  # monitoring: the whole batch
         for _ in range(count):
             deliver, value = pending.popleft()
             self.delivered += 1
